@@ -1,0 +1,328 @@
+//! Cost-weighted multi-source Dijkstra on the 8-connected pixel grid restricted to free cells.
+//!
+//! Moving between neighbouring free cells `p` and `q` costs `½(C(p) + C(q))·‖p − q‖` with
+//! `‖p − q‖ ∈ {1, √2}` (the paper's Appendix A, and the edge cost of
+//! `skimage.graph.MCP_Geometric`). The search runs on the implicit grid graph with a binary heap;
+//! the result holds the cost-weighted distance to the nearest source, the predecessor map (the next
+//! cell toward that source) and the order in which cells were settled.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use ndarray::{Array2, ArrayView2};
+
+use crate::error::{GeomError, Result, check_nonempty, check_shape};
+use crate::math::{Cell, NEIGHBORS_8, Scalar};
+
+/// `pred` value of cells that have no predecessor: sources, obstacles and unreachable cells.
+pub const NO_PRED: u32 = u32::MAX;
+
+/// The result of [`dijkstra_grid`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct GridGeodesic {
+    /// Cost-weighted distance from each cell to the nearest source; 0 on sources, `+inf` on
+    /// obstacles and on free cells that cannot reach a source.
+    pub dist: Array2<f64>,
+    /// Flat index `row * W + col` of the next cell on the cheapest route to a source;
+    /// [`NO_PRED`] on sources, obstacles and unreachable cells.
+    pub pred: Array2<u32>,
+    /// Flat indices of every reached cell in the order Dijkstra settled them, so `dist` is
+    /// non-decreasing along it and every cell comes after its predecessor.
+    pub order: Vec<u32>,
+}
+
+impl GridGeodesic {
+    /// Raster shape `(H, W)`.
+    pub fn shape(&self) -> (usize, usize) {
+        self.dist.dim()
+    }
+
+    /// Whether `cell` reaches a source.
+    pub fn is_reachable(&self, cell: Cell) -> bool {
+        self.dist[cell].is_finite()
+    }
+
+    /// The next cell from `cell` toward its source, `None` on sources and unreachable cells.
+    pub fn pred_cell(&self, cell: Cell) -> Option<Cell> {
+        let p = self.pred[cell];
+        (p != NO_PRED).then(|| {
+            let w = self.shape().1;
+            (p as usize / w, p as usize % w)
+        })
+    }
+
+    /// The cells from `cell` to its source, both included, following `pred`; empty when `cell`
+    /// is unreachable.
+    pub fn path_to_source(&self, cell: Cell) -> Vec<Cell> {
+        if !self.is_reachable(cell) {
+            return Vec::new();
+        }
+        let mut path = vec![cell];
+        let mut cur = cell;
+        while let Some(next) = self.pred_cell(cur) {
+            path.push(next);
+            cur = next;
+        }
+        path
+    }
+
+    /// `D_pix`: the geometric length, in pixels, of the predecessor chain from each cell to its
+    /// source (sum of the 1 / √2 steps); 0 on sources, `+inf` where unreachable. Computed by the
+    /// recursion `D(p) = ‖p − pred(p)‖ + D(pred(p))` in settle order.
+    pub fn path_length_along_pred(&self) -> Array2<f64> {
+        let (_, w) = self.shape();
+        let mut len = Array2::from_elem(self.shape(), f64::INFINITY);
+        let flat = len
+            .as_slice_mut()
+            .expect("freshly allocated, standard layout");
+        let pred = self.pred.as_slice().expect("built in standard layout");
+        for &i in &self.order {
+            let i = i as usize;
+            let p = pred[i];
+            flat[i] = if p == NO_PRED {
+                0.0
+            } else {
+                let p = p as usize;
+                let diagonal = (i % w != p % w) && (i / w != p / w);
+                flat[p]
+                    + if diagonal {
+                        std::f64::consts::SQRT_2
+                    } else {
+                        1.0
+                    }
+            };
+        }
+        len
+    }
+}
+
+fn validate(
+    free: &ArrayView2<bool>,
+    cost: &ArrayView2<Scalar>,
+    sources: &ArrayView2<bool>,
+) -> Result<()> {
+    let shape = free.dim();
+    check_nonempty("free", shape)?;
+    check_shape("cost", shape, cost.dim())?;
+    check_shape("sources", shape, sources.dim())?;
+    for ((cell, &f), &c) in free.indexed_iter().zip(cost.iter()) {
+        if f && !(c.is_finite() && c >= 0.0) {
+            return Err(GeomError::InvalidCost {
+                row: cell.0,
+                col: cell.1,
+                value: c,
+            });
+        }
+    }
+    let mut any = false;
+    for ((cell, &s), &f) in sources.indexed_iter().zip(free.iter()) {
+        if s {
+            if !f {
+                return Err(GeomError::SourceNotFree {
+                    row: cell.0,
+                    col: cell.1,
+                });
+            }
+            any = true;
+        }
+    }
+    if !any {
+        return Err(GeomError::EmptySources { what: "sources" });
+    }
+    Ok(())
+}
+
+/// Multi-source Dijkstra over the free cells of `free`, from every `true` cell of `sources`, with
+/// per-cell traversal cost `cost` (only free cells are read).
+///
+/// Errors: an empty raster, shapes that differ, a NaN / infinite / negative cost on a free cell,
+/// no source, or a source on an obstacle.
+pub fn try_dijkstra_grid(
+    free: &ArrayView2<bool>,
+    cost: &ArrayView2<Scalar>,
+    sources: &ArrayView2<bool>,
+) -> Result<GridGeodesic> {
+    validate(free, cost, sources)?;
+    Ok(dijkstra_unchecked(free, cost, sources))
+}
+
+/// [`try_dijkstra_grid`] for input that is known to be valid.
+///
+/// # Panics
+/// When the input violates the contract of [`try_dijkstra_grid`].
+pub fn dijkstra_grid(
+    free: &ArrayView2<bool>,
+    cost: &ArrayView2<Scalar>,
+    sources: &ArrayView2<bool>,
+) -> GridGeodesic {
+    match try_dijkstra_grid(free, cost, sources) {
+        Ok(g) => g,
+        Err(e) => panic!("dijkstra_grid: {e}"),
+    }
+}
+
+fn dijkstra_unchecked(
+    free: &ArrayView2<bool>,
+    cost: &ArrayView2<Scalar>,
+    sources: &ArrayView2<bool>,
+) -> GridGeodesic {
+    let (h, w) = free.dim();
+    // Work on a grid padded by one blocked cell on every side: no bounds checks in the hot loop.
+    let (ph, pw) = (h + 2, w + 2);
+    let mut half_cost = vec![f64::NAN; ph * pw]; // NaN marks blocked cells
+    for ((r, c), &f) in free.indexed_iter() {
+        if f {
+            half_cost[(r + 1) * pw + c + 1] = 0.5 * cost[[r, c]] as f64;
+        }
+    }
+    let offsets: [(isize, f64); 8] = NEIGHBORS_8.map(|(dr, dc, len)| (dr * pw as isize + dc, len));
+
+    let mut dist = vec![f64::INFINITY; ph * pw];
+    let mut pred = vec![NO_PRED; ph * pw];
+    let mut order = Vec::with_capacity(h * w);
+    let mut heap = BinaryHeap::with_capacity(4 * (h + w));
+    for ((r, c), &s) in sources.indexed_iter() {
+        if s {
+            let i = (r + 1) * pw + c + 1;
+            dist[i] = 0.0;
+            heap.push(Reverse((0u64, i as u32)));
+        }
+    }
+    // Non-negative f64 values order like their bit patterns, so the heap key is an integer.
+    while let Some(Reverse((key, i))) = heap.pop() {
+        let i = i as usize;
+        let d = f64::from_bits(key);
+        if d > dist[i] {
+            continue; // stale entry
+        }
+        order.push(i as u32);
+        let hp = half_cost[i];
+        for &(off, len) in &offsets {
+            let j = (i as isize + off) as usize;
+            let hq = half_cost[j];
+            if hq.is_nan() {
+                continue;
+            }
+            let nd = d + (hp + hq) * len;
+            if nd < dist[j] {
+                dist[j] = nd;
+                pred[j] = i as u32;
+                heap.push(Reverse((nd.to_bits(), j as u32)));
+            }
+        }
+    }
+
+    let unpad = |i: usize| (i / pw - 1) * w + (i % pw - 1);
+    let mut out_dist = Array2::from_elem((h, w), f64::INFINITY);
+    let mut out_pred = Array2::from_elem((h, w), NO_PRED);
+    for r in 0..h {
+        for c in 0..w {
+            let i = (r + 1) * pw + c + 1;
+            out_dist[[r, c]] = dist[i];
+            if pred[i] != NO_PRED {
+                out_pred[[r, c]] = unpad(pred[i] as usize) as u32;
+            }
+        }
+    }
+    for o in &mut order {
+        *o = unpad(*o as usize) as u32;
+    }
+    GridGeodesic {
+        dist: out_dist,
+        pred: out_pred,
+        order,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::SQRT_2;
+
+    fn ones(shape: (usize, usize)) -> Array2<f32> {
+        Array2::from_elem(shape, 1.0)
+    }
+
+    #[test]
+    fn open_grid_with_unit_cost_is_octile_distance() {
+        let free = Array2::from_elem((6, 9), true);
+        let mut src = Array2::from_elem((6, 9), false);
+        src[[0, 0]] = true;
+        let g = dijkstra_grid(&free.view(), &ones((6, 9)).view(), &src.view());
+        for ((r, c), &d) in g.dist.indexed_iter() {
+            let (a, b) = (r.max(c) as f64, r.min(c) as f64);
+            assert!((d - ((a - b) + b * SQRT_2)).abs() < 1e-12, "({r},{c})");
+        }
+        assert_eq!(g.order.len(), 54);
+        assert_eq!(g.path_to_source((5, 8)).last(), Some(&(0, 0)));
+        let len = g.path_length_along_pred();
+        assert!((len[[5, 8]] - (3.0 + 5.0 * SQRT_2)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn walls_block_and_unreachable_is_infinite() {
+        // A wall down column 2 separates the left from the right.
+        let mut free = Array2::from_elem((4, 5), true);
+        for r in 0..4 {
+            free[[r, 2]] = false;
+        }
+        let mut src = Array2::from_elem((4, 5), false);
+        src[[0, 0]] = true;
+        let g = dijkstra_grid(&free.view(), &ones((4, 5)).view(), &src.view());
+        assert!(g.dist[[0, 4]].is_infinite());
+        assert!(g.dist[[1, 2]].is_infinite());
+        assert_eq!(g.pred[[0, 4]], NO_PRED);
+        assert!(g.path_to_source((3, 4)).is_empty());
+        assert!(g.path_length_along_pred()[[0, 4]].is_infinite());
+        assert!(g.dist[[3, 1]].is_finite());
+    }
+
+    #[test]
+    fn cost_is_the_mean_of_both_ends() {
+        let free = Array2::from_elem((1, 3), true);
+        let cost = ndarray::array![[1.0f32, 3.0, 5.0]];
+        let mut src = Array2::from_elem((1, 3), false);
+        src[[0, 0]] = true;
+        let g = dijkstra_grid(&free.view(), &cost.view(), &src.view());
+        assert_eq!(g.dist.row(0).to_vec(), vec![0.0, 2.0, 6.0]);
+    }
+
+    #[test]
+    fn bad_input_is_a_typed_error() {
+        let free = Array2::from_elem((3, 3), true);
+        let mut src = Array2::from_elem((3, 3), false);
+        let cost = ones((3, 3));
+        assert_eq!(
+            try_dijkstra_grid(&free.view(), &cost.view(), &src.view()),
+            Err(GeomError::EmptySources { what: "sources" })
+        );
+        src[[1, 1]] = true;
+        let mut bad = cost.clone();
+        bad[[2, 0]] = f32::NAN;
+        assert!(matches!(
+            try_dijkstra_grid(&free.view(), &bad.view(), &src.view()),
+            Err(GeomError::InvalidCost { row: 2, col: 0, .. })
+        ));
+        bad[[2, 0]] = -1.0;
+        assert!(matches!(
+            try_dijkstra_grid(&free.view(), &bad.view(), &src.view()),
+            Err(GeomError::InvalidCost { .. })
+        ));
+        let small = ones((2, 3));
+        assert!(matches!(
+            try_dijkstra_grid(&free.view(), &small.view(), &src.view()),
+            Err(GeomError::ShapeMismatch { what: "cost", .. })
+        ));
+        let mut blocked = free.clone();
+        blocked[[1, 1]] = false;
+        assert_eq!(
+            try_dijkstra_grid(&blocked.view(), &cost.view(), &src.view()),
+            Err(GeomError::SourceNotFree { row: 1, col: 1 })
+        );
+        let empty = Array2::<bool>::from_elem((0, 3), true);
+        assert!(matches!(
+            try_dijkstra_grid(&empty.view(), &cost.view(), &src.view()),
+            Err(GeomError::EmptyRaster { .. })
+        ));
+    }
+}
