@@ -6,13 +6,11 @@
 //! the result holds the cost-weighted distance to the nearest source, the predecessor map (the next
 //! cell toward that source) and the order in which cells were settled.
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{GeomError, Result, check_nonempty, check_shape};
 use crate::math::{Cell, NEIGHBORS_8, Scalar};
+use crate::radix_heap::RadixHeap;
 
 /// `pred` value of cells that have no predecessor: sources, obstacles and unreachable cells.
 pub const NO_PRED: u32 = u32::MAX;
@@ -180,16 +178,16 @@ fn dijkstra_unchecked(
     let mut dist = vec![f64::INFINITY; ph * pw];
     let mut pred = vec![NO_PRED; ph * pw];
     let mut order = Vec::with_capacity(h * w);
-    let mut heap = BinaryHeap::with_capacity(4 * (h + w));
+    let mut heap = RadixHeap::new();
     for ((r, c), &s) in sources.indexed_iter() {
         if s {
             let i = (r + 1) * pw + c + 1;
             dist[i] = 0.0;
-            heap.push(Reverse((0u64, i as u32)));
+            heap.push(0, i as u32);
         }
     }
     // Non-negative f64 values order like their bit patterns, so the heap key is an integer.
-    while let Some(Reverse((key, i))) = heap.pop() {
+    while let Some((key, i)) = heap.pop() {
         let i = i as usize;
         let d = f64::from_bits(key);
         if d > dist[i] {
@@ -207,7 +205,7 @@ fn dijkstra_unchecked(
             if nd < dist[j] {
                 dist[j] = nd;
                 pred[j] = i as u32;
-                heap.push(Reverse((nd.to_bits(), j as u32)));
+                heap.push(nd.to_bits(), j as u32);
             }
         }
     }

@@ -1,4 +1,5 @@
-//! Exact Euclidean distance transforms in linear time (Meijster, Roerdink & Hesselink, 2000).
+//! Exact Euclidean distance transforms in linear time (Felzenszwalb & Huttenlocher, 2012, in exact
+//! integer arithmetic).
 //!
 //! All functions measure distances between cell centres, in pixels, exactly as
 //! `scipy.ndimage.distance_transform_edt` does: [`distance_transform_edt`] gives every set pixel
@@ -9,6 +10,8 @@
 //! [`distance_to_obstacles`] (positive in free space) and [`distance_to_free`] (positive inside
 //! obstacles); [`distance_to_sources`] measures the distance to an arbitrary set of pixels.
 
+use std::borrow::Cow;
+
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{GeomError, Result, check_nonempty};
@@ -17,101 +20,141 @@ use crate::math::Scalar;
 /// Squared distances that mean "no target pixel anywhere".
 pub const UNREACHABLE_SQUARED: u64 = u64::MAX;
 
-/// Exact squared Euclidean distance from every cell to the nearest cell for which `target` is true,
-/// in pixels². [`UNREACHABLE_SQUARED`] everywhere when no cell is a target.
+/// Exact squared Euclidean distances from every cell to the nearest cell for which `target` is
+/// true, in pixels², handed to `emit(row, squared distances of that row)` one row at a time.
+/// Returns `false` (and emits nothing) when no cell is a target.
 ///
-/// `target` must be in standard (row-major) layout; its length is `rows * cols`.
-fn squared_distance_to_targets(target: &[bool], rows: usize, cols: usize) -> Vec<u64> {
-    debug_assert_eq!(target.len(), rows * cols);
-    if !target.iter().any(|&t| t) {
-        return vec![UNREACHABLE_SQUARED; rows * cols];
+/// `target` is in row-major order and holds `rows * cols` flags.
+fn squared_distance_rows(
+    mask: &[bool],
+    target_value: bool,
+    rows: usize,
+    cols: usize,
+    mut emit: impl FnMut(usize, &[i64]),
+) -> bool {
+    debug_assert_eq!(mask.len(), rows * cols);
+    if !mask.contains(&target_value) {
+        return false;
     }
     // Phase 1: g = distance along the column to the nearest target (sentinel `big` when none).
-    // Rows are processed whole so the inner loops run over contiguous memory.
+    // Whole rows are processed at once so the inner loops run over contiguous memory.
     let big = (rows + cols) as u32;
     let mut g = vec![big; rows * cols];
-    for c in 0..cols {
-        if target[c] {
-            g[c] = 0;
+    for (gc, &m) in g[..cols].iter_mut().zip(&mask[..cols]) {
+        if m == target_value {
+            *gc = 0;
         }
     }
     for r in 1..rows {
         let (prev, cur) = g.split_at_mut(r * cols);
         let prev = &prev[(r - 1) * cols..];
-        let cur = &mut cur[..cols];
-        let t = &target[r * cols..(r + 1) * cols];
-        for c in 0..cols {
-            cur[c] = if t[c] { 0 } else { (prev[c] + 1).min(big) };
+        let m = &mask[r * cols..(r + 1) * cols];
+        for ((c, &p), &m) in cur[..cols].iter_mut().zip(prev).zip(m) {
+            *c = if m == target_value {
+                0
+            } else {
+                (p + 1).min(big)
+            };
         }
     }
     for r in (0..rows.saturating_sub(1)).rev() {
         let (cur, next) = g.split_at_mut((r + 1) * cols);
-        let cur = &mut cur[r * cols..];
-        let next = &next[..cols];
-        for c in 0..cols {
-            cur[c] = cur[c].min(next[c] + 1);
+        for (c, &n) in cur[r * cols..].iter_mut().zip(&next[..cols]) {
+            *c = (*c).min(n + 1);
         }
     }
-    // Phase 2: per row, the lower envelope of the parabolas (x - i)² + g(i)².
-    let mut out = vec![0u64; rows * cols];
-    let mut s = vec![0usize; cols];
-    let mut t = vec![0i64; cols];
+    // Phase 2: per row, the lower envelope of the parabolas (x − i)² + g(i)² (Felzenszwalb &
+    // Huttenlocher). Envelope boundaries are kept as exact fractions `zn / zd`, so the scan needs
+    // only integer multiplications; the few divisions happen once per envelope segment.
+    let mut v = vec![0usize; cols]; // columns of the parabolas on the envelope
+    let mut zn = vec![0i64; cols]; // left boundary of each parabola's segment: zn / zd
+    let mut zd = vec![1i64; cols];
     let mut g2 = vec![0i64; cols];
+    let mut out = vec![0i64; cols];
     for r in 0..rows {
-        let grow = &g[r * cols..(r + 1) * cols];
-        for (dst, &v) in g2.iter_mut().zip(grow) {
-            *dst = (v as i64) * (v as i64);
+        for (dst, &gv) in g2.iter_mut().zip(&g[r * cols..(r + 1) * cols]) {
+            *dst = (gv as i64) * (gv as i64);
         }
-        let f = |x: i64, i: usize| (x - i as i64) * (x - i as i64) + g2[i];
-        let mut q: isize = 0;
-        s[0] = 0;
-        t[0] = 0;
-        for u in 1..cols {
-            while q >= 0 && f(t[q as usize], s[q as usize]) > f(t[q as usize], u) {
-                q -= 1;
-            }
-            if q < 0 {
-                q = 0;
-                s[0] = u;
-            } else {
-                let i = s[q as usize];
-                let (ui, ii) = (u as i64, i as i64);
-                let num = ui * ui - ii * ii + g2[u] - g2[i];
-                let w = 1 + num.div_euclid(2 * (ui - ii));
-                if w < cols as i64 {
-                    q += 1;
-                    s[q as usize] = u;
-                    t[q as usize] = w;
+        let mut k = 0usize;
+        v[0] = 0;
+        for q in 1..cols {
+            let q2 = g2[q] + (q * q) as i64;
+            let (num, den) = loop {
+                let p = v[k];
+                // Intersection of parabolas q and p at x = num / den (den > 0).
+                let num = q2 - g2[p] - (p * p) as i64;
+                let den = 2 * (q - p) as i64;
+                if k > 0 && num * zd[k] <= zn[k] * den {
+                    k -= 1;
+                } else {
+                    break (num, den);
                 }
-            }
+            };
+            k += 1;
+            v[k] = q;
+            zn[k] = num;
+            zd[k] = den;
         }
-        let orow = &mut out[r * cols..(r + 1) * cols];
-        for u in (0..cols).rev() {
-            orow[u] = f(u as i64, s[q as usize]) as u64;
-            if u as i64 == t[q as usize] {
-                q -= 1;
+        // Segment j covers the integer columns x with zn[j]/zd[j] <= x < zn[j+1]/zd[j+1].
+        let first_col = |j: usize| -> usize {
+            if j == 0 {
+                return 0;
             }
+            // ⌈zn/zd⌉ through f64: the quotient is a rational with denominator ≤ 2W, never within
+            // rounding error of an integer unless it is one, so this is exact.
+            let x = zn[j] as f64 / zd[j] as f64;
+            let trunc = x as i64;
+            let ceil = trunc + i64::from((trunc as f64) < x);
+            ceil.clamp(0, cols as i64) as usize
+        };
+        let mut lo = 0;
+        for j in 0..=k {
+            let hi = if j < k {
+                first_col(j + 1).max(lo)
+            } else {
+                cols
+            };
+            let (vj, gj) = (v[j] as i64, g2[v[j]]);
+            for (x, o) in out[lo..hi].iter_mut().enumerate() {
+                let dx = (lo + x) as i64 - vj;
+                *o = dx * dx + gj;
+            }
+            lo = hi;
         }
+        emit(r, &out);
     }
+    true
+}
+
+/// Euclidean distances (square roots of [`squared_distance_rows`]) to the cells where `mask` is
+/// `target_value`; `+inf` everywhere when there is none.
+fn distance_to_value(mask: &ArrayView2<bool>, target_value: bool) -> Array2<Scalar> {
+    let shape = mask.dim();
+    let (rows, cols) = shape;
+    let mask = contiguous(mask);
+    let mut out = Array2::from_elem(shape, Scalar::INFINITY);
+    let flat = out
+        .as_slice_mut()
+        .expect("freshly allocated, standard layout");
+    squared_distance_rows(&mask, target_value, rows, cols, |r, sq| {
+        // Squared distances below 2^24 are exact in f32 and the f32 square root rounds correctly.
+        for (o, &d) in flat[r * cols..(r + 1) * cols].iter_mut().zip(sq) {
+            *o = if d < (1 << 24) {
+                (d as f32).sqrt()
+            } else {
+                (d as f64).sqrt() as Scalar
+            };
+        }
+    });
     out
 }
 
-fn finish(sq: Vec<u64>, shape: (usize, usize)) -> Array2<Scalar> {
-    let data = sq
-        .into_iter()
-        .map(|d| {
-            if d == UNREACHABLE_SQUARED {
-                Scalar::INFINITY
-            } else {
-                (d as f64).sqrt() as Scalar
-            }
-        })
-        .collect();
-    Array2::from_shape_vec(shape, data).expect("length equals rows * cols")
-}
-
-fn targets_from(mask: &ArrayView2<bool>, target_value: bool) -> Vec<bool> {
-    mask.iter().map(|&m| m == target_value).collect()
+/// The mask as a row-major slice, borrowed when it already is one.
+fn contiguous<'a>(mask: &'a ArrayView2<bool>) -> Cow<'a, [bool]> {
+    match mask.as_slice() {
+        Some(s) => Cow::Borrowed(s),
+        None => Cow::Owned(mask.iter().copied().collect()),
+    }
 }
 
 /// Exact squared distance from every cell to the nearest cell where `mask` is `target_value`, in
@@ -122,18 +165,25 @@ pub fn squared_distance_transform(
 ) -> Result<Array2<u64>> {
     let shape = mask.dim();
     check_nonempty("mask", shape)?;
-    let sq = squared_distance_to_targets(&targets_from(mask, target_value), shape.0, shape.1);
-    Ok(Array2::from_shape_vec(shape, sq).expect("length equals rows * cols"))
+    let mut out = Array2::from_elem(shape, UNREACHABLE_SQUARED);
+    let cols = shape.1;
+    let flat = out
+        .as_slice_mut()
+        .expect("freshly allocated, standard layout");
+    squared_distance_rows(&contiguous(mask), target_value, shape.0, cols, |r, sq| {
+        for (o, &d) in flat[r * cols..(r + 1) * cols].iter_mut().zip(sq) {
+            *o = d as u64;
+        }
+    });
+    Ok(out)
 }
 
 /// `scipy.ndimage.distance_transform_edt(mask)`: for every set (`true`) pixel the Euclidean
 /// distance, in pixels, to the nearest unset pixel; 0 on unset pixels. When no pixel is unset
 /// every distance is `+inf`.
 pub fn distance_transform_edt(mask: &ArrayView2<bool>) -> Result<Array2<Scalar>> {
-    let shape = mask.dim();
-    check_nonempty("mask", shape)?;
-    let sq = squared_distance_to_targets(&targets_from(mask, false), shape.0, shape.1);
-    Ok(finish(sq, shape))
+    check_nonempty("mask", mask.dim())?;
+    Ok(distance_to_value(mask, false))
 }
 
 /// `D_free`: for every free cell the distance, in pixels, to the nearest obstacle cell; 0 on
@@ -145,25 +195,18 @@ pub fn distance_to_obstacles(free: &ArrayView2<bool>) -> Result<Array2<Scalar>> 
 /// `D_obs`: for every obstacle cell the distance, in pixels, to the nearest free cell; 0 on free
 /// cells; `+inf` everywhere when the map has no free cell. `free` is `true` on free cells.
 pub fn distance_to_free(free: &ArrayView2<bool>) -> Result<Array2<Scalar>> {
-    let shape = free.dim();
-    check_nonempty("free", shape)?;
-    let sq = squared_distance_to_targets(&targets_from(free, true), shape.0, shape.1);
-    Ok(finish(sq, shape))
+    check_nonempty("free", free.dim())?;
+    Ok(distance_to_value(free, true))
 }
 
 /// For every cell the distance, in pixels, to the nearest source (`true`) cell; 0 on sources.
 /// An empty source set is an error.
 pub fn distance_to_sources(sources: &ArrayView2<bool>) -> Result<Array2<Scalar>> {
-    let shape = sources.dim();
-    check_nonempty("sources", shape)?;
-    let target = targets_from(sources, true);
-    if !target.iter().any(|&t| t) {
+    check_nonempty("sources", sources.dim())?;
+    if !sources.iter().any(|&s| s) {
         return Err(GeomError::EmptySources { what: "sources" });
     }
-    Ok(finish(
-        squared_distance_to_targets(&target, shape.0, shape.1),
-        shape,
-    ))
+    Ok(distance_to_value(sources, true))
 }
 
 #[cfg(test)]

@@ -27,6 +27,7 @@ pub mod distance_transform;
 mod error;
 pub mod filters;
 pub mod math;
+mod radix_heap;
 pub mod rasterize;
 
 pub use error::{GeomError, Result};

@@ -13,9 +13,14 @@ use ndarray_npy::{ReadableElement, read_npy};
 const TOL: f64 = 1e-5;
 
 fn fixture<T: ReadableElement>(name: &str) -> Array2<T> {
-    let path: PathBuf = [env!("CARGO_MANIFEST_DIR"), "tests", "fixtures", &format!("{name}.npy")]
-        .iter()
-        .collect();
+    let path: PathBuf = [
+        env!("CARGO_MANIFEST_DIR"),
+        "tests",
+        "fixtures",
+        &format!("{name}.npy"),
+    ]
+    .iter()
+    .collect();
     let a: ArrayD<T> = read_npy(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     a.into_dimensionality::<Ix2>().expect("2-D fixture")
 }
@@ -97,7 +102,10 @@ fn dijkstra_matches_skimage_mcp_geometric() {
 #[test]
 fn components_match_scipy_label() {
     let m = mask("label_mask");
-    for (conn, name) in [(Connectivity::Four, "label_4"), (Connectivity::Eight, "label_8")] {
+    for (conn, name) in [
+        (Connectivity::Four, "label_4"),
+        (Connectivity::Eight, "label_8"),
+    ] {
         let want = fixture::<u32>(name);
         let got = connected_components(&m.view(), conn).unwrap();
         assert_eq!(got.labels, want, "{name}");

@@ -6,9 +6,13 @@ use cofl_geom::astar::{AstarParams, astar_grid};
 use cofl_geom::bilinear::ScalarSampler;
 use cofl_geom::connected_components::{Connectivity, connected_components};
 use cofl_geom::dijkstra_grid::{NO_PRED, try_dijkstra_grid};
-use cofl_geom::distance_transform::{distance_to_free, distance_to_sources, distance_transform_edt};
+use cofl_geom::distance_transform::{
+    distance_to_free, distance_to_sources, distance_transform_edt,
+};
 use cofl_geom::math::{PixelPoint, normalized_from_cell};
-use cofl_geom::rasterize::{fill_polygon, fill_rotated_rect, fill_thick_line, rotated_rect_corners};
+use cofl_geom::rasterize::{
+    fill_polygon, fill_rotated_rect, fill_thick_line, rotated_rect_corners,
+};
 use ndarray::Array2;
 use petgraph::graph::{DiGraph, NodeIndex, UnGraph};
 use proptest::prelude::*;
@@ -23,8 +27,11 @@ fn mask_strategy(max: usize) -> impl Strategy<Value = Array2<bool>> {
 
 /// Brute-force distance from every pixel to the nearest pixel where `m == target`.
 fn brute_distance(m: &Array2<bool>, target: bool) -> Array2<f64> {
-    let targets: Vec<(usize, usize)> =
-        m.indexed_iter().filter(|&(_, &v)| v == target).map(|(c, _)| c).collect();
+    let targets: Vec<(usize, usize)> = m
+        .indexed_iter()
+        .filter(|&(_, &v)| v == target)
+        .map(|(c, _)| c)
+        .collect();
     Array2::from_shape_fn(m.dim(), |(r, c)| {
         targets
             .iter()
@@ -38,7 +45,10 @@ fn assert_close_f32(got: &Array2<f32>, want: &Array2<f64>) -> Result<(), TestCas
         if w.is_infinite() {
             prop_assert!(g.is_infinite(), "{cell:?}: {g} vs inf");
         } else {
-            prop_assert!((g as f64 - w).abs() <= 1e-5 * w.max(1.0), "{cell:?}: {g} vs {w}");
+            prop_assert!(
+                (g as f64 - w).abs() <= 1e-5 * w.max(1.0),
+                "{cell:?}: {g} vs {w}"
+            );
         }
     }
     Ok(())
@@ -67,13 +77,20 @@ fn grid_strategy() -> impl Strategy<Value = (Array2<bool>, Array2<f32>, Array2<b
     })
 }
 
-fn neighbors(cell: (usize, usize), shape: (usize, usize)) -> impl Iterator<Item = ((usize, usize), f64)> {
+fn neighbors(
+    cell: (usize, usize),
+    shape: (usize, usize),
+) -> impl Iterator<Item = ((usize, usize), f64)> {
     (-1isize..=1).flat_map(move |dr| {
         (-1isize..=1).filter_map(move |dc| {
             let (r, c) = (cell.0 as isize + dr, cell.1 as isize + dc);
-            ((dr, dc) != (0, 0) && r >= 0 && c >= 0 && r < shape.0 as isize && c < shape.1 as isize).then(
-                || ((r as usize, c as usize), if dr != 0 && dc != 0 { SQRT_2 } else { 1.0 }),
-            )
+            ((dr, dc) != (0, 0) && r >= 0 && c >= 0 && r < shape.0 as isize && c < shape.1 as isize)
+                .then(|| {
+                    (
+                        (r as usize, c as usize),
+                        if dr != 0 && dc != 0 { SQRT_2 } else { 1.0 },
+                    )
+                })
         })
     })
 }
