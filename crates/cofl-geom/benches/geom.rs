@@ -7,6 +7,8 @@
 //! `{name}_cost.npy` (f32), `{name}_sources.npy` (u8) and `{name}_field.npy` (f32) so that
 //! `tools/bench_geom.sh` can time the Python peers (scipy, scikit-image) on the very same input.
 
+#![allow(clippy::unwrap_used)] // a bench on fixed, valid input
+
 use std::hint::black_box;
 
 use cofl_geom::dijkstra_grid::try_dijkstra_grid;
@@ -81,7 +83,8 @@ fn make_map(n: usize, cluttered: bool) -> Array2<bool> {
             let c = PixelPoint::new(rng.next() * s, rng.next() * s);
             if rng.next() < 0.6 {
                 let (hx, hy) = (2.0 + rng.next() * s / 25.0, 2.0 + rng.next() * s / 25.0);
-                fill_rotated_rect(&mut v, c, hx, hy, rng.next() * 3.14, false).unwrap();
+                fill_rotated_rect(&mut v, c, hx, hy, rng.next() * std::f64::consts::PI, false)
+                    .unwrap();
             } else {
                 fill_disc(&mut v, c, 1.5 + rng.next() * s / 40.0, false).unwrap();
             }

@@ -151,10 +151,12 @@ pub fn astar_grid(
             if !free[next] {
                 continue;
             }
-            if dr != 0 && dc != 0 && !params.allow_corner_cutting {
-                if !free[[cur.0, next.1]] || !free[[next.0, cur.1]] {
-                    continue;
-                }
+            let diagonal = dr != 0 && dc != 0;
+            if diagonal
+                && !params.allow_corner_cutting
+                && (!free[[cur.0, next.1]] || !free[[next.0, cur.1]])
+            {
+                continue;
             }
             let j = idx(next);
             let ng = g[i] + len;

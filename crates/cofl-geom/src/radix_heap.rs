@@ -11,6 +11,8 @@
 pub(crate) struct RadixHeap {
     last: u64,
     len: usize,
+    /// Bit `b` is set when bucket `b` is non-empty.
+    occupied: u128,
     buckets: Vec<Vec<(u64, u32)>>,
 }
 
@@ -19,6 +21,7 @@ impl RadixHeap {
         Self {
             last: 0,
             len: 0,
+            occupied: 0,
             buckets: (0..65).map(|_| Vec::new()).collect(),
         }
     }
@@ -34,6 +37,7 @@ impl RadixHeap {
         debug_assert!(key >= self.last, "radix heap keys must be monotone");
         let b = self.bucket(key);
         self.buckets[b].push((key, value));
+        self.occupied |= 1 << b;
         self.len += 1;
     }
 
@@ -43,29 +47,30 @@ impl RadixHeap {
         if self.len == 0 {
             return None;
         }
-        if self.buckets[0].is_empty() {
-            let i = self
-                .buckets
-                .iter()
-                .position(|b| !b.is_empty())
-                .expect("len > 0 means some bucket is non-empty");
-            let moved = std::mem::take(&mut self.buckets[i]);
+        if self.occupied & 1 == 0 {
+            let i = self.occupied.trailing_zeros() as usize;
+            let mut moved = std::mem::take(&mut self.buckets[i]);
+            self.occupied &= !(1 << i);
             self.last = moved
                 .iter()
                 .map(|&(k, _)| k)
                 .min()
-                .expect("non-empty bucket");
+                .expect("occupied bucket");
             for &(k, v) in &moved {
                 let b = self.bucket(k);
                 self.buckets[b].push((k, v));
+                self.occupied |= 1 << b;
             }
             // Keep the allocation of the emptied bucket for later pushes.
-            let mut moved = moved;
             moved.clear();
             self.buckets[i] = moved;
         }
         self.len -= 1;
-        self.buckets[0].pop()
+        let item = self.buckets[0].pop();
+        if self.buckets[0].is_empty() {
+            self.occupied &= !1;
+        }
+        item
     }
 }
 

@@ -85,12 +85,10 @@ fn neighbors(
         (-1isize..=1).filter_map(move |dc| {
             let (r, c) = (cell.0 as isize + dr, cell.1 as isize + dc);
             ((dr, dc) != (0, 0) && r >= 0 && c >= 0 && r < shape.0 as isize && c < shape.1 as isize)
-                .then(|| {
-                    (
-                        (r as usize, c as usize),
-                        if dr != 0 && dc != 0 { SQRT_2 } else { 1.0 },
-                    )
-                })
+                .then_some((
+                    (r as usize, c as usize),
+                    if dr != 0 && dc != 0 { SQRT_2 } else { 1.0 },
+                ))
         })
     })
 }
@@ -233,7 +231,7 @@ proptest! {
             prop_assert!(cells.iter().all(|c| c.0 >= comp.bbox.min_row && c.0 <= comp.bbox.max_row
                 && c.1 >= comp.bbox.min_col && c.1 <= comp.bbox.max_col));
         }
-        prop_assert!(cc.labels.iter().zip(m.iter()).all(|(&l, &v)| (l == 0) == !v));
+        prop_assert!(cc.labels.iter().zip(m.iter()).all(|(&l, &v)| (l == 0) != v));
     }
 
     #[test]
