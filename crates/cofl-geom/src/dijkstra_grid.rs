@@ -167,7 +167,9 @@ fn dijkstra_unchecked(
     let (h, w) = free.dim();
     // Work on a grid padded by one blocked cell on every side: no bounds checks in the hot loop.
     let (ph, pw) = (h + 2, w + 2);
-    let mut half_cost = vec![f64::NAN; ph * pw]; // NaN marks blocked cells
+    // Blocked cells cost +inf: a relaxation into them yields +inf, which never improves a distance,
+    // so the hot loop needs no separate test.
+    let mut half_cost = vec![f64::INFINITY; ph * pw];
     for ((r, c), &f) in free.indexed_iter() {
         if f {
             half_cost[(r + 1) * pw + c + 1] = 0.5 * cost[[r, c]] as f64;
@@ -197,11 +199,7 @@ fn dijkstra_unchecked(
         let hp = half_cost[i];
         for &(off, len) in &offsets {
             let j = (i as isize + off) as usize;
-            let hq = half_cost[j];
-            if hq.is_nan() {
-                continue;
-            }
-            let nd = d + (hp + hq) * len;
+            let nd = d + (hp + half_cost[j]) * len;
             if nd < dist[j] {
                 dist[j] = nd;
                 pred[j] = i as u32;

@@ -20,6 +20,39 @@ use crate::math::Scalar;
 /// Squared distances that mean "no target pixel anywhere".
 pub const UNREACHABLE_SQUARED: u64 = u64::MAX;
 
+/// Rows whose column distances `g` are all at most this use the windowed kernel.
+const WINDOW_MAX: usize = 24;
+
+/// One row of squared distances, as produced by [`squared_distance_rows`].
+enum SquaredRow<'a> {
+    /// From the lower-envelope scan.
+    Exact(&'a [i64]),
+    /// From the windowed kernel: small integers, exact in `f32`.
+    Small(&'a [f32]),
+}
+
+/// Squared distances of one row whose column distances `g` are all `<= w`: the nearest target
+/// is then within `w` columns, so `min_{|d| <= w} d² + g(x+d)²` is exact. Branch-free and
+/// vectorised over `x`; all values stay below 2^24, so `f32` is exact.
+fn window_row<'a>(g: &[u32], w: usize, out: &'a mut [f32], padded: &mut [f32]) -> &'a [f32] {
+    let cols = g.len();
+    let padded = &mut padded[..cols + 2 * w];
+    padded.fill(f32::INFINITY);
+    for (p, &gv) in padded[w..w + cols].iter_mut().zip(g) {
+        *p = (gv * gv) as f32;
+    }
+    out.copy_from_slice(&padded[w..w + cols]);
+    for d in 1..=w {
+        let dd = (d * d) as f32;
+        let left = &padded[w - d..w - d + cols];
+        let right = &padded[w + d..w + d + cols];
+        for ((o, &l), &r) in out.iter_mut().zip(left).zip(right) {
+            *o = o.min(dd + l.min(r));
+        }
+    }
+    out
+}
+
 /// Exact squared Euclidean distances from every cell to the nearest cell for which `target` is
 /// true, in pixels², handed to `emit(row, squared distances of that row)` one row at a time.
 /// Returns `false` (and emits nothing) when no cell is a target.
@@ -30,7 +63,7 @@ fn squared_distance_rows(
     target_value: bool,
     rows: usize,
     cols: usize,
-    mut emit: impl FnMut(usize, &[i64]),
+    mut emit: impl FnMut(usize, SquaredRow<'_>),
 ) -> bool {
     debug_assert_eq!(mask.len(), rows * cols);
     if !mask.contains(&target_value) {
@@ -71,30 +104,46 @@ fn squared_distance_rows(
     let mut zd = vec![1i64; cols];
     let mut g2 = vec![0i64; cols];
     let mut out = vec![0i64; cols];
+    let mut small = vec![0f32; cols];
+    let mut padded = vec![0f32; cols + 2 * WINDOW_MAX];
     for r in 0..rows {
-        for (dst, &gv) in g2.iter_mut().zip(&g[r * cols..(r + 1) * cols]) {
+        let grow = &g[r * cols..(r + 1) * cols];
+        let row_max = grow.iter().copied().max().unwrap_or(0) as usize;
+        if row_max <= WINDOW_MAX {
+            emit(
+                r,
+                SquaredRow::Small(window_row(grow, row_max, &mut small, &mut padded)),
+            );
+            continue;
+        }
+        for (dst, &gv) in g2.iter_mut().zip(grow) {
             *dst = (gv as i64) * (gv as i64);
         }
+        // The top of the envelope stack lives in locals (`tv`, `tn`, `td`, with `tk` its height)
+        // so the common no-pop step needs no memory round trip; `v`/`zn`/`zd` hold the entries
+        // below it.
         let mut k = 0usize;
-        v[0] = 0;
+        let (mut tv, mut tn, mut td) = (0usize, 0i64, 1i64);
+        let mut tq2 = g2[0];
         for q in 1..cols {
             let q2 = g2[q] + (q * q) as i64;
             let (num, den) = loop {
-                let p = v[k];
-                // Intersection of parabolas q and p at x = num / den (den > 0).
-                let num = q2 - g2[p] - (p * p) as i64;
-                let den = 2 * (q - p) as i64;
-                if k > 0 && num * zd[k] <= zn[k] * den {
+                // Intersection of parabolas q and tv at x = num / den (den > 0).
+                let num = q2 - tq2;
+                let den = 2 * (q - tv) as i64;
+                if k > 0 && num * td <= tn * den {
                     k -= 1;
+                    (tv, tn, td) = (v[k], zn[k], zd[k]);
+                    tq2 = g2[tv] + (tv * tv) as i64;
                 } else {
                     break (num, den);
                 }
             };
+            (v[k], zn[k], zd[k]) = (tv, tn, td);
             k += 1;
-            v[k] = q;
-            zn[k] = num;
-            zd[k] = den;
+            (tv, tn, td, tq2) = (q, num, den, q2);
         }
+        (v[k], zn[k], zd[k]) = (tv, tn, td);
         // Segment j covers the integer columns x with zn[j]/zd[j] <= x < zn[j+1]/zd[j+1].
         let first_col = |j: usize| -> usize {
             if j == 0 {
@@ -121,7 +170,7 @@ fn squared_distance_rows(
             }
             lo = hi;
         }
-        emit(r, &out);
+        emit(r, SquaredRow::Exact(&out));
     }
     true
 }
@@ -137,13 +186,23 @@ fn distance_to_value(mask: &ArrayView2<bool>, target_value: bool) -> Array2<Scal
         .as_slice_mut()
         .expect("freshly allocated, standard layout");
     squared_distance_rows(&mask, target_value, rows, cols, |r, sq| {
-        // Squared distances below 2^24 are exact in f32 and the f32 square root rounds correctly.
-        for (o, &d) in flat[r * cols..(r + 1) * cols].iter_mut().zip(sq) {
-            *o = if d < (1 << 24) {
-                (d as f32).sqrt()
-            } else {
-                (d as f64).sqrt() as Scalar
-            };
+        let dst = &mut flat[r * cols..(r + 1) * cols];
+        match sq {
+            SquaredRow::Small(sq) => {
+                for (o, &d) in dst.iter_mut().zip(sq) {
+                    *o = d.sqrt();
+                }
+            }
+            // Squared distances below 2^24 are exact in f32 and its square root rounds correctly.
+            SquaredRow::Exact(sq) => {
+                for (o, &d) in dst.iter_mut().zip(sq) {
+                    *o = if d < (1 << 24) {
+                        (d as f32).sqrt()
+                    } else {
+                        (d as f64).sqrt() as Scalar
+                    };
+                }
+            }
         }
     });
     out
@@ -171,8 +230,10 @@ pub fn squared_distance_transform(
         .as_slice_mut()
         .expect("freshly allocated, standard layout");
     squared_distance_rows(&contiguous(mask), target_value, shape.0, cols, |r, sq| {
-        for (o, &d) in flat[r * cols..(r + 1) * cols].iter_mut().zip(sq) {
-            *o = d as u64;
+        let dst = &mut flat[r * cols..(r + 1) * cols];
+        match sq {
+            SquaredRow::Small(sq) => dst.iter_mut().zip(sq).for_each(|(o, &d)| *o = d as u64),
+            SquaredRow::Exact(sq) => dst.iter_mut().zip(sq).for_each(|(o, &d)| *o = d as u64),
         }
     });
     Ok(out)
