@@ -169,22 +169,22 @@ fn dijkstra_unchecked(
     let (ph, pw) = (h + 2, w + 2);
     // Blocked cells cost +inf: a relaxation into them yields +inf, which never improves a distance,
     // so the hot loop needs no separate test.
-    let mut half_cost = vec![f64::INFINITY; ph * pw];
+    // (distance, half cost) side by side: a relaxation touches one cache line per neighbour.
+    let mut cell = vec![(f64::INFINITY, f64::INFINITY); ph * pw];
     for ((r, c), &f) in free.indexed_iter() {
         if f {
-            half_cost[(r + 1) * pw + c + 1] = 0.5 * cost[[r, c]] as f64;
+            cell[(r + 1) * pw + c + 1].1 = 0.5 * cost[[r, c]] as f64;
         }
     }
     let offsets: [(isize, f64); 8] = NEIGHBORS_8.map(|(dr, dc, len)| (dr * pw as isize + dc, len));
 
-    let mut dist = vec![f64::INFINITY; ph * pw];
     let mut pred = vec![NO_PRED; ph * pw];
     let mut order = Vec::with_capacity(h * w);
     let mut heap = RadixHeap::new();
     for ((r, c), &s) in sources.indexed_iter() {
         if s {
             let i = (r + 1) * pw + c + 1;
-            dist[i] = 0.0;
+            cell[i].0 = 0.0;
             heap.push(0, i as u32);
         }
     }
@@ -192,29 +192,29 @@ fn dijkstra_unchecked(
     while let Some((key, i)) = heap.pop() {
         let i = i as usize;
         let d = f64::from_bits(key);
-        if d > dist[i] {
+        let (di, hp) = cell[i];
+        if d > di {
             continue; // stale entry
         }
         order.push(i as u32);
-        let hp = half_cost[i];
         for &(off, len) in &offsets {
             let j = (i as isize + off) as usize;
-            let nd = d + (hp + half_cost[j]) * len;
-            if nd < dist[j] {
-                dist[j] = nd;
+            let (dj, hq) = cell[j];
+            let nd = d + (hp + hq) * len;
+            if nd < dj {
+                cell[j].0 = nd;
                 pred[j] = i as u32;
                 heap.push(nd.to_bits(), j as u32);
             }
         }
     }
-
     let unpad = |i: usize| (i / pw - 1) * w + (i % pw - 1);
     let mut out_dist = Array2::from_elem((h, w), f64::INFINITY);
     let mut out_pred = Array2::from_elem((h, w), NO_PRED);
     for r in 0..h {
         for c in 0..w {
             let i = (r + 1) * pw + c + 1;
-            out_dist[[r, c]] = dist[i];
+            out_dist[[r, c]] = cell[i].0;
             if pred[i] != NO_PRED {
                 out_pred[[r, c]] = unpad(pred[i] as usize) as u32;
             }

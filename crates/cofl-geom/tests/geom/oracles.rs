@@ -121,6 +121,17 @@ proptest! {
     }
 
     #[test]
+    fn edt_on_sparse_masks_with_long_column_runs(m in (30usize..=64, 30usize..=64, 0.001f64..0.02).prop_flat_map(|(r, c, p)| {
+        proptest::collection::vec(proptest::bool::weighted(1.0 - p), r * c)
+            .prop_map(move |v| Array2::from_shape_vec((r, c), v).unwrap())
+    })) {
+        // Few unset pixels: column distances exceed the windowed kernel's bound, so the
+        // lower-envelope path computes most rows.
+        let got = distance_transform_edt(&m.view()).unwrap();
+        assert_close_f32(&got, &brute_distance(&m, false))?;
+    }
+
+    #[test]
     fn dijkstra_equals_petgraph_and_pred_steps_cost_exactly((free, cost, src) in grid_strategy()) {
         let shape = free.dim();
         let geo = try_dijkstra_grid(&free.view(), &cost.view(), &src.view()).unwrap();
