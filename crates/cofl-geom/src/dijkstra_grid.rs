@@ -6,6 +6,8 @@
 //! the result holds the cost-weighted distance to the nearest source, the predecessor map (the next
 //! cell toward that source) and the order in which cells were settled.
 
+use std::borrow::Cow;
+
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{GeomError, Result, check_nonempty, check_shape};
@@ -94,32 +96,28 @@ impl GridGeodesic {
     }
 }
 
-fn validate(
-    free: &ArrayView2<bool>,
-    cost: &ArrayView2<Scalar>,
-    sources: &ArrayView2<bool>,
-) -> Result<()> {
-    let shape = free.dim();
-    check_nonempty("free", shape)?;
-    check_shape("cost", shape, cost.dim())?;
-    check_shape("sources", shape, sources.dim())?;
-    for ((cell, &f), &c) in free.indexed_iter().zip(cost.iter()) {
+/// A raster as a row-major slice, borrowed when it already is one.
+fn flat<'a, T: Copy>(a: &'a ArrayView2<T>) -> Cow<'a, [T]> {
+    match a.as_slice() {
+        Some(s) => Cow::Borrowed(s),
+        None => Cow::Owned(a.iter().copied().collect()),
+    }
+}
+
+fn validate(free: &[bool], cost: &[Scalar], sources: &[bool], cols: usize) -> Result<()> {
+    let cell = |i: usize| (i / cols, i % cols);
+    for (i, (&f, &c)) in free.iter().zip(cost).enumerate() {
         if f && !(c.is_finite() && c >= 0.0) {
-            return Err(GeomError::InvalidCost {
-                row: cell.0,
-                col: cell.1,
-                value: c,
-            });
+            let (row, col) = cell(i);
+            return Err(GeomError::InvalidCost { row, col, value: c });
         }
     }
     let mut any = false;
-    for ((cell, &s), &f) in sources.indexed_iter().zip(free.iter()) {
+    for (i, (&s, &f)) in sources.iter().zip(free).enumerate() {
         if s {
             if !f {
-                return Err(GeomError::SourceNotFree {
-                    row: cell.0,
-                    col: cell.1,
-                });
+                let (row, col) = cell(i);
+                return Err(GeomError::SourceNotFree { row, col });
             }
             any = true;
         }
@@ -140,8 +138,13 @@ pub fn try_dijkstra_grid(
     cost: &ArrayView2<Scalar>,
     sources: &ArrayView2<bool>,
 ) -> Result<GridGeodesic> {
-    validate(free, cost, sources)?;
-    Ok(dijkstra_unchecked(free, cost, sources))
+    let shape = free.dim();
+    check_nonempty("free", shape)?;
+    check_shape("cost", shape, cost.dim())?;
+    check_shape("sources", shape, sources.dim())?;
+    let (free, cost, sources) = (flat(free), flat(cost), flat(sources));
+    validate(&free, &cost, &sources, shape.1)?;
+    Ok(dijkstra_unchecked(&free, &cost, &sources, shape))
 }
 
 /// [`try_dijkstra_grid`] for input that is known to be valid.
@@ -160,34 +163,40 @@ pub fn dijkstra_grid(
 }
 
 fn dijkstra_unchecked(
-    free: &ArrayView2<bool>,
-    cost: &ArrayView2<Scalar>,
-    sources: &ArrayView2<bool>,
+    free: &[bool],
+    cost: &[Scalar],
+    sources: &[bool],
+    (h, w): (usize, usize),
 ) -> GridGeodesic {
-    let (h, w) = free.dim();
     // Work on a grid padded by one blocked cell on every side: no bounds checks in the hot loop.
     let (ph, pw) = (h + 2, w + 2);
-    // Blocked cells cost +inf: a relaxation into them yields +inf, which never improves a distance,
-    // so the hot loop needs no separate test.
+    let padded = |r: usize, c: usize| (r + 1) * pw + c + 1;
     // (distance, half cost) side by side: a relaxation touches one cache line per neighbour.
+    // Blocked cells cost +inf: a relaxation into them yields +inf, which never improves a
+    // distance, so the hot loop needs no separate test.
     let mut cell = vec![(f64::INFINITY, f64::INFINITY); ph * pw];
-    for ((r, c), &f) in free.indexed_iter() {
-        if f {
-            cell[(r + 1) * pw + c + 1].1 = 0.5 * cost[[r, c]] as f64;
+    let mut heap = RadixHeap::new();
+    for r in 0..h {
+        let row = padded(r, 0);
+        let (f, c, s) = (
+            &free[r * w..(r + 1) * w],
+            &cost[r * w..(r + 1) * w],
+            &sources[r * w..(r + 1) * w],
+        );
+        for (k, dst) in cell[row..row + w].iter_mut().enumerate() {
+            if f[k] {
+                dst.1 = 0.5 * c[k] as f64;
+            }
+            if s[k] {
+                dst.0 = 0.0;
+                heap.push(0, (row + k) as u32);
+            }
         }
     }
     let offsets: [(isize, f64); 8] = NEIGHBORS_8.map(|(dr, dc, len)| (dr * pw as isize + dc, len));
 
     let mut pred = vec![NO_PRED; ph * pw];
     let mut order = Vec::with_capacity(h * w);
-    let mut heap = RadixHeap::new();
-    for ((r, c), &s) in sources.indexed_iter() {
-        if s {
-            let i = (r + 1) * pw + c + 1;
-            cell[i].0 = 0.0;
-            heap.push(0, i as u32);
-        }
-    }
     // Non-negative f64 values order like their bit patterns, so the heap key is an integer.
     while let Some((key, i)) = heap.pop() {
         let i = i as usize;
@@ -208,24 +217,40 @@ fn dijkstra_unchecked(
             }
         }
     }
-    let unpad = |i: usize| (i / pw - 1) * w + (i % pw - 1);
-    let mut out_dist = Array2::from_elem((h, w), f64::INFINITY);
-    let mut out_pred = Array2::from_elem((h, w), NO_PRED);
+
+    // The predecessor is an 8-neighbour: its padded offset `dr·pw + dc` gives the unpadded one
+    // `dr·W + dc` without a division.
+    let pwi = pw as isize;
+    let mut out_dist = Vec::with_capacity(h * w);
+    let mut out_pred = Vec::with_capacity(h * w);
     for r in 0..h {
-        for c in 0..w {
-            let i = (r + 1) * pw + c + 1;
-            out_dist[[r, c]] = cell[i].0;
-            if pred[i] != NO_PRED {
-                out_pred[[r, c]] = unpad(pred[i] as usize) as u32;
+        let row = padded(r, 0);
+        out_dist.extend(cell[row..row + w].iter().map(|c| c.0));
+        out_pred.extend(pred[row..row + w].iter().enumerate().map(|(k, &p)| {
+            if p == NO_PRED {
+                return NO_PRED;
             }
-        }
+            let diff = p as isize - (row + k) as isize;
+            let dr = (diff > 1) as isize - (diff < -1) as isize;
+            let dc = diff - dr * pwi;
+            ((r * w + k) as isize + dr * w as isize + dc) as u32
+        }));
     }
+    // Padded → unpadded order entries: the row comes from a multiply by 1/pw, corrected once.
+    let inv = 1.0 / pw as f64;
     for o in &mut order {
-        *o = unpad(*o as usize) as u32;
+        let p = *o as usize;
+        let mut pr = (p as f64 * inv) as usize;
+        if (pr + 1) * pw <= p {
+            pr += 1;
+        } else if pr * pw > p {
+            pr -= 1;
+        }
+        *o = ((pr - 1) * w + (p - pr * pw - 1)) as u32;
     }
     GridGeodesic {
-        dist: out_dist,
-        pred: out_pred,
+        dist: Array2::from_shape_vec((h, w), out_dist).expect("h * w distances"),
+        pred: Array2::from_shape_vec((h, w), out_pred).expect("h * w predecessors"),
         order,
     }
 }
