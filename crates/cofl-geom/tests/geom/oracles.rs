@@ -17,12 +17,22 @@ use ndarray::Array2;
 use petgraph::graph::{DiGraph, NodeIndex, UnGraph};
 use proptest::prelude::*;
 
-/// A random `rows x cols` mask with each pixel set with probability `p`.
-fn mask_strategy(max: usize) -> impl Strategy<Value = Array2<bool>> {
-    (1..=max, 1..=max, 0.05f64..0.95).prop_flat_map(|(r, c, p)| {
+/// A random mask with `rows` and `cols` drawn from the ranges and each pixel set with a probability
+/// drawn from `p_set`.
+fn mask_in(
+    rows: std::ops::RangeInclusive<usize>,
+    cols: std::ops::RangeInclusive<usize>,
+    p_set: std::ops::Range<f64>,
+) -> impl Strategy<Value = Array2<bool>> {
+    (rows, cols, p_set).prop_flat_map(|(r, c, p)| {
         proptest::collection::vec(proptest::bool::weighted(p), r * c)
             .prop_map(move |v| Array2::from_shape_vec((r, c), v).unwrap())
     })
+}
+
+/// A random mask of up to `max x max` pixels.
+fn mask_strategy(max: usize) -> impl Strategy<Value = Array2<bool>> {
+    mask_in(1..=max, 1..=max, 0.05..0.95)
 }
 
 /// Brute-force distance from every pixel to the nearest pixel where `m == target`.
@@ -109,10 +119,7 @@ proptest! {
     }
 
     #[test]
-    fn edt_on_long_thin_rasters(m in (1usize..=3, 40usize..=90, 0.02f64..0.3).prop_flat_map(|(r, c, p)| {
-        proptest::collection::vec(proptest::bool::weighted(1.0 - p), r * c)
-            .prop_map(move |v| Array2::from_shape_vec((r, c), v).unwrap())
-    })) {
+    fn edt_on_long_thin_rasters(m in mask_in(1..=3, 40..=90, 0.7..0.98)) {
         let got = distance_transform_edt(&m.view()).unwrap();
         assert_close_f32(&got, &brute_distance(&m, false))?;
         let t = m.t().to_owned();
@@ -121,10 +128,7 @@ proptest! {
     }
 
     #[test]
-    fn edt_on_sparse_masks_with_long_column_runs(m in (30usize..=64, 30usize..=64, 0.001f64..0.02).prop_flat_map(|(r, c, p)| {
-        proptest::collection::vec(proptest::bool::weighted(1.0 - p), r * c)
-            .prop_map(move |v| Array2::from_shape_vec((r, c), v).unwrap())
-    })) {
+    fn edt_on_sparse_masks_with_long_column_runs(m in mask_in(30..=64, 30..=64, 0.98..0.999)) {
         // Few unset pixels: column distances exceed the windowed kernel's bound, so the
         // lower-envelope path computes most rows.
         let got = distance_transform_edt(&m.view()).unwrap();
