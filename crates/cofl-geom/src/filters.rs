@@ -5,11 +5,45 @@
 //! `scipy.ndimage.gaussian_filter(x, sigma, mode='reflect', truncate=4.0)`; [`sobel`] is
 //! `scipy.ndimage.sobel(x, axis, mode='reflect')` (unnormalised, smoothing weights `[1, 2, 1]`);
 //! [`sobel_gradient`] computes both Sobel derivatives in one pass.
+//!
+//! Every filter works on `f32` and `f64` rasters alike ([`Real`]); the arithmetic runs in the
+//! raster's own precision, as scipy's does for `float32` and `float64` input.
+
+use std::ops::{Add, AddAssign, Mul, Sub};
 
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{GeomError, Result, check_nonempty};
-use crate::math::Scalar;
+
+/// The floating-point types the filters accept: `f32` and `f64`.
+pub trait Real:
+    Copy
+    + Default
+    + PartialOrd
+    + Add<Output = Self>
+    + AddAssign
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Send
+    + Sync
+    + std::fmt::Debug
+    + 'static
+{
+    /// Round an `f64` to this type.
+    fn from_f64(v: f64) -> Self;
+}
+
+impl Real for f32 {
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+}
+
+impl Real for f64 {
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+}
 
 /// scipy's default `truncate` of the Gaussian kernel, in standard deviations.
 pub const GAUSSIAN_TRUNCATE: f64 = 4.0;
@@ -22,8 +56,9 @@ fn reflect_index(i: isize, n: usize) -> usize {
 }
 
 /// The normalised 1-D Gaussian kernel of scipy: radius `⌊truncate·σ + ½⌋`, weights
-/// `exp(−x²/2σ²)` summing to one. Returned as `(radius, weights)` with `2·radius + 1` taps.
-pub fn gaussian_kernel(sigma: f64, truncate: f64) -> Result<(usize, Vec<Scalar>)> {
+/// `exp(−x²/2σ²)` summing to one. Returned as `(radius, weights)` with `2·radius + 1` taps, rounded
+/// to `T` after normalising in `f64`.
+pub fn gaussian_kernel<T: Real>(sigma: f64, truncate: f64) -> Result<(usize, Vec<T>)> {
     if !(sigma.is_finite() && sigma >= 0.0) {
         return Err(GeomError::InvalidParameter {
             name: "sigma",
@@ -40,25 +75,20 @@ pub fn gaussian_kernel(sigma: f64, truncate: f64) -> Result<(usize, Vec<Scalar>)
     }
     let radius = (truncate * sigma + 0.5) as usize;
     if sigma == 0.0 || radius == 0 {
-        return Ok((0, vec![1.0]));
+        return Ok((0, vec![T::from_f64(1.0)]));
     }
     let w: Vec<f64> = (-(radius as isize)..=radius as isize)
         .map(|x| (-0.5 * (x * x) as f64 / (sigma * sigma)).exp())
         .collect();
     let sum: f64 = w.iter().sum();
-    Ok((radius, w.iter().map(|v| (v / sum) as Scalar).collect()))
+    Ok((radius, w.iter().map(|v| T::from_f64(v / sum)).collect()))
 }
 
 /// Correlate along axis 0 (down the rows) with a symmetric kernel given by its centre and right
 /// half `half = [w0, w1, ..., wR]`.
-fn correlate_rows_symmetric(
-    input: &[Scalar],
-    rows: usize,
-    cols: usize,
-    half: &[Scalar],
-) -> Vec<Scalar> {
+fn correlate_rows_symmetric<T: Real>(input: &[T], rows: usize, cols: usize, half: &[T]) -> Vec<T> {
     let radius = half.len() - 1;
-    let mut out = vec![0.0; rows * cols];
+    let mut out = vec![T::default(); rows * cols];
     for r in 0..rows {
         let acc = &mut out[r * cols..(r + 1) * cols];
         let centre = &input[r * cols..(r + 1) * cols];
@@ -79,15 +109,10 @@ fn correlate_rows_symmetric(
 }
 
 /// Correlate along axis 1 (along each row) with a symmetric kernel `half = [w0, ..., wR]`.
-fn correlate_cols_symmetric(
-    input: &[Scalar],
-    rows: usize,
-    cols: usize,
-    half: &[Scalar],
-) -> Vec<Scalar> {
+fn correlate_cols_symmetric<T: Real>(input: &[T], rows: usize, cols: usize, half: &[T]) -> Vec<T> {
     let radius = half.len() - 1;
-    let mut out = vec![0.0; rows * cols];
-    let mut buf = vec![0.0; cols + 2 * radius];
+    let mut out = vec![T::default(); rows * cols];
+    let mut buf = vec![T::default(); cols + 2 * radius];
     for r in 0..rows {
         let row = &input[r * cols..(r + 1) * cols];
         for (j, b) in buf.iter_mut().enumerate() {
@@ -108,7 +133,7 @@ fn correlate_cols_symmetric(
     out
 }
 
-fn standard_vec(input: &ArrayView2<Scalar>) -> Vec<Scalar> {
+fn standard_vec<T: Real>(input: &ArrayView2<T>) -> Vec<T> {
     match input.as_slice() {
         Some(s) => s.to_vec(),
         None => input.iter().copied().collect(),
@@ -117,16 +142,16 @@ fn standard_vec(input: &ArrayView2<Scalar>) -> Vec<Scalar> {
 
 /// `scipy.ndimage.gaussian_filter(input, (sigma_rows, sigma_cols), mode='reflect', truncate)`:
 /// separable Gaussian smoothing, axis 0 first. A σ of 0 leaves that axis untouched.
-pub fn gaussian_filter_axes(
-    input: &ArrayView2<Scalar>,
+pub fn gaussian_filter_axes<T: Real>(
+    input: &ArrayView2<T>,
     sigma_rows: f64,
     sigma_cols: f64,
     truncate: f64,
-) -> Result<Array2<Scalar>> {
+) -> Result<Array2<T>> {
     let (rows, cols) = input.dim();
     check_nonempty("input", (rows, cols))?;
-    let (r0, k0) = gaussian_kernel(sigma_rows, truncate)?;
-    let (r1, k1) = gaussian_kernel(sigma_cols, truncate)?;
+    let (r0, k0) = gaussian_kernel::<T>(sigma_rows, truncate)?;
+    let (r1, k1) = gaussian_kernel::<T>(sigma_cols, truncate)?;
     let mut data = standard_vec(input);
     if r0 > 0 {
         data = correlate_rows_symmetric(&data, rows, cols, &k0[r0..]);
@@ -138,13 +163,13 @@ pub fn gaussian_filter_axes(
 }
 
 /// `scipy.ndimage.gaussian_filter(input, sigma)` (mode `'reflect'`, truncate 4.0).
-pub fn gaussian_filter(input: &ArrayView2<Scalar>, sigma: f64) -> Result<Array2<Scalar>> {
+pub fn gaussian_filter<T: Real>(input: &ArrayView2<T>, sigma: f64) -> Result<Array2<T>> {
     gaussian_filter_axes(input, sigma, sigma, GAUSSIAN_TRUNCATE)
 }
 
 /// `scipy.ndimage.sobel(input, axis, mode='reflect')`: the Sobel derivative along `axis`
 /// (0 = down the rows, ∂/∂y; 1 = along the columns, ∂/∂x), unnormalised.
-pub fn sobel(input: &ArrayView2<Scalar>, axis: usize) -> Result<Array2<Scalar>> {
+pub fn sobel<T: Real>(input: &ArrayView2<T>, axis: usize) -> Result<Array2<T>> {
     if axis > 1 {
         return Err(GeomError::InvalidParameter {
             name: "axis",
@@ -158,12 +183,15 @@ pub fn sobel(input: &ArrayView2<Scalar>, axis: usize) -> Result<Array2<Scalar>> 
 
 /// Both Sobel derivatives in one pass: `(gx, gy)` with `gx = sobel(input, 1)` (∂/∂x, along the
 /// columns) and `gy = sobel(input, 0)` (∂/∂y, down the rows).
-pub fn sobel_gradient(input: &ArrayView2<Scalar>) -> Result<(Array2<Scalar>, Array2<Scalar>)> {
+#[allow(clippy::type_complexity)]
+pub fn sobel_gradient<T: Real>(input: &ArrayView2<T>) -> Result<(Array2<T>, Array2<T>)> {
     let (rows, cols) = input.dim();
     check_nonempty("input", (rows, cols))?;
     // Pad by one reflected cell on every side (for a one-cell border 'reflect' repeats the edge).
     let (pr, pc) = (rows + 2, cols + 2);
-    let mut pad = vec![0.0; pr * pc];
+    let zero = T::default();
+    let two = T::from_f64(2.0);
+    let mut pad = vec![zero; pr * pc];
     for i in 0..pr {
         let src = reflect_index(i as isize - 1, rows);
         let dst = &mut pad[i * pc..(i + 1) * pc];
@@ -172,12 +200,12 @@ pub fn sobel_gradient(input: &ArrayView2<Scalar>) -> Result<(Array2<Scalar>, Arr
             *d = row[reflect_index(j as isize - 1, cols)];
         }
     }
-    let mut gx = vec![0.0; rows * cols];
-    let mut gy = vec![0.0; rows * cols];
+    let mut gx = vec![zero; rows * cols];
+    let mut gy = vec![zero; rows * cols];
     // Central differences along x of three consecutive padded rows, used as a ring buffer.
-    let mut dxs = [vec![0.0; cols], vec![0.0; cols], vec![0.0; cols]];
-    let mut dy = vec![0.0; pc];
-    let diff_x = |row: &[Scalar], out: &mut [Scalar]| {
+    let mut dxs = [vec![zero; cols], vec![zero; cols], vec![zero; cols]];
+    let mut dy = vec![zero; pc];
+    let diff_x = |row: &[T], out: &mut [T]| {
         for (c, o) in out.iter_mut().enumerate() {
             *o = row[c + 2] - row[c];
         }
@@ -191,14 +219,14 @@ pub fn sobel_gradient(input: &ArrayView2<Scalar>) -> Result<(Array2<Scalar>, Arr
         let (a, b, c) = (&dxs[r % 3], &dxs[(r + 1) % 3], &dxs[(r + 2) % 3]);
         let gxr = &mut gx[r * cols..(r + 1) * cols];
         for j in 0..cols {
-            gxr[j] = a[j] + 2.0 * b[j] + c[j];
+            gxr[j] = a[j] + two * b[j] + c[j];
         }
         for j in 0..pc {
             dy[j] = dn[j] - up[j];
         }
         let gyr = &mut gy[r * cols..(r + 1) * cols];
         for j in 0..cols {
-            gyr[j] = dy[j] + 2.0 * dy[j + 1] + dy[j + 2];
+            gyr[j] = dy[j] + two * dy[j + 1] + dy[j + 2];
         }
     }
     Ok((
@@ -222,12 +250,12 @@ mod tests {
 
     #[test]
     fn gaussian_kernel_is_normalised_with_scipy_radius() {
-        let (r, k) = gaussian_kernel(1.5, 4.0).unwrap();
+        let (r, k) = gaussian_kernel::<f32>(1.5, 4.0).unwrap();
         assert_eq!(r, 6);
         assert_eq!(k.len(), 13);
         assert!((k.iter().sum::<f32>() - 1.0).abs() < 1e-6);
-        assert!(gaussian_kernel(f64::NAN, 4.0).is_err());
-        assert!(gaussian_kernel(-1.0, 4.0).is_err());
+        assert!(gaussian_kernel::<f32>(f64::NAN, 4.0).is_err());
+        assert!(gaussian_kernel::<f64>(-1.0, 4.0).is_err());
     }
 
     #[test]
@@ -250,6 +278,18 @@ mod tests {
         assert_eq!(gx[[2, 0]], 8.0);
         assert_eq!(sobel(&f.view(), 1).unwrap(), gx);
         assert!(sobel(&f.view(), 2).is_err());
+    }
+
+    #[test]
+    fn f64_filters_agree_with_f32() {
+        let f = Array2::from_shape_fn((9, 11), |(r, c)| ((r * 7 + c * 3) % 5) as f64 * 0.7);
+        let g64 = gaussian_filter(&f.view(), 1.3).unwrap();
+        let g32 = gaussian_filter(&f.mapv(|v| v as f32).view(), 1.3).unwrap();
+        let (gx64, _) = sobel_gradient(&g64.view()).unwrap();
+        let (gx32, _) = sobel_gradient(&g32.view()).unwrap();
+        for (a, b) in gx64.iter().zip(&gx32) {
+            assert!((a - f64::from(*b)).abs() < 1e-5, "{a} vs {b}");
+        }
     }
 
     #[test]
