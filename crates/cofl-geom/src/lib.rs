@@ -27,6 +27,7 @@ pub mod distance_transform;
 mod error;
 pub mod filters;
 pub mod math;
+pub mod polyline;
 mod radix_heap;
 pub mod rasterize;
 
