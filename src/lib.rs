@@ -1,7 +1,15 @@
 //! Continuous flow fields for language-conditioned navigation: the facade over the cofl crates and
 //! the pipelines that join them.
 //!
-//! Each layer of the workspace is re-exported under a short name; see `ARCHITECTURE.md` for the
-//! crate table.
+//! Each layer of the workspace is re-exported under a short name (`cofl::geom`,
+//! `cofl::annotate`); see `ARCHITECTURE.md` for the crate table. The jobs behind the `cofl`
+//! commands live here, so that the binary (`cofl-cli`) only parses arguments:
+//! [`annotate_job::run_annotate`] and [`render_job::run_render`].
 
+pub use cofl_annotate as annotate;
 pub use cofl_geom as geom;
+
+pub mod annotate_job;
+pub mod io;
+pub mod render;
+pub mod render_job;

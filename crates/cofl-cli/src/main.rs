@@ -1,0 +1,259 @@
+//! The `cofl` command-line tool. Argument parsing only: every command is a job of the `cofl`
+//! library crate.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use cofl::annotate::{AnnotateParams, Side, TargetSpec};
+use cofl::annotate_job::{AnnotateJob, run_annotate};
+use cofl::io::parse_point;
+use cofl::render::FlowStyle;
+use cofl::render_job::{RenderJob, run_render};
+
+/// Continuous flow fields for language-conditioned navigation (CoFL).
+#[derive(Debug, Parser)]
+#[command(name = "cofl", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Annotate a semantic map: ground-truth flow field, distances, goal sources and (with
+    /// --start) a reference trajectory, as .npy files plus annotation.json.
+    Annotate(AnnotateArgs),
+    /// Draw a map or BEV image with a flow field, goal sources and trajectories as a PNG.
+    Render(RenderArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SideArg {
+    Left,
+    Right,
+    Top,
+    Bottom,
+}
+
+impl From<SideArg> for Side {
+    fn from(s: SideArg) -> Self {
+        match s {
+            SideArg::Left => Side::Left,
+            SideArg::Right => Side::Right,
+            SideArg::Top => Side::Top,
+            SideArg::Bottom => Side::Bottom,
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+struct AnnotateArgs {
+    /// Semantic map: 8- or 16-bit grayscale PNG, pixel value = label index.
+    #[arg(long, value_name = "MAP.png")]
+    semantic: PathBuf,
+    /// Label table: TSV with columns index, name, role (free|obstacle) and optionally targetable
+    /// (yes|no); `mpcat40` selects the built-in Matterport3D table.
+    #[arg(long, value_name = "LABELS.tsv")]
+    labels: PathBuf,
+    /// Target category name, as in the label table.
+    #[arg(long, value_name = "NAME")]
+    target: String,
+    /// Instance of the category (0-based, raster order of first pixels); default: all instances.
+    #[arg(long, value_name = "K")]
+    instance: Option<usize>,
+    /// Restrict the goal to one side of the target (image coordinates: top = row 0).
+    #[arg(long, value_enum)]
+    side: Option<SideArg>,
+    /// Start of the reference trajectory, normalized X,Y in [0, 1] (x right, y down).
+    #[arg(long, value_name = "X,Y", allow_hyphen_values = true)]
+    start: Option<String>,
+    /// Parameters file (TOML, fields of AnnotateParams); the flags below override it.
+    #[arg(long, value_name = "FILE.toml")]
+    params: Option<PathBuf>,
+    /// λ_safe: slope of the cost penalty within the safety radius [default: 1].
+    #[arg(long, value_name = "F", allow_hyphen_values = true)]
+    lambda_safe: Option<f64>,
+    /// ρ_safe: safety radius in pixels [default: 5].
+    #[arg(long, value_name = "PX", allow_hyphen_values = true)]
+    rho_safe: Option<f64>,
+    /// w_g: weight of the geodesic in the potential [default: 1].
+    #[arg(long, value_name = "F", allow_hyphen_values = true)]
+    w_goal: Option<f64>,
+    /// w_obs: weight of the inner obstacle distance [default: 10].
+    #[arg(long, value_name = "F", allow_hyphen_values = true)]
+    w_obs: Option<f64>,
+    /// Gaussian smoothing σ of the potential in pixels, 0 = none [default: 1].
+    #[arg(long, value_name = "PX", allow_hyphen_values = true)]
+    sigma: Option<f64>,
+    /// Goal band width in pixels [default: 2].
+    #[arg(long, value_name = "PX", allow_hyphen_values = true)]
+    band: Option<f64>,
+    /// ε of the unit direction −∇Φ/(‖∇Φ‖+ε) [default: 1e-6].
+    #[arg(long, value_name = "F", allow_hyphen_values = true)]
+    epsilon: Option<f64>,
+    /// Points of the resampled trajectory [default: 100].
+    #[arg(long, value_name = "K")]
+    points: Option<usize>,
+    /// Output directory (created; files appear only when all are written).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum, Default)]
+enum StyleArg {
+    #[default]
+    Arrows,
+    Streamlines,
+    None,
+}
+
+#[derive(Debug, Args)]
+struct RenderArgs {
+    /// A `cofl annotate` output directory (its flow, free mask, sources and trajectory).
+    #[arg(long, value_name = "DIR")]
+    annotation: Option<PathBuf>,
+    /// Semantic map PNG, drawn in the label table's colours.
+    #[arg(long, value_name = "MAP.png")]
+    semantic: Option<PathBuf>,
+    /// Label table for --semantic (TSV or `mpcat40`) [default: mpcat40].
+    #[arg(long, value_name = "LABELS.tsv")]
+    labels: Option<PathBuf>,
+    /// RGB BEV image as background (instead of the semantic colours).
+    #[arg(long, value_name = "BEV.png")]
+    image: Option<PathBuf>,
+    /// Flow field .npy (f32 [H, W, 2]).
+    #[arg(long, value_name = "FLOW.npy")]
+    flow: Option<PathBuf>,
+    /// Free mask .npy (u8 [H, W]); obstacles are darkened.
+    #[arg(long, value_name = "FREE.npy")]
+    free: Option<PathBuf>,
+    /// Goal-source mask .npy (u8 [H, W]), drawn in magenta.
+    #[arg(long, value_name = "SOURCES.npy")]
+    sources: Option<PathBuf>,
+    /// Trajectory .npy (f32 [K, 2], normalized); repeat for several.
+    #[arg(long = "trajectory", value_name = "TRAJ.npy")]
+    trajectories: Vec<PathBuf>,
+    /// How to draw the flow.
+    #[arg(long, value_enum, default_value_t = StyleArg::Arrows)]
+    style: StyleArg,
+    /// Canvas pixels per map pixel (0 = longer side ≥ 768 px).
+    #[arg(long, default_value_t = 0)]
+    scale: usize,
+    /// Arrow / streamline-seed spacing in map pixels (0 = about 28 across).
+    #[arg(long, default_value_t = 0)]
+    step: usize,
+    /// Output PNG.
+    #[arg(long, value_name = "OUT.png")]
+    out: PathBuf,
+}
+
+fn annotate(a: AnnotateArgs) -> Result<()> {
+    let mut params = match &a.params {
+        Some(p) => AnnotateParams::from_toml_path(p)?,
+        None => AnnotateParams::default(),
+    };
+    let set = |dst: &mut f64, v: Option<f64>| {
+        if let Some(v) = v {
+            *dst = v;
+        }
+    };
+    set(&mut params.lambda_safe, a.lambda_safe);
+    set(&mut params.rho_safe, a.rho_safe);
+    set(&mut params.w_goal, a.w_goal);
+    set(&mut params.w_obs, a.w_obs);
+    set(&mut params.sigma, a.sigma);
+    set(&mut params.band, a.band);
+    set(&mut params.epsilon, a.epsilon);
+    if let Some(k) = a.points {
+        params.points = k;
+    }
+    let start = a.start.as_deref().map(parse_point).transpose()?;
+    let job = AnnotateJob {
+        semantic: a.semantic,
+        labels: a.labels,
+        target: TargetSpec {
+            category: a.target,
+            instance: a.instance,
+            side: a.side.map(Side::from),
+        },
+        start,
+        params,
+        out: a.out,
+    };
+    let report = run_annotate(&job)?;
+    println!(
+        "wrote {} ({}): {} goal sources, {} reachable pixels, annotated in {:.2} ms",
+        report.out.display(),
+        report.files.join(", "),
+        report.sources,
+        report.reachable,
+        report.annotate_ms
+    );
+    Ok(())
+}
+
+fn render(a: RenderArgs) -> Result<()> {
+    let job = RenderJob {
+        annotation: a.annotation,
+        semantic: a.semantic,
+        labels: a.labels,
+        image: a.image,
+        flow: a.flow,
+        free: a.free,
+        sources: a.sources,
+        trajectories: a.trajectories,
+        style: match a.style {
+            StyleArg::Arrows => FlowStyle::Arrows,
+            StyleArg::Streamlines => FlowStyle::Streamlines,
+            StyleArg::None => FlowStyle::None,
+        },
+        scale: a.scale,
+        step: a.step,
+        out: a.out,
+    };
+    let out = run_render(&job)?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion)
+                || matches!(
+                    e.kind(),
+                    ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+                )
+            {
+                let _ = e.print();
+                return if e.use_stderr() {
+                    ExitCode::from(2)
+                } else {
+                    ExitCode::SUCCESS
+                };
+            }
+            // One line: clap's first line, without the usage block.
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("error: invalid arguments");
+            eprintln!("{first} (see --help)");
+            return ExitCode::from(2);
+        }
+    };
+    let result = match cli.command {
+        Command::Annotate(a) => annotate(a),
+        Command::Render(a) => render(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            let msg = format!("{e:#}").replace('\n', " ");
+            eprintln!("error: {msg}");
+            ExitCode::FAILURE
+        }
+    }
+}

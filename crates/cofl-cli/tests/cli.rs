@@ -1,0 +1,292 @@
+//! The `cofl` binary against the command-line contract of DESIGN.md.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use ndarray::{Array2, Array3};
+use ndarray_npy::read_npy;
+
+fn cofl() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_cofl"))
+}
+
+/// A fresh scratch directory under the target dir.
+fn scratch(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("cli")
+        .join(name);
+    if d.exists() {
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// An 80×96 two-room map (mpcat40 labels): walls, a doorway, a sofa and two chairs.
+fn map() -> Array2<u8> {
+    let (h, w) = (80, 96);
+    let mut m = Array2::from_elem((h, w), 1u8);
+    for r in 2..h - 2 {
+        for c in 2..w - 2 {
+            m[[r, c]] = 2;
+        }
+    }
+    for r in 0..h {
+        if !(30..40).contains(&r) {
+            m[[r, 50]] = 1;
+            m[[r, 51]] = 1;
+        }
+    }
+    for r in 10..20 {
+        for c in 65..85 {
+            m[[r, c]] = 10; // sofa
+        }
+    }
+    for (r0, c0) in [(60, 10), (60, 30)] {
+        for r in r0..r0 + 5 {
+            for c in c0..c0 + 5 {
+                m[[r, c]] = 3; // chair
+            }
+        }
+    }
+    m
+}
+
+fn write_gray(path: &Path, m: &Array2<u8>) {
+    let (h, w) = m.dim();
+    image::GrayImage::from_raw(w as u32, h as u32, m.iter().copied().collect())
+        .unwrap()
+        .save(path)
+        .unwrap();
+}
+
+fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "failed: {}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Run, expect failure with one line on stderr containing `want`.
+fn run_err(cmd: &mut Command, want: &str) {
+    let out = cmd.output().unwrap();
+    assert!(!out.status.success(), "unexpected success");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err:?}");
+    assert!(err.contains(want), "{err:?} should mention {want:?}");
+}
+
+#[test]
+fn annotate_writes_the_contract_files() {
+    let d = scratch("contract");
+    write_gray(&d.join("map.png"), &map());
+    let out = d.join("ann");
+    let stdout = run_ok(
+        cofl()
+            .args(["annotate", "--labels", "mpcat40", "--target", "sofa"])
+            .args([
+                "--semantic".as_ref(),
+                d.join("map.png").as_os_str(),
+                "--side".as_ref(),
+                "left".as_ref(),
+                "--start".as_ref(),
+                "0.1,0.9".as_ref(),
+                "--points".as_ref(),
+                "50".as_ref(),
+                "--sigma".as_ref(),
+                "1.5".as_ref(),
+                "--out".as_ref(),
+                out.as_os_str(),
+            ]),
+    );
+    assert!(stdout.contains("goal sources"), "{stdout}");
+    let flow: Array3<f32> = read_npy(out.join("flow.npy")).unwrap();
+    assert_eq!(flow.shape(), &[80, 96, 2]);
+    assert!(flow.iter().all(|v| v.is_finite()));
+    let dpix: Array2<f32> = read_npy(out.join("dist_to_go_px.npy")).unwrap();
+    let dw: Array2<f32> = read_npy(out.join("geodesic_cost.npy")).unwrap();
+    let free: Array2<u8> = read_npy(out.join("free.npy")).unwrap();
+    let src: Array2<u8> = read_npy(out.join("goal_sources.npy")).unwrap();
+    let traj: Array2<f32> = read_npy(out.join("trajectory.npy")).unwrap();
+    assert_eq!(dpix.dim(), (80, 96));
+    assert_eq!(traj.dim(), (50, 2));
+    assert_eq!(free[[0, 0]], 0);
+    assert_eq!(free[[5, 5]], 1);
+    assert!(dpix[[0, 0]].is_infinite() && dw[[0, 0]].is_infinite());
+    // Sources are left of the sofa (columns < 65) and have zero distance.
+    for ((r, c), &s) in src.indexed_iter() {
+        if s == 1 {
+            assert!(c < 65, "source at {r},{c}");
+            assert_eq!(dpix[[r, c]], 0.0);
+        }
+    }
+    // The trajectory starts at the start pixel and ends on a source.
+    assert!((traj[[0, 0]] - 9.0 / 96.0).abs() < 1e-6 && (traj[[0, 1]] - 72.0 / 80.0).abs() < 1e-6);
+    let (ex, ey) = (traj[[49, 0]], traj[[49, 1]]);
+    let cell = ((ey * 80.0).round() as usize, (ex * 96.0).round() as usize);
+    assert_eq!(src[cell], 1);
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("annotation.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["params"]["sigma"], 1.5);
+    assert_eq!(meta["params"]["points"], 50);
+    assert_eq!(meta["target"]["side"], "left");
+    assert_eq!(meta["shape"], serde_json::json!([80, 96]));
+    assert_eq!(
+        meta["counts"]["goal_sources"],
+        src.iter().filter(|&&s| s == 1).count()
+    );
+    assert!(meta["timings_ms"]["stages"]["total_ms"].as_f64().unwrap() > 0.0);
+    // Render it (arrows and streamlines).
+    for style in ["arrows", "streamlines"] {
+        let png = d.join(format!("{style}.png"));
+        run_ok(cofl().args(["render", "--style", style]).args([
+            "--annotation".as_ref(),
+            out.as_os_str(),
+            "--semantic".as_ref(),
+            d.join("map.png").as_os_str(),
+            "--out".as_ref(),
+            png.as_os_str(),
+        ]));
+        let img = image::open(&png).unwrap();
+        assert_eq!((img.width(), img.height()), (96 * 8, 80 * 8));
+    }
+}
+
+#[test]
+fn annotate_without_start_and_with_a_tsv() {
+    let d = scratch("tsv");
+    write_gray(&d.join("map.png"), &map());
+    let tsv = "index\tname\trole\ttargetable\n1\twall\tobstacle\tno\n2\tfloor\tfree\tno\n3\tchair\tobstacle\tyes\n10\tcouch\tobstacle\tyes\n";
+    std::fs::write(d.join("labels.tsv"), tsv).unwrap();
+    let out = d.join("ann");
+    run_ok(
+        cofl()
+            .args(["annotate", "--target", "chair", "--instance", "1"])
+            .args([
+                "--semantic".as_ref(),
+                d.join("map.png").as_os_str(),
+                "--labels".as_ref(),
+                d.join("labels.tsv").as_os_str(),
+                "--out".as_ref(),
+                out.as_os_str(),
+            ]),
+    );
+    assert!(!out.join("trajectory.npy").exists());
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("annotation.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["instances"].as_array().unwrap().len(), 2);
+    assert_eq!(meta["chosen_instances"], serde_json::json!([1]));
+}
+
+#[test]
+fn bad_input_is_one_line_and_writes_nothing() {
+    let d = scratch("bad");
+    let good = d.join("map.png");
+    write_gray(&good, &map());
+    let out = d.join("never");
+    let base = |semantic: &Path, target: &str| {
+        let mut c = cofl();
+        c.args(["annotate", "--labels", "mpcat40", "--target", target])
+            .arg("--semantic")
+            .arg(semantic)
+            .arg("--out")
+            .arg(&out);
+        c
+    };
+    // A label value missing from the table.
+    let mut odd = map();
+    odd[[5, 5]] = 200;
+    write_gray(&d.join("odd.png"), &odd);
+    run_err(
+        &mut base(&d.join("odd.png"), "sofa"),
+        "label value 200 (1 pixels)",
+    );
+    // A target that is absent: the message lists what is present.
+    run_err(&mut base(&good, "bed"), "categories present: chair, sofa");
+    run_err(&mut base(&good, "spaceship"), "not a category");
+    // A colour PNG.
+    let rgb = image::RgbImage::from_pixel(8, 8, image::Rgb([2, 2, 2]));
+    rgb.save(d.join("rgb.png")).unwrap();
+    run_err(&mut base(&d.join("rgb.png"), "sofa"), "not a label map");
+    // Instance out of range.
+    run_err(
+        base(&good, "chair").args(["--instance", "2"]),
+        "2 instance(s)",
+    );
+    // No free space.
+    write_gray(&d.join("walls.png"), &Array2::from_elem((8, 8), 1u8));
+    run_err(&mut base(&d.join("walls.png"), "sofa"), "no free space");
+    // Start outside the unit square, a bad side, a bad parameter, a missing file.
+    run_err(
+        base(&good, "sofa").args(["--start", "1.5,0.2"]),
+        "outside [0, 1]",
+    );
+    run_err(base(&good, "sofa").args(["--start", "0.5"]), "expected X,Y");
+    run_err(base(&good, "sofa").args(["--side", "up"]), "up");
+    run_err(base(&good, "sofa").args(["--sigma", "-1"]), "sigma");
+    run_err(&mut base(&d.join("missing.png"), "sofa"), "missing.png");
+    // A malformed label table names the file and line.
+    std::fs::write(d.join("bad.tsv"), "index\tname\trole\n1\twall\tsolid\n").unwrap();
+    run_err(
+        cofl()
+            .args(["annotate", "--target", "sofa", "--labels"])
+            .arg(d.join("bad.tsv"))
+            .arg("--semantic")
+            .arg(&good)
+            .arg("--out")
+            .arg(&out),
+        "bad.tsv: line 2",
+    );
+    // An image above the size limit is refused before decoding.
+    let huge = image::GrayImage::new(4097, 4097);
+    huge.save(d.join("huge.png")).unwrap();
+    run_err(&mut base(&d.join("huge.png"), "sofa"), "limit");
+    assert!(!out.exists(), "nothing may be written on bad input");
+    let leftovers: Vec<_> = std::fs::read_dir(&d)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains("partial"))
+        .collect();
+    assert!(leftovers.is_empty());
+}
+
+#[test]
+fn render_rejects_mismatched_rasters() {
+    let d = scratch("render_bad");
+    write_gray(&d.join("map.png"), &map());
+    let flow = Array3::<f32>::zeros((10, 10, 2));
+    ndarray_npy::write_npy(d.join("flow.npy"), &flow).unwrap();
+    let out = d.join("x.png");
+    run_err(
+        cofl()
+            .arg("render")
+            .arg("--flow")
+            .arg(d.join("flow.npy"))
+            .arg("--semantic")
+            .arg(d.join("map.png"))
+            .arg("--out")
+            .arg(&out),
+        "same size",
+    );
+    let bad = Array2::<f32>::zeros((10, 3));
+    ndarray_npy::write_npy(d.join("traj.npy"), &bad).unwrap();
+    run_err(
+        cofl()
+            .arg("render")
+            .arg("--trajectory")
+            .arg(d.join("traj.npy"))
+            .arg("--semantic")
+            .arg(d.join("map.png"))
+            .arg("--out")
+            .arg(&out),
+        "[K, 2]",
+    );
+    assert!(!out.exists());
+}

@@ -1,0 +1,216 @@
+//! Files users hand us and files we hand back: label PNGs, `.npy` rasters, JSON, and output
+//! directories that appear complete or not at all.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use image::{DynamicImage, ImageReader};
+use ndarray::{Array2, ArrayBase, Data, Dimension};
+use ndarray_npy::{ReadableElement, WritableElement};
+
+use cofl_annotate::MAX_PIXELS;
+
+/// Read a semantic map: an 8- or 16-bit grayscale PNG whose pixel values are label indices.
+///
+/// Errors (one line, naming the file): unreadable or not an image, larger than
+/// [`MAX_PIXELS`] (checked before decoding), or not single-channel grayscale.
+pub fn read_label_png(path: &Path) -> Result<Array2<u16>> {
+    let reader = ImageReader::open(path)
+        .with_context(|| format!("{}: cannot open", path.display()))?
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| anyhow::anyhow!("{}: not a readable image ({e})", path.display()))?;
+    let (w, h) = (w as usize, h as usize);
+    if w * h > MAX_PIXELS {
+        bail!(
+            "{}: image is {w}x{h} pixels, more than the limit of 4096x4096",
+            path.display()
+        );
+    }
+    let img = ImageReader::open(path)
+        .with_context(|| format!("{}: cannot open", path.display()))?
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .decode()
+        .map_err(|e| anyhow::anyhow!("{}: cannot decode image ({e})", path.display()))?;
+    let data: Vec<u16> = match img {
+        DynamicImage::ImageLuma8(g) => g.into_raw().into_iter().map(u16::from).collect(),
+        DynamicImage::ImageLuma16(g) => g.into_raw(),
+        other => bail!(
+            "{}: a {:?} image is not a label map; expected an 8- or 16-bit grayscale PNG whose \
+             pixel values are label indices",
+            path.display(),
+            other.color()
+        ),
+    };
+    Ok(Array2::from_shape_vec((h, w), data).expect("decoded buffer has h*w pixels"))
+}
+
+/// Read an RGB image (any format the `image` crate decodes, alpha dropped).
+pub fn read_rgb(path: &Path) -> Result<image::RgbImage> {
+    let img = ImageReader::open(path)
+        .with_context(|| format!("{}: cannot open", path.display()))?
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .decode()
+        .map_err(|e| anyhow::anyhow!("{}: cannot decode image ({e})", path.display()))?;
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    if w * h > MAX_PIXELS {
+        bail!(
+            "{}: image is {w}x{h} pixels, more than the limit of 4096x4096",
+            path.display()
+        );
+    }
+    Ok(img.to_rgb8())
+}
+
+/// Read an `.npy` file into an array of the requested element type and dimensionality; errors name
+/// the file and say what was expected.
+pub fn read_npy<A: ReadableElement, D: Dimension>(
+    path: &Path,
+    what: &str,
+) -> Result<ndarray::Array<A, D>> {
+    ndarray_npy::read_npy(path)
+        .map_err(|e| anyhow::anyhow!("{}: cannot read {what} ({e})", path.display()))
+}
+
+/// An output directory filled in a hidden staging directory next to it and moved into place by
+/// [`StagedDir::commit`]; dropped without commit, it leaves nothing behind.
+#[derive(Debug)]
+pub struct StagedDir {
+    target: PathBuf,
+    staging: PathBuf,
+    committed: bool,
+}
+
+impl StagedDir {
+    /// Start staging for `target` (created on commit; an existing directory keeps files this run
+    /// does not write).
+    pub fn new(target: &Path) -> Result<Self> {
+        if target.exists() && !target.is_dir() {
+            bail!("{}: exists and is not a directory", target.display());
+        }
+        let parent = match target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        fs::create_dir_all(&parent)
+            .with_context(|| format!("{}: cannot create directory", parent.display()))?;
+        let name = target
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "out".into());
+        let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        if staging.exists() {
+            fs::remove_dir_all(&staging).ok();
+        }
+        fs::create_dir(&staging)
+            .with_context(|| format!("{}: cannot create directory", staging.display()))?;
+        Ok(Self {
+            target: target.to_path_buf(),
+            staging,
+            committed: false,
+        })
+    }
+
+    /// Where to write `file` during staging.
+    pub fn path(&self, file: &str) -> PathBuf {
+        self.staging.join(file)
+    }
+
+    /// The final directory.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Write an array as `.npy` into the staging directory.
+    pub fn write_npy<A, S, D>(&self, file: &str, array: &ArrayBase<S, D>) -> Result<()>
+    where
+        A: WritableElement,
+        S: Data<Elem = A>,
+        D: Dimension,
+    {
+        let p = self.path(file);
+        ndarray_npy::write_npy(&p, array)
+            .with_context(|| format!("{}: cannot write", self.target.join(file).display()))
+    }
+
+    /// Write text into the staging directory.
+    pub fn write_text(&self, file: &str, text: &str) -> Result<()> {
+        fs::write(self.path(file), text)
+            .with_context(|| format!("{}: cannot write", self.target.join(file).display()))
+    }
+
+    /// Move everything into the target directory.
+    pub fn commit(mut self) -> Result<PathBuf> {
+        if !self.target.exists() {
+            fs::rename(&self.staging, &self.target).with_context(|| {
+                format!("{}: cannot move output into place", self.target.display())
+            })?;
+        } else {
+            for entry in fs::read_dir(&self.staging)
+                .with_context(|| format!("{}: cannot list", self.staging.display()))?
+            {
+                let entry = entry?;
+                let dst = self.target.join(entry.file_name());
+                fs::rename(entry.path(), &dst)
+                    .with_context(|| format!("{}: cannot move into place", dst.display()))?;
+            }
+            fs::remove_dir_all(&self.staging).ok();
+        }
+        self.committed = true;
+        Ok(self.target.clone())
+    }
+}
+
+impl Drop for StagedDir {
+    fn drop(&mut self) {
+        if !self.committed {
+            fs::remove_dir_all(&self.staging).ok();
+        }
+    }
+}
+
+/// Write `bytes` to `path` atomically (temporary file in the same directory, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    fs::create_dir_all(&parent)
+        .with_context(|| format!("{}: cannot create directory", parent.display()))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", path.display()))?;
+    fs::rename(&tmp, path).map_err(|e| {
+        fs::remove_file(&tmp).ok();
+        anyhow::anyhow!("{}: cannot move into place ({e})", path.display())
+    })
+}
+
+/// Encode an RGB image as PNG and write it atomically.
+pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
+    let mut buf = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
+        .with_context(|| format!("{}: cannot encode PNG", path.display()))?;
+    write_atomic(path, &buf)
+}
+
+/// Parse `"X,Y"` into a point.
+pub fn parse_point(text: &str) -> Result<[f64; 2]> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [x, y] = parts.as_slice() else {
+        bail!("point {text:?}: expected X,Y (two comma-separated numbers)");
+    };
+    let parse = |s: &str| {
+        s.parse::<f64>()
+            .map_err(|_| anyhow::anyhow!("point {text:?}: {s:?} is not a number"))
+    };
+    Ok([parse(x)?, parse(y)?])
+}
