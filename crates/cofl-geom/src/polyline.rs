@@ -58,7 +58,11 @@ pub fn resample_by_arc_length(points: &[[f64; 2]], k: usize) -> Result<Vec<[f64;
             seg += 1;
         }
         let (s0, s1) = (cum[seg], cum[seg + 1]);
-        let t = if s1 > s0 { ((target - s0) / (s1 - s0)).clamp(0.0, 1.0) } else { 1.0 };
+        let t = if s1 > s0 {
+            ((target - s0) / (s1 - s0)).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
         let (a, b) = (points[seg], points[seg + 1]);
         out.push([a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]);
     }
@@ -81,14 +85,20 @@ mod tests {
         let r = resample_by_arc_length(&p, 5).unwrap();
         let want = [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [1.0, 0.5], [1.0, 1.0]];
         for (a, b) in r.iter().zip(&want) {
-            assert!((a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12, "{a:?} {b:?}");
+            assert!(
+                (a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12,
+                "{a:?} {b:?}"
+            );
         }
         assert!((polyline_length(&p) - 2.0).abs() < 1e-12);
     }
 
     #[test]
     fn degenerate_inputs() {
-        assert_eq!(resample_by_arc_length(&[[2.0, 3.0]], 3).unwrap(), vec![[2.0, 3.0]; 3]);
+        assert_eq!(
+            resample_by_arc_length(&[[2.0, 3.0]], 3).unwrap(),
+            vec![[2.0, 3.0]; 3]
+        );
         assert!(resample_by_arc_length(&[], 3).is_err());
         assert!(resample_by_arc_length(&[[0.0, 0.0], [1.0, 0.0]], 1).is_err());
         assert!(resample_by_arc_length(&[[f64::NAN, 0.0], [1.0, 0.0]], 3).is_err());
