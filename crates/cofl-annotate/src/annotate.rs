@@ -165,28 +165,12 @@ pub fn annotate(
         potential.clone()
     };
     let (gx, gy) = sobel_gradient(&smooth.view())?;
-    let mut flow = Array3::<f32>::zeros((h, w, 2));
-    let eps = params.epsilon;
-    let (wf, hf) = (w as f64, h as f64);
-    for r in 0..h {
-        for c in 0..w {
-            let (x, y) = (gx[[r, c]], gy[[r, c]]);
-            let n = x.hypot(y) + eps;
-            let (ux, uy) = (-x / n, -y / n);
-            let (vx, vy) = if !free[[r, c]] {
-                (ux, uy)
-            } else {
-                let dp = d_pix[[r, c]];
-                if dp.is_finite() {
-                    (ux * dp / wf, uy * dp / hf)
-                } else {
-                    (0.0, 0.0)
-                }
-            };
-            flow[[r, c, 0]] = vx as f32;
-            flow[[r, c, 1]] = vy as f32;
-        }
-    }
+    let flow = flow_from_gradient(
+        (&gx.view(), &gy.view()),
+        &free.view(),
+        &d_pix.view(),
+        params.epsilon,
+    );
     let t4 = Instant::now();
     let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
     let timings = StageTimings {
@@ -337,6 +321,41 @@ impl Annotation {
     pub fn dist_to_go_f32(&self) -> Array2<f32> {
         self.d_pix.mapv(|v| v as f32)
     }
+}
+
+/// Stage 5's last step: `u = −g/(‖g‖+ε)`, then `V* = (u_x·D_pix/W, u_y·D_pix/H)` on reachable free
+/// pixels, `(0, 0)` on unreachable free pixels and `u` on obstacles.
+fn flow_from_gradient(
+    (gx, gy): (&ArrayView2<f64>, &ArrayView2<f64>),
+    free: &ArrayView2<bool>,
+    d_pix: &ArrayView2<f64>,
+    eps: f64,
+) -> Array3<f32> {
+    let (h, w) = free.dim();
+    let (inv_w, inv_h) = (1.0 / w as f64, 1.0 / h as f64);
+    let mut out = vec![0.0f32; h * w * 2];
+    let std = |a: &ArrayView2<f64>| {
+        a.as_slice()
+            .map(<[f64]>::to_vec)
+            .unwrap_or_else(|| a.iter().copied().collect())
+    };
+    let (gx, gy, dp) = (std(gx), std(gy), std(d_pix));
+    let fr: Vec<bool> = free.iter().copied().collect();
+    for (i, o) in out.chunks_exact_mut(2).enumerate() {
+        let (x, y) = (gx[i], gy[i]);
+        let k = -1.0 / ((x * x + y * y).sqrt() + eps);
+        let (ux, uy) = (x * k, y * k);
+        let (vx, vy) = if !fr[i] {
+            (ux, uy)
+        } else if dp[i].is_finite() {
+            (ux * dp[i] * inv_w, uy * dp[i] * inv_h)
+        } else {
+            (0.0, 0.0)
+        };
+        o[0] = vx as f32;
+        o[1] = vy as f32;
+    }
+    Array3::from_shape_vec((h, w, 2), out).expect("h * w * 2 values")
 }
 
 /// The cell of a normalized point in `f64` (the collision rule of DESIGN.md).

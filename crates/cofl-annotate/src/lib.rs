@@ -8,6 +8,7 @@
 //! meaning and parses them back.
 
 mod annotate;
+pub mod demo;
 mod error;
 pub mod goal;
 pub mod instruction;
@@ -18,6 +19,7 @@ pub mod side;
 pub use annotate::{Annotation, MAX_PIXELS, StageTimings, Trajectory, annotate, mask_u8};
 pub use error::{AnnotateError, Result};
 pub use goal::{Goal, Instance, TargetSpec};
+pub use instruction::{Descriptor, Instruction, InstructionError, Meaning, Region, Vocabulary};
 pub use labels::{LabelEntry, LabelMap, Role};
 pub use params::{AnnotateParams, MAX_SIGMA};
 pub use side::Side;

@@ -13,6 +13,11 @@ use cofl::io::parse_point;
 use cofl::render::FlowStyle;
 use cofl::render_job::{RenderJob, run_render};
 
+// The pipelines allocate and free megabytes of rasters per call; mimalloc keeps those pages
+// mapped where glibc's allocator returns them to the kernel and faults them in again (BENCHMARKS.md).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// Continuous flow fields for language-conditioned navigation (CoFL).
 #[derive(Debug, Parser)]
 #[command(name = "cofl", version, about, propagate_version = true)]

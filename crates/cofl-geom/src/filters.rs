@@ -115,8 +115,9 @@ fn correlate_cols_symmetric<T: Real>(input: &[T], rows: usize, cols: usize, half
     let mut buf = vec![T::default(); cols + 2 * radius];
     for r in 0..rows {
         let row = &input[r * cols..(r + 1) * cols];
-        for (j, b) in buf.iter_mut().enumerate() {
-            *b = row[reflect_index(j as isize - radius as isize, cols)];
+        buf[radius..radius + cols].copy_from_slice(row);
+        for j in (0..radius).chain(radius + cols..cols + 2 * radius) {
+            buf[j] = row[reflect_index(j as isize - radius as isize, cols)];
         }
         let acc = &mut out[r * cols..(r + 1) * cols];
         for (a, &x) in acc.iter_mut().zip(&buf[radius..]) {
@@ -189,16 +190,17 @@ pub fn sobel_gradient<T: Real>(input: &ArrayView2<T>) -> Result<(Array2<T>, Arra
     check_nonempty("input", (rows, cols))?;
     // Pad by one reflected cell on every side (for a one-cell border 'reflect' repeats the edge).
     let (pr, pc) = (rows + 2, cols + 2);
+    let data = standard_vec(input);
     let zero = T::default();
     let two = T::from_f64(2.0);
     let mut pad = vec![zero; pr * pc];
     for i in 0..pr {
         let src = reflect_index(i as isize - 1, rows);
         let dst = &mut pad[i * pc..(i + 1) * pc];
-        let row = input.row(src);
-        for (j, d) in dst.iter_mut().enumerate() {
-            *d = row[reflect_index(j as isize - 1, cols)];
-        }
+        let row = &data[src * cols..(src + 1) * cols];
+        dst[1..=cols].copy_from_slice(row);
+        dst[0] = row[0];
+        dst[cols + 1] = row[cols - 1];
     }
     let mut gx = vec![zero; rows * cols];
     let mut gy = vec![zero; rows * cols];
@@ -206,8 +208,8 @@ pub fn sobel_gradient<T: Real>(input: &ArrayView2<T>) -> Result<(Array2<T>, Arra
     let mut dxs = [vec![zero; cols], vec![zero; cols], vec![zero; cols]];
     let mut dy = vec![zero; pc];
     let diff_x = |row: &[T], out: &mut [T]| {
-        for (c, o) in out.iter_mut().enumerate() {
-            *o = row[c + 2] - row[c];
+        for ((o, &l), &r) in out.iter_mut().zip(&row[..cols]).zip(&row[2..]) {
+            *o = r - l;
         }
     };
     diff_x(&pad[0..pc], &mut dxs[0]);
@@ -218,15 +220,15 @@ pub fn sobel_gradient<T: Real>(input: &ArrayView2<T>) -> Result<(Array2<T>, Arra
         diff_x(dn, &mut dxs[(r + 2) % 3]);
         let (a, b, c) = (&dxs[r % 3], &dxs[(r + 1) % 3], &dxs[(r + 2) % 3]);
         let gxr = &mut gx[r * cols..(r + 1) * cols];
-        for j in 0..cols {
-            gxr[j] = a[j] + two * b[j] + c[j];
+        for (((g, &a), &b), &c) in gxr.iter_mut().zip(a).zip(b).zip(c) {
+            *g = a + two * b + c;
         }
-        for j in 0..pc {
-            dy[j] = dn[j] - up[j];
+        for ((d, &u), &n) in dy.iter_mut().zip(up).zip(dn) {
+            *d = n - u;
         }
         let gyr = &mut gy[r * cols..(r + 1) * cols];
-        for j in 0..cols {
-            gyr[j] = dy[j] + two * dy[j + 1] + dy[j + 2];
+        for (((g, &l), &m), &rr) in gyr.iter_mut().zip(&dy[..cols]).zip(&dy[1..]).zip(&dy[2..]) {
+            *g = l + two * m + rr;
         }
     }
     Ok((

@@ -1,0 +1,141 @@
+//! A small procedural apartment in mpcat40 labels, for examples, benches and tests that need a
+//! realistic map without a dataset (`cofl-data` generates the real training scenes).
+
+use ndarray::Array2;
+
+use cofl_geom::math::PixelPoint;
+use cofl_geom::rasterize::{fill_disc, fill_rect, fill_rotated_rect, fill_thick_line};
+
+/// mpcat40 indices used by [`apartment`].
+pub mod label {
+    /// Wall.
+    pub const WALL: u16 = 1;
+    /// Floor (free).
+    pub const FLOOR: u16 = 2;
+    /// Chair.
+    pub const CHAIR: u16 = 3;
+    /// Door (free).
+    pub const DOOR: u16 = 4;
+    /// Table.
+    pub const TABLE: u16 = 5;
+    /// Cabinet.
+    pub const CABINET: u16 = 7;
+    /// Sofa.
+    pub const SOFA: u16 = 10;
+    /// Bed.
+    pub const BED: u16 = 11;
+    /// Plant.
+    pub const PLANT: u16 = 14;
+}
+
+/// A deterministic `n×n` apartment (n ≥ 32): outer walls, an interior wall with a doorway, a
+/// partition with a gap, a sofa, a bed, a table with four chairs, a cabinet and plants; `seed`
+/// jitters the furniture.
+pub fn apartment(n: usize, seed: u64) -> Array2<u16> {
+    use label::*;
+    let n = n.max(32);
+    let s = n as f64;
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut rnd = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let r: Vec<f64> = (0..12).map(|_| rnd()).collect();
+    let j = |v: f64, k: usize| v + (r[k] - 0.5) * 0.04 * s;
+    let p = PixelPoint::new;
+    let t = (s / 112.0).max(1.0) * 2.0;
+    let mut m = Array2::from_elem((n, n), WALL);
+    let mut v = m.view_mut();
+    let ok = "shapes are finite and inside the map";
+    fill_rect(&mut v, p(t, t), p(s - t, s - t), FLOOR).expect(ok);
+    // Interior wall with a doorway.
+    let x = s * 0.5;
+    fill_thick_line(&mut v, p(x, 0.0), p(x, s * 0.4), t, WALL).expect(ok);
+    fill_thick_line(&mut v, p(x, s * 0.55), p(x, s), t, WALL).expect(ok);
+    fill_rect(
+        &mut v,
+        p(x - t / 2.0, s * 0.4),
+        p(x + t / 2.0, s * 0.55),
+        DOOR,
+    )
+    .expect(ok);
+    // Partition in the right half with a gap.
+    let y = s * 0.68;
+    fill_thick_line(&mut v, p(x, y), p(s * 0.7, y), t, WALL).expect(ok);
+    fill_thick_line(&mut v, p(s * 0.82, y), p(s, y), t, WALL).expect(ok);
+    // Furniture.
+    fill_rotated_rect(
+        &mut v,
+        p(j(s * 0.78, 0), j(s * 0.2, 1)),
+        s * 0.22,
+        s * 0.08,
+        0.1 * r[2],
+        SOFA,
+    )
+    .expect(ok);
+    fill_rotated_rect(
+        &mut v,
+        p(j(s * 0.8, 3), j(s * 0.87, 4)),
+        s * 0.2,
+        s * 0.14,
+        0.0,
+        BED,
+    )
+    .expect(ok);
+    let (tx, ty) = (j(s * 0.25, 5), j(s * 0.7, 6));
+    fill_rotated_rect(
+        &mut v,
+        p(tx, ty),
+        s * 0.16,
+        s * 0.1,
+        0.3 * (r[7] - 0.5),
+        TABLE,
+    )
+    .expect(ok);
+    for (dx, dy) in [(-0.11, 0.0), (0.11, 0.0), (0.0, -0.08), (0.0, 0.08)] {
+        fill_rect(
+            &mut v,
+            p(tx + dx * s - s * 0.02, ty + dy * s - s * 0.02),
+            p(tx + dx * s + s * 0.02, ty + dy * s + s * 0.02),
+            CHAIR,
+        )
+        .expect(ok);
+    }
+    fill_rect(&mut v, p(t, s * 0.15), p(t + s * 0.06, s * 0.35), CABINET).expect(ok);
+    fill_disc(&mut v, p(j(s * 0.12, 8), j(s * 0.1, 9)), s * 0.03, PLANT).expect(ok);
+    fill_disc(&mut v, p(j(s * 0.62, 10), j(s * 0.6, 11)), s * 0.025, PLANT).expect(ok);
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{AnnotateParams, LabelMap, TargetSpec, annotate};
+
+    #[test]
+    fn apartment_is_annotatable_for_each_category() {
+        let m = apartment(128, 3);
+        let labels = LabelMap::mpcat40();
+        for cat in ["sofa", "bed", "table", "chair", "cabinet", "plant", "door"] {
+            let a = annotate(
+                &m.view(),
+                &labels,
+                &TargetSpec::category(cat),
+                &AnnotateParams::default(),
+            )
+            .unwrap();
+            assert!(a.goal.source_count() > 0, "{cat}");
+            assert!(a.reachable_count() > 128 * 128 / 2, "{cat}");
+        }
+        let chairs = annotate(
+            &m.view(),
+            &labels,
+            &TargetSpec::category("chair"),
+            &AnnotateParams::default(),
+        )
+        .unwrap();
+        assert_eq!(chairs.goal.instances.len(), 4);
+    }
+}
