@@ -69,17 +69,17 @@ pub fn apartment(n: usize, seed: u64) -> Array2<u16> {
     fill_rotated_rect(
         &mut v,
         p(j(s * 0.78, 0), j(s * 0.2, 1)),
-        s * 0.22,
-        s * 0.08,
+        s * 0.11,
+        s * 0.04,
         0.1 * r[2],
         SOFA,
     )
     .expect(ok);
     fill_rotated_rect(
         &mut v,
-        p(j(s * 0.8, 3), j(s * 0.87, 4)),
-        s * 0.2,
-        s * 0.14,
+        p(j(s * 0.8, 3), j(s * 0.85, 4)),
+        s * 0.1,
+        s * 0.07,
         0.0,
         BED,
     )
@@ -88,13 +88,13 @@ pub fn apartment(n: usize, seed: u64) -> Array2<u16> {
     fill_rotated_rect(
         &mut v,
         p(tx, ty),
-        s * 0.16,
-        s * 0.1,
+        s * 0.08,
+        s * 0.05,
         0.3 * (r[7] - 0.5),
         TABLE,
     )
     .expect(ok);
-    for (dx, dy) in [(-0.11, 0.0), (0.11, 0.0), (0.0, -0.08), (0.0, 0.08)] {
+    for (dx, dy) in [(-0.12, 0.0), (0.12, 0.0), (0.0, -0.09), (0.0, 0.09)] {
         fill_rect(
             &mut v,
             p(tx + dx * s - s * 0.02, ty + dy * s - s * 0.02),
