@@ -2,7 +2,7 @@
 //!
 //! Moving between neighbouring free cells `p` and `q` costs `½(C(p) + C(q))·‖p − q‖` with
 //! `‖p − q‖ ∈ {1, √2}` (the paper's Appendix A, and the edge cost of
-//! `skimage.graph.MCP_Geometric`). The search runs on the implicit grid graph with a binary heap;
+//! `skimage.graph.MCP_Geometric`). The search runs on the implicit grid graph with a radix heap;
 //! the result holds the cost-weighted distance to the nearest source, the predecessor map (the next
 //! cell toward that source) and the order in which cells were settled.
 
@@ -162,6 +162,18 @@ pub fn dijkstra_grid(
     }
 }
 
+/// One cell of the padded working grid: everything a relaxation reads or writes, in 16 bytes.
+#[derive(Clone, Copy)]
+struct Node {
+    /// Tentative distance.
+    dist: f64,
+    /// Traversal cost; `+inf` on blocked cells, so a relaxation into them yields `+inf` and never
+    /// improves a distance.
+    cost: f32,
+    /// Unpadded index of the predecessor, [`NO_PRED`] when none.
+    pred: u32,
+}
+
 fn dijkstra_unchecked(
     free: &[bool],
     cost: &[Scalar],
@@ -171,10 +183,12 @@ fn dijkstra_unchecked(
     // Work on a grid padded by one blocked cell on every side: no bounds checks in the hot loop.
     let (ph, pw) = (h + 2, w + 2);
     let padded = |r: usize, c: usize| (r + 1) * pw + c + 1;
-    // (distance, half cost) side by side: a relaxation touches one cache line per neighbour.
-    // Blocked cells cost +inf: a relaxation into them yields +inf, which never improves a
-    // distance, so the hot loop needs no separate test.
-    let mut cell = vec![(f64::INFINITY, f64::INFINITY); ph * pw];
+    let blocked = Node {
+        dist: f64::INFINITY,
+        cost: f32::INFINITY,
+        pred: NO_PRED,
+    };
+    let mut cell = vec![blocked; ph * pw];
     let mut heap = RadixHeap::new();
     for r in 0..h {
         let row = padded(r, 0);
@@ -185,68 +199,63 @@ fn dijkstra_unchecked(
         );
         for (k, dst) in cell[row..row + w].iter_mut().enumerate() {
             if f[k] {
-                dst.1 = 0.5 * c[k] as f64;
+                dst.cost = c[k];
             }
             if s[k] {
-                dst.0 = 0.0;
+                dst.dist = 0.0;
                 heap.push(0, (row + k) as u32);
             }
         }
     }
-    let offsets: [(isize, f64); 8] = NEIGHBORS_8.map(|(dr, dc, len)| (dr * pw as isize + dc, len));
+    // The edge cost ½(C(p) + C(q))·len is computed as (C(p) + C(q))·(½len): scaling by a power of
+    // two commutes with rounding, so both give the same bits.
+    let offsets: [(isize, f64); 8] =
+        NEIGHBORS_8.map(|(dr, dc, len)| (dr * pw as isize + dc, 0.5 * len));
 
-    let mut pred = vec![NO_PRED; ph * pw];
-    let mut order = Vec::with_capacity(h * w);
-    // Non-negative f64 values order like their bit patterns, so the heap key is an integer.
-    while let Some((key, i)) = heap.pop() {
-        let i = i as usize;
-        let d = f64::from_bits(key);
-        let (di, hp) = cell[i];
-        if d > di {
-            continue; // stale entry
-        }
-        order.push(i as u32);
-        for &(off, len) in &offsets {
-            let j = (i as isize + off) as usize;
-            let (dj, hq) = cell[j];
-            let nd = d + (hp + hq) * len;
-            if nd < dj {
-                cell[j].0 = nd;
-                pred[j] = i as u32;
-                heap.push(nd.to_bits(), j as u32);
-            }
-        }
-    }
-
-    // The predecessor is an 8-neighbour: its padded offset `dr·pw + dc` gives the unpadded one
-    // `dr·W + dc` without a division.
-    let pwi = pw as isize;
-    let mut out_dist = Vec::with_capacity(h * w);
-    let mut out_pred = Vec::with_capacity(h * w);
-    for r in 0..h {
-        let row = padded(r, 0);
-        out_dist.extend(cell[row..row + w].iter().map(|c| c.0));
-        out_pred.extend(pred[row..row + w].iter().enumerate().map(|(k, &p)| {
-            if p == NO_PRED {
-                return NO_PRED;
-            }
-            let diff = p as isize - (row + k) as isize;
-            let dr = (diff > 1) as isize - (diff < -1) as isize;
-            let dc = diff - dr * pwi;
-            ((r * w + k) as isize + dr * w as isize + dc) as u32
-        }));
-    }
-    // Padded → unpadded order entries: the row comes from a multiply by 1/pw, corrected once.
+    // Padded index → unpadded index: the row comes from a multiply by 1/pw, corrected once.
     let inv = 1.0 / pw as f64;
-    for o in &mut order {
-        let p = *o as usize;
+    let unpadded = |p: usize| {
         let mut pr = (p as f64 * inv) as usize;
         if (pr + 1) * pw <= p {
             pr += 1;
         } else if pr * pw > p {
             pr -= 1;
         }
-        *o = ((pr - 1) * w + (p - pr * pw - 1)) as u32;
+        p - pr * pw - 1 + (pr - 1) * w
+    };
+
+    let mut order = Vec::with_capacity(h * w);
+    // Non-negative f64 values order like their bit patterns, so the heap key is an integer.
+    while let Some((key, i)) = heap.pop() {
+        let i = i as usize;
+        let d = f64::from_bits(key);
+        let Node { dist: di, cost, .. } = cell[i];
+        if d > di {
+            continue; // stale entry
+        }
+        let cp = cost as f64;
+        // `pred` and `order` are written in unpadded indices, so the output needs no conversion.
+        let iu = unpadded(i) as u32;
+        order.push(iu);
+        for &(off, half_len) in &offsets {
+            let j = (i as isize + off) as usize;
+            let q = &mut cell[j];
+            let nd = d + (cp + q.cost as f64) * half_len;
+            if nd < q.dist {
+                q.dist = nd;
+                q.pred = iu;
+                heap.push(nd.to_bits(), j as u32);
+            }
+        }
+    }
+
+    let mut out_dist = Vec::with_capacity(h * w);
+    let mut out_pred = Vec::with_capacity(h * w);
+    for r in 0..h {
+        let row = padded(r, 0);
+        let cells = &cell[row..row + w];
+        out_dist.extend(cells.iter().map(|c| c.dist));
+        out_pred.extend(cells.iter().map(|c| c.pred));
     }
     GridGeodesic {
         dist: Array2::from_shape_vec((h, w), out_dist).expect("h * w distances"),

@@ -21,13 +21,13 @@ use crate::math::Scalar;
 pub const UNREACHABLE_SQUARED: u64 = u64::MAX;
 
 /// Rows whose column distances `g` are all at most this use the windowed kernel.
-const WINDOW_MAX: usize = 24;
+const WINDOW_MAX: usize = 16;
 
 /// One row of squared distances, as produced by [`squared_distance_rows`].
 enum SquaredRow<'a> {
-    /// From the lower-envelope scan.
+    /// Squared distances of any size.
     Exact(&'a [i64]),
-    /// From the windowed kernel: small integers, exact in `f32`.
+    /// Squared distances below 2^24, exact in `f32`.
     Small(&'a [f32]),
 }
 
@@ -99,11 +99,15 @@ fn squared_distance_rows(
     // Phase 2: per row, the lower envelope of the parabolas (x − i)² + g(i)² (Felzenszwalb &
     // Huttenlocher). Envelope boundaries are kept as exact fractions `zn / zd`, so the scan needs
     // only integer multiplications; the few divisions happen once per envelope segment.
+    // Every squared distance is at most (rows − 1)² + (cols − 1)²: below 2^24 they are exact in
+    // `f32`, and the rows are handed out as such.
+    let fits_f32 = (rows - 1).pow(2) + (cols - 1).pow(2) < 1 << 24;
     let mut v = vec![0usize; cols]; // columns of the parabolas on the envelope
     let mut zn = vec![0i64; cols]; // left boundary of each parabola's segment: zn / zd
     let mut zd = vec![1i64; cols];
     let mut g2 = vec![0i64; cols];
     let mut out = vec![0i64; cols];
+    let mut mark = vec![0usize; cols + 1]; // parabola of the segment starting at each column
     let mut small = vec![0f32; cols];
     let mut padded = vec![0f32; cols + 2 * WINDOW_MAX];
     for r in 0..rows {
@@ -144,33 +148,36 @@ fn squared_distance_rows(
             (tv, tn, td, tq2) = (q, num, den, q2);
         }
         (v[k], zn[k], zd[k]) = (tv, tn, td);
-        // Segment j covers the integer columns x with zn[j]/zd[j] <= x < zn[j+1]/zd[j+1].
-        let first_col = |j: usize| -> usize {
-            if j == 0 {
-                return 0;
-            }
+        // Segment j covers the integer columns x with zn[j]/zd[j] <= x < zn[j+1]/zd[j+1]. Mark the
+        // first column of every segment with its parabola; the apexes `v` increase with `j`, so a
+        // running maximum over the marks gives every column its parabola without a branch.
+        // (The bottom of the stack is never popped: v[0] = 0, the initial owner.)
+        mark.fill(0);
+        for j in 1..=k {
             // ⌈zn/zd⌉ through f64: the quotient is a rational with denominator ≤ 2W, never within
             // rounding error of an integer unless it is one, so this is exact.
             let x = zn[j] as f64 / zd[j] as f64;
             let trunc = x as i64;
             let ceil = trunc + i64::from((trunc as f64) < x);
-            ceil.clamp(0, cols as i64) as usize
-        };
-        let mut lo = 0;
-        for j in 0..=k {
-            let hi = if j < k {
-                first_col(j + 1).max(lo)
-            } else {
-                cols
-            };
-            let (vj, gj) = (v[j] as i64, g2[v[j]]);
-            for (x, o) in out[lo..hi].iter_mut().enumerate() {
-                let dx = (lo + x) as i64 - vj;
-                *o = dx * dx + gj;
-            }
-            lo = hi;
+            mark[ceil.clamp(0, cols as i64) as usize] = v[j];
         }
-        emit(r, SquaredRow::Exact(&out));
+        let mut owner = 0;
+        let mut sq = |x: usize, m: usize| {
+            owner = owner.max(m);
+            let dx = x as i64 - owner as i64;
+            dx * dx + g2[owner]
+        };
+        if fits_f32 {
+            for (x, (o, &m)) in small.iter_mut().zip(&mark[..cols]).enumerate() {
+                *o = sq(x, m) as f32;
+            }
+            emit(r, SquaredRow::Small(&small));
+        } else {
+            for (x, (o, &m)) in out.iter_mut().zip(&mark[..cols]).enumerate() {
+                *o = sq(x, m);
+            }
+            emit(r, SquaredRow::Exact(&out));
+        }
     }
     true
 }

@@ -1,18 +1,33 @@
 //! A monotone radix heap keyed by `u64`, the priority queue of the grid Dijkstra.
 //!
 //! Dijkstra pops keys in non-decreasing order and only pushes keys at least as large as the last
-//! one popped; a radix heap exploits that: an item lives in the bucket given by the highest bit in
-//! which its key differs from the last popped key, so a push is O(1) and a pop redistributes one
-//! bucket. Non-negative `f64` values order like their bit patterns, which is how distances are
-//! used as keys.
+//! one popped; a radix heap exploits that. Keys are read as 16 digits of 4 bits: an item lives in
+//! the bucket given by the most significant digit in which its key differs from the last
+//! redistributed key (its *level*) and the value of that digit, so a push is O(1) and a pop
+//! redistributes one bucket, whose items all move to lower levels. Four-bit digits move an item
+//! about a quarter as often as one-bit levels. Non-negative `f64` values order like their bit
+//! patterns, which is how distances are used as keys.
+
+/// Bits per digit.
+const DIGIT_BITS: u32 = 4;
+/// Values of one digit.
+const DIGITS: usize = 1 << DIGIT_BITS;
+/// Digits of a `u64` key.
+const LEVELS: usize = 64usize.div_ceil(DIGIT_BITS as usize);
 
 /// Monotone min-priority queue of `(key, value)` pairs.
 #[derive(Debug)]
 pub(crate) struct RadixHeap {
+    /// The key all buckets are relative to: the smallest key of the last redistributed bucket.
     last: u64,
     len: usize,
-    /// Bit `b` is set when bucket `b` is non-empty.
-    occupied: u128,
+    /// Bit `l` is set when some bucket of level `l` is non-empty.
+    levels: u32,
+    /// Bit `d` of `occupied[l]` is set when bucket `(l, d)` is non-empty.
+    occupied: [u32; LEVELS],
+    /// Bucket `(l, d)` at index `l * DIGITS + d`. Every key in it agrees with `last` above digit
+    /// `l` and has the value `d` there (greater than `last`'s digit when `l > 0`), so buckets in
+    /// index order hold ever larger keys, and the keys of one level-0 bucket are all equal.
     buckets: Vec<Vec<(u64, u32)>>,
 }
 
@@ -21,23 +36,37 @@ impl RadixHeap {
         Self {
             last: 0,
             len: 0,
-            occupied: 0,
-            buckets: (0..65).map(|_| Vec::new()).collect(),
+            levels: 0,
+            occupied: [0; LEVELS],
+            buckets: (0..LEVELS * DIGITS).map(|_| Vec::new()).collect(),
         }
     }
 
+    /// Insert into the bucket of `key` relative to `last`, without counting it.
     #[inline]
-    fn bucket(&self, key: u64) -> usize {
-        (64 - (key ^ self.last).leading_zeros()) as usize
+    fn insert(&mut self, key: u64, value: u32) {
+        // `| 1` puts keys equal to `last` on level 0.
+        let level = (63 - ((key ^ self.last) | 1).leading_zeros()) / DIGIT_BITS;
+        let digit = ((key >> (level * DIGIT_BITS)) as usize) & (DIGITS - 1);
+        self.buckets[level as usize * DIGITS + digit].push((key, value));
+        self.occupied[level as usize] |= 1 << digit;
+        self.levels |= 1 << level;
+    }
+
+    /// Mark bucket `(level, digit)` empty.
+    #[inline]
+    fn vacate(&mut self, level: usize, digit: usize) {
+        self.occupied[level] &= !(1 << digit);
+        if self.occupied[level] == 0 {
+            self.levels &= !(1 << level);
+        }
     }
 
     /// Push `value` with `key`; `key` must not be below the last popped key.
     #[inline]
     pub(crate) fn push(&mut self, key: u64, value: u32) {
         debug_assert!(key >= self.last, "radix heap keys must be monotone");
-        let b = self.bucket(key);
-        self.buckets[b].push((key, value));
-        self.occupied |= 1 << b;
+        self.insert(key, value);
         self.len += 1;
     }
 
@@ -47,28 +76,31 @@ impl RadixHeap {
         if self.len == 0 {
             return None;
         }
-        if self.occupied & 1 == 0 {
-            let i = self.occupied.trailing_zeros() as usize;
-            let mut moved = std::mem::take(&mut self.buckets[i]);
-            self.occupied &= !(1 << i);
+        let level = self.levels.trailing_zeros() as usize;
+        let mut digit = self.occupied[level].trailing_zeros() as usize;
+        if level > 0 {
+            // Redistribute the lowest bucket relative to its smallest key: every item moves to a
+            // lower level, the smallest ones to level 0.
+            let b = level * DIGITS + digit;
+            let mut moved = std::mem::take(&mut self.buckets[b]);
+            self.vacate(level, digit);
             self.last = moved
                 .iter()
                 .map(|&(k, _)| k)
                 .min()
                 .expect("occupied bucket");
             for &(k, v) in &moved {
-                let b = self.bucket(k);
-                self.buckets[b].push((k, v));
-                self.occupied |= 1 << b;
+                self.insert(k, v);
             }
             // Keep the allocation of the emptied bucket for later pushes.
             moved.clear();
-            self.buckets[i] = moved;
+            self.buckets[b] = moved;
+            digit = self.occupied[0].trailing_zeros() as usize;
         }
         self.len -= 1;
-        let item = self.buckets[0].pop();
-        if self.buckets[0].is_empty() {
-            self.occupied &= !1;
+        let item = self.buckets[digit].pop();
+        if self.buckets[digit].is_empty() {
+            self.vacate(0, digit);
         }
         item
     }
