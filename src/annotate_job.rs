@@ -6,7 +6,9 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use serde_json::json;
 
-use cofl_annotate::{AnnotateParams, LabelMap, Side, TargetSpec, annotate, mask_u8};
+use cofl_annotate::{
+    AnnotateParams, LabelMap, Side, TargetSpec, annotate, mask_u8, target_from_instruction,
+};
 
 use crate::io::{StagedDir, read_label_png};
 
@@ -20,14 +22,23 @@ pub struct AnnotateJob {
     pub semantic: PathBuf,
     /// Label TSV, or `mpcat40` for the built-in table.
     pub labels: PathBuf,
-    /// What to annotate toward.
-    pub target: TargetSpec,
+    /// What to annotate toward: a target, or an instruction to parse into one.
+    pub target: TargetSource,
     /// Optional start for a reference trajectory, normalized.
     pub start: Option<[f64; 2]>,
     /// Parameters.
     pub params: AnnotateParams,
     /// Output directory.
     pub out: PathBuf,
+}
+
+/// Where the target comes from.
+#[derive(Debug, Clone)]
+pub enum TargetSource {
+    /// Given explicitly (`--target`, `--instance`, `--side`).
+    Spec(TargetSpec),
+    /// Parsed from an instruction (`--instruction`) and resolved against the map's instances.
+    Instruction(String),
 }
 
 /// What the job reports back.
@@ -59,8 +70,17 @@ pub fn run_annotate(job: &AnnotateJob) -> Result<AnnotateReport> {
     job.params.validate()?;
     let labels = load_labels(&job.labels)?;
     let semantic = read_label_png(&job.semantic)?;
-    let ann = annotate(&semantic.view(), &labels, &job.target, &job.params)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", job.semantic.display()))?;
+    let in_map =
+        |e: cofl_annotate::AnnotateError| anyhow::anyhow!("{}: {e}", job.semantic.display());
+    let (target, meaning) = match &job.target {
+        TargetSource::Spec(t) => (t.clone(), None),
+        TargetSource::Instruction(text) => {
+            let (t, m) =
+                target_from_instruction(&semantic.view(), &labels, text).map_err(in_map)?;
+            (t, Some(m))
+        }
+    };
+    let ann = annotate(&semantic.view(), &labels, &target, &job.params).map_err(in_map)?;
     let trajectory = job
         .start
         .map(|s| ann.trajectory_from(s, job.params.points))
@@ -94,10 +114,14 @@ pub fn run_annotate(job: &AnnotateJob) -> Result<AnnotateReport> {
         "labels": job.labels.display().to_string(),
         "shape": [h, w],
         "target": {
-            "category": job.target.category,
-            "instance": job.target.instance,
-            "side": job.target.side.map(Side::as_str),
+            "category": target.category,
+            "instance": target.instance,
+            "side": target.side.map(Side::as_str),
             "role": ann.goal.role,
+        },
+        "instruction": match (&job.target, &meaning) {
+            (TargetSource::Instruction(text), Some(m)) => json!({"text": text, "meaning": m}),
+            _ => serde_json::Value::Null,
         },
         "params": ann.params,
         "instances": ann.goal.instances,

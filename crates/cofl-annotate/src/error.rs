@@ -91,6 +91,9 @@ pub enum AnnotateError {
         /// The parse error.
         reason: String,
     },
+    /// An instruction could not be parsed or a vocabulary not built.
+    #[error("instruction: {0}")]
+    Instruction(#[from] crate::instruction::InstructionError),
     /// A grid kernel rejected its input.
     #[error(transparent)]
     Geom(#[from] cofl_geom::GeomError),

@@ -3,7 +3,7 @@
 use ndarray::{Array2, ArrayView2};
 use serde::{Deserialize, Serialize};
 
-use cofl_geom::connected_components::{Connectivity, connected_components};
+use cofl_geom::connected_components::{Components, Connectivity, connected_components};
 
 use crate::error::{AnnotateError, Result};
 use crate::labels::{LabelMap, Role};
@@ -170,16 +170,15 @@ pub fn present_targets(labels: &LabelMap, semantic: &ArrayView2<u16>) -> Vec<Str
     out
 }
 
-/// Stage 1's `ComputeGoal`: instances of the target category, the goal band of the chosen
-/// instance(s) on the requested side, and the fallback.
-pub fn compute_goal(
+/// The instances of category `name` in `semantic`: 8-connected components of its pixels, in raster
+/// order of their first pixel. Errors when the name is unknown or not targetable, or when the map
+/// holds no pixel of it (the message lists the targetable categories present).
+pub fn find_instances(
     semantic: &ArrayView2<u16>,
-    free: &ArrayView2<bool>,
     labels: &LabelMap,
-    target: &TargetSpec,
-    band: f64,
-) -> Result<Goal> {
-    let (indices, role) = target_indices(labels, &target.category)?;
+    name: &str,
+) -> Result<(Components, Vec<Instance>, Role)> {
+    let (indices, role) = target_indices(labels, name)?;
     let lut = labels.lut();
     let mut is_target = vec![false; lut.len()];
     for &i in &indices {
@@ -189,7 +188,7 @@ pub fn compute_goal(
     let comps = connected_components(&mask.view(), Connectivity::Eight)?;
     if comps.components.is_empty() {
         return Err(AnnotateError::TargetNotPresent {
-            name: target.category.clone(),
+            name: name.to_string(),
             present: match present_targets(labels, semantic) {
                 p if p.is_empty() => "none".to_string(),
                 p => p.join(", "),
@@ -197,7 +196,7 @@ pub fn compute_goal(
         });
     }
     let (h, w) = semantic.dim();
-    let mut instances: Vec<Instance> = comps
+    let instances = comps
         .components
         .iter()
         .enumerate()
@@ -221,6 +220,20 @@ pub fn compute_goal(
             }
         })
         .collect();
+    Ok((comps, instances, role))
+}
+
+/// Stage 1's `ComputeGoal`: instances of the target category, the goal band of the chosen
+/// instance(s) on the requested side, and the fallback.
+pub fn compute_goal(
+    semantic: &ArrayView2<u16>,
+    free: &ArrayView2<bool>,
+    labels: &LabelMap,
+    target: &TargetSpec,
+    band: f64,
+) -> Result<Goal> {
+    let (comps, mut instances, role) = find_instances(semantic, labels, &target.category)?;
+    let (h, w) = semantic.dim();
     let chosen: Vec<usize> = match target.instance {
         Some(k) if k >= instances.len() => {
             return Err(AnnotateError::InstanceOutOfRange {

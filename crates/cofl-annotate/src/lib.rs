@@ -15,6 +15,7 @@ pub mod instruction;
 pub mod labels;
 mod params;
 pub mod side;
+mod target;
 
 pub use annotate::{Annotation, MAX_PIXELS, StageTimings, Trajectory, annotate, mask_u8};
 pub use error::{AnnotateError, Result};
@@ -23,3 +24,4 @@ pub use instruction::{Descriptor, Instruction, InstructionError, Meaning, Region
 pub use labels::{LabelEntry, LabelMap, Role};
 pub use params::{AnnotateParams, MAX_SIGMA};
 pub use side::Side;
+pub use target::{target_from_instruction, vocabulary_for};

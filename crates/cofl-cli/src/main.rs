@@ -8,7 +8,7 @@ use anyhow::Result;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use cofl::annotate::{AnnotateParams, Side, TargetSpec};
-use cofl::annotate_job::{AnnotateJob, run_annotate};
+use cofl::annotate_job::{AnnotateJob, TargetSource, run_annotate};
 use cofl::io::parse_point;
 use cofl::render::FlowStyle;
 use cofl::render_job::{RenderJob, run_render};
@@ -64,8 +64,12 @@ struct AnnotateArgs {
     #[arg(long, value_name = "LABELS.tsv")]
     labels: PathBuf,
     /// Target category name, as in the label table.
-    #[arg(long, value_name = "NAME")]
-    target: String,
+    #[arg(long, value_name = "NAME", required_unless_present = "instruction")]
+    target: Option<String>,
+    /// Or an instruction naming the target ("go to the left side of the second chair from the
+    /// left"): parsed, and its descriptor resolved against the map's instances.
+    #[arg(long, value_name = "TEXT", conflicts_with_all = ["target", "instance", "side"])]
+    instruction: Option<String>,
     /// Instance of the category (0-based, raster order of first pixels); default: all instances.
     #[arg(long, value_name = "K")]
     instance: Option<usize>,
@@ -179,10 +183,14 @@ fn annotate(a: AnnotateArgs) -> Result<()> {
     let job = AnnotateJob {
         semantic: a.semantic,
         labels: a.labels,
-        target: TargetSpec {
-            category: a.target,
-            instance: a.instance,
-            side: a.side.map(Side::from),
+        target: match (a.instruction, a.target) {
+            (Some(text), _) => TargetSource::Instruction(text),
+            (None, Some(category)) => TargetSource::Spec(TargetSpec {
+                category,
+                instance: a.instance,
+                side: a.side.map(Side::from),
+            }),
+            (None, None) => anyhow::bail!("give --target NAME or --instruction TEXT"),
         },
         start,
         params,

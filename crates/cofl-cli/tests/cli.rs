@@ -186,6 +186,52 @@ fn annotate_without_start_and_with_a_tsv() {
 }
 
 #[test]
+fn annotate_from_an_instruction() {
+    let d = scratch("instruction");
+    write_gray(&d.join("map.png"), &map());
+    let out = d.join("ann");
+    run_ok(
+        cofl()
+            .args(["annotate", "--labels", "mpcat40"])
+            .args([
+                "--instruction",
+                "Please go to the top side of the second chair from the left",
+            ])
+            .arg("--semantic")
+            .arg(d.join("map.png"))
+            .arg("--out")
+            .arg(&out),
+    );
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("annotation.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["target"]["category"], "chair");
+    assert_eq!(meta["target"]["instance"], 1);
+    assert_eq!(meta["target"]["side"], "top");
+    let src: Array2<u8> = read_npy(out.join("goal_sources.npy")).unwrap();
+    for ((r, c), &s) in src.indexed_iter() {
+        if s == 1 {
+            assert!(r < 60 && (28..37).contains(&c), "source at {r},{c}");
+        }
+    }
+    run_err(
+        cofl()
+            .args([
+                "annotate",
+                "--labels",
+                "mpcat40",
+                "--instruction",
+                "go to the bed",
+            ])
+            .arg("--semantic")
+            .arg(d.join("map.png"))
+            .arg("--out")
+            .arg(d.join("never")),
+        "categories present",
+    );
+}
+
+#[test]
 fn bad_input_is_one_line_and_writes_nothing() {
     let d = scratch("bad");
     let good = d.join("map.png");
