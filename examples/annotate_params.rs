@@ -85,7 +85,9 @@ fn main() -> Result<()> {
     let sweeps: [(&str, [f64; 3], Set); 5] = [
         ("band", [1.0, d.band, 5.0], |p, v| p.band = v),
         ("rho_safe", [0.0, d.rho_safe, 12.0], |p, v| p.rho_safe = v),
-        ("lambda_safe", [0.2, d.lambda_safe, 5.0], |p, v| p.lambda_safe = v),
+        ("lambda_safe", [0.2, d.lambda_safe, 5.0], |p, v| {
+            p.lambda_safe = v
+        }),
         ("w_obs", [1.0, d.w_obs, 100.0], |p, v| p.w_obs = v),
         ("sigma", [0.0, d.sigma, 3.0], |p, v| p.sigma = v),
     ];
