@@ -7,7 +7,7 @@ use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
 use cofl_geom::dijkstra_grid::{GridGeodesic, try_dijkstra_grid};
-use cofl_geom::distance_transform::{distance_to_free, distance_to_obstacles};
+use cofl_geom::distance_transform::{UNREACHABLE_SQUARED, squared_distance_transform};
 use cofl_geom::filters::{gaussian_filter, sobel_gradient};
 use cofl_geom::math::Cell;
 use cofl_geom::polyline::{polyline_length, resample_by_arc_length};
@@ -44,7 +44,7 @@ pub struct Annotation {
     pub goal: Goal,
     /// `D_free`: distance from free pixels to the nearest obstacle (0 on obstacles, `∞` when the
     /// map has none).
-    pub d_free: Array2<f32>,
+    pub d_free: Array2<f64>,
     /// `C_cost = 1 + λ_safe·[ρ_safe − D_free]₊` on free pixels (1 on obstacles, unused there).
     pub cost: Array2<f32>,
     /// Dijkstra result: `D_w` (`dist`), `pred`, settle order.
@@ -52,7 +52,7 @@ pub struct Annotation {
     /// `D_pix`: pixel length of the pred chain to the goal (`∞` where unreachable).
     pub d_pix: Array2<f64>,
     /// `D_obs`: distance from obstacle pixels to the nearest free pixel (0 on free pixels).
-    pub d_obs: Array2<f32>,
+    pub d_obs: Array2<f64>,
     /// `b_obs = max w_g·D_w` over reachable free pixels.
     pub b_obs: f64,
     /// The potential `Φ` before smoothing.
@@ -119,11 +119,11 @@ pub fn annotate(
     let t1 = Instant::now();
 
     // Stage 2.
-    let d_free = distance_to_obstacles(&free.view())?;
+    let d_free = exact_distance(&free.view(), false)?;
     let (lambda, rho) = (params.lambda_safe, params.rho_safe);
     let cost = Zip::from(&d_free).and(&free).map_collect(|&d, &f| {
         if f {
-            (1.0 + lambda * (rho - f64::from(d)).max(0.0)) as f32
+            (1.0 + lambda * (rho - d).max(0.0)) as f32
         } else {
             1.0
         }
@@ -133,7 +133,7 @@ pub fn annotate(
     let t2 = Instant::now();
 
     // Stage 3.
-    let d_obs = distance_to_free(&free.view())?;
+    let d_obs = exact_distance(&free.view(), true)?;
     let t3 = Instant::now();
 
     // Stage 4.
@@ -150,7 +150,7 @@ pub fn annotate(
         .and(&d_obs)
         .for_each(|p, &f, &dw, &dobs| {
             *p = if !f {
-                params.w_obs * f64::from(dobs) + b_obs
+                params.w_obs * dobs + b_obs
             } else if dw.is_finite() {
                 wg * dw
             } else {
@@ -287,7 +287,7 @@ impl Annotation {
             .map(|&i| (i as usize / w, i as usize % w))
             .filter(|&cell| {
                 self.d_pix[cell] >= p.min_start_goal_px
-                    && f64::from(self.d_free[cell]) >= p.min_start_clearance_px
+                    && self.d_free[cell] >= p.min_start_clearance_px
             })
             .collect();
         out.sort_unstable();
@@ -321,6 +321,19 @@ impl Annotation {
     pub fn dist_to_go_f32(&self) -> Array2<f32> {
         self.d_pix.mapv(|v| v as f32)
     }
+}
+
+/// Exact Euclidean distance, in `f64`, from every pixel to the nearest pixel where `free` equals
+/// `to_free` (`D_free` for `false`, `D_obs` for `true`); `∞` everywhere when there is none.
+fn exact_distance(free: &ArrayView2<bool>, to_free: bool) -> Result<Array2<f64>> {
+    let sq = squared_distance_transform(free, to_free)?;
+    Ok(sq.mapv(|d| {
+        if d == UNREACHABLE_SQUARED {
+            f64::INFINITY
+        } else {
+            (d as f64).sqrt()
+        }
+    }))
 }
 
 /// Stage 5's last step: `u = −g/(‖g‖+ε)`, then `V* = (u_x·D_pix/W, u_y·D_pix/H)` on reachable free

@@ -58,7 +58,8 @@ pub struct Instance {
     pub centroid_px: [f64; 2],
     /// Centroid in normalized coordinates `(col/W, row/H)`.
     pub centroid: [f64; 2],
-    /// Number of goal sources this instance contributed.
+    /// Number of goal source pixels of this instance (its band on the requested side, or 1 after a
+    /// fallback); pixels shared with another instance's band count for both.
     pub sources: usize,
     /// Whether the instance had no band pixel (on the requested side) and fell back to the single
     /// free pixel nearest its centroid.
@@ -280,12 +281,14 @@ pub fn compute_goal(
             }
         }
         let side_ok = |r: usize, c: usize| target.side.is_none_or(|s| on_side(inst.bbox, s, r, c));
-        let mut count = 0;
-        for (r, c) in cand {
-            if side_ok(r, c) && !sources[[r, c]] {
-                sources[[r, c]] = true;
-                count += 1;
-            }
+        // Distinct candidates on the side; a pixel shared with another instance's band still
+        // counts for this instance.
+        cand.retain(|&(r, c)| side_ok(r, c));
+        cand.sort_unstable();
+        cand.dedup();
+        let mut count = cand.len();
+        for &(r, c) in &cand {
+            sources[[r, c]] = true;
         }
         let inst = &mut instances[k];
         if count == 0 {
@@ -312,9 +315,7 @@ pub fn compute_goal(
             let Some((_, r, c)) = pick else {
                 return Err(AnnotateError::NoFreeSpace);
             };
-            if !sources[[r, c]] {
-                sources[[r, c]] = true;
-            }
+            sources[[r, c]] = true;
             inst.fallback = true;
             count = 1;
         }
@@ -448,6 +449,29 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("not a category"), "{e}");
+    }
+
+    #[test]
+    fn a_band_shared_with_another_instance_is_not_a_fallback() {
+        // Two chairs one free pixel apart: the pixel between them is in both bands.
+        let mut m = Array2::from_elem((9, 9), 1u16);
+        m[[4, 4]] = 2;
+        m[[4, 3]] = 3;
+        m[[4, 5]] = 3;
+        let l = LabelMap::mpcat40();
+        let free = l.free_mask(&m.view()).unwrap();
+        let g = compute_goal(
+            &m.view(),
+            &free.view(),
+            &l,
+            &TargetSpec::category("chair"),
+            1.0,
+        )
+        .unwrap();
+        assert_eq!(g.instances.len(), 2);
+        assert_eq!(g.fallback_count(), 0);
+        assert_eq!(g.source_count(), 1);
+        assert!(g.instances.iter().all(|i| i.sources == 1));
     }
 
     #[test]
