@@ -103,7 +103,7 @@ fn main() -> Result<()> {
             for &s in &STARTS {
                 let t = ann.trajectory_from(s, 100)?;
                 for &c in &t.raw {
-                    clearance += f64::from(ann.d_free[c]);
+                    clearance += ann.d_free[c];
                     count += 1.0;
                 }
                 settle.push(settle_distance(&ann, s)?);
