@@ -7,7 +7,7 @@ use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
 use cofl_geom::dijkstra_grid::{GridGeodesic, try_dijkstra_grid};
-use cofl_geom::distance_transform::{UNREACHABLE_SQUARED, squared_distance_transform};
+use cofl_geom::distance_transform::distance_to_nearest;
 use cofl_geom::filters::{gaussian_filter, sobel_gradient};
 use cofl_geom::math::Cell;
 use cofl_geom::polyline::{polyline_length, resample_by_arc_length};
@@ -119,7 +119,7 @@ pub fn annotate(
     let t1 = Instant::now();
 
     // Stage 2.
-    let d_free = exact_distance(&free.view(), false)?;
+    let d_free = distance_to_nearest(&free.view(), false)?;
     let (lambda, rho) = (params.lambda_safe, params.rho_safe);
     let cost = Zip::from(&d_free).and(&free).map_collect(|&d, &f| {
         if f {
@@ -133,7 +133,7 @@ pub fn annotate(
     let t2 = Instant::now();
 
     // Stage 3.
-    let d_obs = exact_distance(&free.view(), true)?;
+    let d_obs = distance_to_nearest(&free.view(), true)?;
     let t3 = Instant::now();
 
     // Stage 4.
@@ -321,19 +321,6 @@ impl Annotation {
     pub fn dist_to_go_f32(&self) -> Array2<f32> {
         self.d_pix.mapv(|v| v as f32)
     }
-}
-
-/// Exact Euclidean distance, in `f64`, from every pixel to the nearest pixel where `free` equals
-/// `to_free` (`D_free` for `false`, `D_obs` for `true`); `∞` everywhere when there is none.
-fn exact_distance(free: &ArrayView2<bool>, to_free: bool) -> Result<Array2<f64>> {
-    let sq = squared_distance_transform(free, to_free)?;
-    Ok(sq.mapv(|d| {
-        if d == UNREACHABLE_SQUARED {
-            f64::INFINITY
-        } else {
-            (d as f64).sqrt()
-        }
-    }))
 }
 
 /// Stage 5's last step: `u = −g/(‖g‖+ε)`, then `V* = (u_x·D_pix/W, u_y·D_pix/H)` on reachable free

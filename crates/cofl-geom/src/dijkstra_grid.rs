@@ -2,9 +2,12 @@
 //!
 //! Moving between neighbouring free cells `p` and `q` costs `½(C(p) + C(q))·‖p − q‖` with
 //! `‖p − q‖ ∈ {1, √2}` (the paper's Appendix A, and the edge cost of
-//! `skimage.graph.MCP_Geometric`). The search runs on the implicit grid graph with a radix heap;
-//! the result holds the cost-weighted distance to the nearest source, the predecessor map (the next
-//! cell toward that source) and the order in which cells were settled.
+//! `skimage.graph.MCP_Geometric`). The search runs on the implicit grid graph. When every free
+//! cell costs at least some `c_min > 0` (the annotator's costs are ≥ 1) every edge costs at least
+//! `c_min`, so it uses a bucket queue with buckets narrower than `c_min` (Dial's algorithm: the
+//! cells of a bucket are final when it is reached); otherwise a monotone radix heap. Both give
+//! exact distances. The result holds the cost-weighted distance to the nearest source, the
+//! predecessor map (the next cell toward that source) and the order in which cells were settled.
 
 use std::borrow::Cow;
 
@@ -26,8 +29,9 @@ pub struct GridGeodesic {
     /// Flat index `row * W + col` of the next cell on the cheapest route to a source;
     /// [`NO_PRED`] on sources, obstacles and unreachable cells.
     pub pred: Array2<u32>,
-    /// Flat indices of every reached cell in the order Dijkstra settled them, so `dist` is
-    /// non-decreasing along it and every cell comes after its predecessor.
+    /// Flat indices of every reached cell in the order Dijkstra settled them: every cell comes
+    /// after its predecessor, and `dist` is non-decreasing along it up to the cheapest edge cost
+    /// (cells of one bucket of the bucket queue settle in any order among themselves).
     pub order: Vec<u32>,
 }
 
@@ -189,7 +193,7 @@ fn dijkstra_unchecked(
         pred: NO_PRED,
     };
     let mut cell = vec![blocked; ph * pw];
-    let mut heap = RadixHeap::new();
+    let mut seeds: Vec<u32> = Vec::new();
     for r in 0..h {
         let row = padded(r, 0);
         let (f, c, s) = (
@@ -203,7 +207,7 @@ fn dijkstra_unchecked(
             }
             if s[k] {
                 dst.dist = 0.0;
-                heap.push(0, (row + k) as u32);
+                seeds.push((row + k) as u32);
             }
         }
     }
@@ -224,30 +228,18 @@ fn dijkstra_unchecked(
         p - pr * pw - 1 + (pr - 1) * w
     };
 
-    let mut order = Vec::with_capacity(h * w);
-    // Non-negative f64 values order like their bit patterns, so the heap key is an integer.
-    while let Some((key, i)) = heap.pop() {
-        let i = i as usize;
-        let d = f64::from_bits(key);
-        let Node { dist: di, cost, .. } = cell[i];
-        if d > di {
-            continue; // stale entry
-        }
-        let cp = cost as f64;
-        // `pred` and `order` are written in unpadded indices, so the output needs no conversion.
-        let iu = unpadded(i) as u32;
-        order.push(iu);
-        for &(off, half_len) in &offsets {
-            let j = (i as isize + off) as usize;
-            let q = &mut cell[j];
-            let nd = d + (cp + q.cost as f64) * half_len;
-            if nd < q.dist {
-                q.dist = nd;
-                q.pred = iu;
-                heap.push(nd.to_bits(), j as u32);
-            }
-        }
-    }
+    let (cmin, cmax) = free
+        .iter()
+        .zip(cost)
+        .filter(|&(&f, _)| f)
+        .fold((f32::INFINITY, 0.0f32), |(lo, hi), (_, &c)| {
+            (lo.min(c), hi.max(c))
+        });
+    let reachable_bound = free.iter().filter(|&&f| f).count() as f64;
+    let order = match BucketPlan::new(f64::from(cmin), f64::from(cmax), reachable_bound) {
+        Some(plan) => settle_buckets(&mut cell, &seeds, &offsets, &unpadded, plan),
+        None => settle_radix(&mut cell, &seeds, &offsets, &unpadded),
+    };
 
     let mut out_dist = Vec::with_capacity(h * w);
     let mut out_pred = Vec::with_capacity(h * w);
@@ -262,6 +254,125 @@ fn dijkstra_unchecked(
         pred: Array2::from_shape_vec((h, w), out_pred).expect("h * w predecessors"),
         order,
     }
+}
+
+/// The bucket queue of [`settle_buckets`]: buckets of width `width` in a ring of `ring` slots.
+#[derive(Debug, Clone, Copy)]
+struct BucketPlan {
+    inv_width: f64,
+    ring: usize,
+}
+
+impl BucketPlan {
+    /// Buckets narrower than the cheapest edge, when that is positive and the ring stays small.
+    ///
+    /// Every edge costs at least `cmin` (`½(C(p)+C(q))·len` with `len ≥ 1`), so a relaxation from a
+    /// cell in bucket `k` lands in a later bucket: the cells of a bucket are final when it is
+    /// reached, in any order within it (Dial / Dinitz). The width is shrunk by 1e-5 so the floating
+    /// point bucket index of `d + edge` stays strictly above that of `d` for every distance below
+    /// `4·10¹⁰` widths, which `bound` (free cells × the dearest edge) must respect.
+    fn new(cmin: f64, cmax: f64, free_cells: f64) -> Option<Self> {
+        if !(cmin > 0.0 && cmax.is_finite()) {
+            return None;
+        }
+        let width = cmin * (1.0 - 1e-5);
+        let max_edge = cmax * std::f64::consts::SQRT_2;
+        let ring = (max_edge / width).ceil() as usize + 2;
+        let bound = free_cells * max_edge / width;
+        (ring <= 1 << 16 && bound < 4e10).then_some(Self {
+            inv_width: 1.0 / width,
+            ring,
+        })
+    }
+}
+
+/// Dijkstra with a bucket queue (see [`BucketPlan`]); returns the settle order (unpadded).
+fn settle_buckets(
+    cell: &mut [Node],
+    seeds: &[u32],
+    offsets: &[(isize, f64); 8],
+    unpadded: &impl Fn(usize) -> usize,
+    plan: BucketPlan,
+) -> Vec<u32> {
+    let mut order = Vec::with_capacity(cell.len());
+    let mut settled = vec![false; cell.len()];
+    let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); plan.ring];
+    buckets[0].extend_from_slice(seeds);
+    let mut pending = seeds.len();
+    let mut k = 0usize;
+    while pending > 0 {
+        let slot = k % plan.ring;
+        let mut items = std::mem::take(&mut buckets[slot]);
+        pending -= items.len();
+        for &i in &items {
+            let i = i as usize;
+            if settled[i] {
+                continue; // a stale duplicate
+            }
+            settled[i] = true;
+            let Node { dist: d, cost, .. } = cell[i];
+            let cp = f64::from(cost);
+            let iu = unpadded(i) as u32;
+            order.push(iu);
+            for &(off, half_len) in offsets {
+                let j = (i as isize + off) as usize;
+                let q = &mut cell[j];
+                let nd = d + (cp + f64::from(q.cost)) * half_len;
+                if nd < q.dist {
+                    q.dist = nd;
+                    q.pred = iu;
+                    let b = (nd * plan.inv_width) as usize;
+                    debug_assert!(
+                        b > k && b < k + plan.ring,
+                        "bucket {b} outside ({k}, {k} + ring)"
+                    );
+                    buckets[b % plan.ring].push(j as u32);
+                    pending += 1;
+                }
+            }
+        }
+        items.clear();
+        buckets[slot] = items;
+        k += 1;
+    }
+    order
+}
+
+/// Dijkstra with the monotone radix heap (any non-negative costs); returns the settle order.
+fn settle_radix(
+    cell: &mut [Node],
+    seeds: &[u32],
+    offsets: &[(isize, f64); 8],
+    unpadded: &impl Fn(usize) -> usize,
+) -> Vec<u32> {
+    let mut heap = RadixHeap::new();
+    for &s in seeds {
+        heap.push(0, s);
+    }
+    let mut order = Vec::with_capacity(cell.len());
+    // Non-negative f64 values order like their bit patterns, so the heap key is an integer.
+    while let Some((key, i)) = heap.pop() {
+        let i = i as usize;
+        let d = f64::from_bits(key);
+        let Node { dist: di, cost, .. } = cell[i];
+        if d > di {
+            continue; // stale entry
+        }
+        let cp = f64::from(cost);
+        let iu = unpadded(i) as u32;
+        order.push(iu);
+        for &(off, half_len) in offsets {
+            let j = (i as isize + off) as usize;
+            let q = &mut cell[j];
+            let nd = d + (cp + f64::from(q.cost)) * half_len;
+            if nd < q.dist {
+                q.dist = nd;
+                q.pred = iu;
+                heap.push(nd.to_bits(), j as u32);
+            }
+        }
+    }
+    order
 }
 
 #[cfg(test)]

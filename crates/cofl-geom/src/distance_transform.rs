@@ -215,6 +215,34 @@ fn distance_to_value(mask: &ArrayView2<bool>, target_value: bool) -> Array2<Scal
     out
 }
 
+/// [`distance_to_value`] with `f64` output: the square roots of the exact integer squared
+/// distances, correctly rounded in `f64`.
+fn distance_to_value_f64(mask: &ArrayView2<bool>, target_value: bool) -> Array2<f64> {
+    let shape = mask.dim();
+    let (rows, cols) = shape;
+    let mask = contiguous(mask);
+    let mut out = Array2::from_elem(shape, f64::INFINITY);
+    let flat = out
+        .as_slice_mut()
+        .expect("freshly allocated, standard layout");
+    squared_distance_rows(&mask, target_value, rows, cols, |r, sq| {
+        let dst = &mut flat[r * cols..(r + 1) * cols];
+        match sq {
+            SquaredRow::Small(sq) => {
+                for (o, &d) in dst.iter_mut().zip(sq) {
+                    *o = f64::from(d).sqrt();
+                }
+            }
+            SquaredRow::Exact(sq) => {
+                for (o, &d) in dst.iter_mut().zip(sq) {
+                    *o = (d as f64).sqrt();
+                }
+            }
+        }
+    });
+    out
+}
+
 /// The mask as a row-major slice, borrowed when it already is one.
 fn contiguous<'a>(mask: &'a ArrayView2<bool>) -> Cow<'a, [bool]> {
     match mask.as_slice() {
@@ -265,6 +293,15 @@ pub fn distance_to_obstacles(free: &ArrayView2<bool>) -> Result<Array2<Scalar>> 
 pub fn distance_to_free(free: &ArrayView2<bool>) -> Result<Array2<Scalar>> {
     check_nonempty("free", free.dim())?;
     Ok(distance_to_value(free, true))
+}
+
+/// The exact Euclidean distance, in `f64` pixels, from every cell to the nearest cell where `mask`
+/// equals `target_value` (0 on those cells, `+inf` everywhere when there is none):
+/// `distance_to_nearest(free, false)` is `D_free` and `distance_to_nearest(free, true)` is `D_obs`
+/// at full precision (the `f32` functions round the same values to `f32`).
+pub fn distance_to_nearest(mask: &ArrayView2<bool>, target_value: bool) -> Result<Array2<f64>> {
+    check_nonempty("mask", mask.dim())?;
+    Ok(distance_to_value_f64(mask, target_value))
 }
 
 /// For every cell the distance, in pixels, to the nearest source (`true`) cell; 0 on sources.

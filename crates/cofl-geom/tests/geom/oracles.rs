@@ -7,7 +7,7 @@ use cofl_geom::bilinear::ScalarSampler;
 use cofl_geom::connected_components::{Connectivity, connected_components};
 use cofl_geom::dijkstra_grid::{NO_PRED, try_dijkstra_grid};
 use cofl_geom::distance_transform::{
-    distance_to_free, distance_to_sources, distance_transform_edt,
+    distance_to_free, distance_to_nearest, distance_to_sources, distance_transform_edt,
 };
 use cofl_geom::math::{PixelPoint, normalized_from_cell};
 use cofl_geom::rasterize::{
@@ -73,9 +73,21 @@ fn grid_strategy() -> impl Strategy<Value = (Array2<bool>, Array2<f32>, Array2<b
             proptest::collection::vec(0.0f32..5.0, n),
             proptest::collection::vec(proptest::bool::weighted(0.08), n),
             0..n,
+            0u8..3,
         )
-            .prop_map(move |(free, cost, src, forced)| {
+            .prop_map(move |(free, cost, src, forced, mode)| {
                 let mut free = Array2::from_shape_vec((r, c), free).unwrap();
+                // Three cost regimes: as drawn (bucket queue with narrow buckets), at least 1 as
+                // the annotator's (wide buckets), and some zero costs (the radix-heap fallback).
+                let cost: Vec<f32> = match mode {
+                    0 => cost,
+                    1 => cost.into_iter().map(|v| v.max(1.0)).collect(),
+                    _ => cost
+                        .into_iter()
+                        .enumerate()
+                        .map(|(i, v)| if i % 4 == 0 { 0.0 } else { v })
+                        .collect(),
+                };
                 let cost = Array2::from_shape_vec((r, c), cost).unwrap();
                 let mut src = Array2::from_shape_vec((r, c), src).unwrap();
                 let forced = (forced / c, forced % c);
@@ -115,6 +127,15 @@ proptest! {
         if m.iter().any(|&v| v) {
             let to_src = distance_to_sources(&m.view()).unwrap();
             assert_close_f32(&to_src, &brute_distance(&m, true))?;
+        }
+    }
+
+    #[test]
+    fn f64_distances_equal_brute_force_exactly(m in mask_strategy(24)) {
+        // Both are the correctly rounded square root of the same integer.
+        for target in [false, true] {
+            let got = distance_to_nearest(&m.view(), target).unwrap();
+            prop_assert_eq!(got, brute_distance(&m, target));
         }
     }
 
@@ -178,13 +199,25 @@ proptest! {
             prop_assert!((d - geo.dist[q] - w).abs() <= 1e-9 * d.max(1.0));
             prop_assert!((len[[r, c]] - len[q] - step_len).abs() < 1e-9);
         }
-        // Settle order: non-decreasing distance, every reached cell exactly once.
+        // Settle order: every reached cell exactly once, after its predecessor, with distances
+        // non-decreasing up to the cheapest edge (cells of one bucket settle in any order).
         let reached = geo.dist.iter().filter(|d| d.is_finite()).count();
         prop_assert_eq!(geo.order.len(), reached);
-        for pair in geo.order.windows(2) {
-            let a = geo.dist.as_slice().unwrap()[pair[0] as usize];
-            let b = geo.dist.as_slice().unwrap()[pair[1] as usize];
-            prop_assert!(a <= b);
+        let dist = geo.dist.as_slice().unwrap();
+        let mut position = vec![usize::MAX; dist.len()];
+        for (k, &i) in geo.order.iter().enumerate() {
+            prop_assert_eq!(position[i as usize], usize::MAX, "cell settled twice");
+            position[i as usize] = k;
+        }
+        let cmin = free.iter().zip(cost.iter()).filter(|(f, _)| **f).map(|(_, &c)| c as f64).fold(f64::INFINITY, f64::min);
+        let mut running_max = 0.0f64;
+        for &i in &geo.order {
+            let p = geo.pred.as_slice().unwrap()[i as usize];
+            if p != NO_PRED {
+                prop_assert!(position[p as usize] < position[i as usize], "pred settled later");
+            }
+            prop_assert!(dist[i as usize] + cmin >= running_max);
+            running_max = running_max.max(dist[i as usize]);
         }
     }
 
