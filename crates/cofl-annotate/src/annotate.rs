@@ -46,7 +46,7 @@ pub struct Annotation {
     /// map has none).
     pub d_free: Array2<f64>,
     /// `C_cost = 1 + λ_safe·[ρ_safe − D_free]₊` on free pixels (1 on obstacles, unused there).
-    pub cost: Array2<f32>,
+    pub cost: Array2<f64>,
     /// Dijkstra result: `D_w` (`dist`), `pred`, settle order.
     pub geodesic: GridGeodesic,
     /// `D_pix`: pixel length of the pred chain to the goal (`∞` where unreachable).
@@ -123,7 +123,7 @@ pub fn annotate(
     let (lambda, rho) = (params.lambda_safe, params.rho_safe);
     let cost = Zip::from(&d_free).and(&free).map_collect(|&d, &f| {
         if f {
-            (1.0 + lambda * (rho - d).max(0.0)) as f32
+            1.0 + lambda * (rho - d).max(0.0)
         } else {
             1.0
         }

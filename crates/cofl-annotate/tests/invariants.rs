@@ -110,7 +110,7 @@ proptest! {
                     Some(q) => {
                         let len = step_len(p, q);
                         prop_assert!((ann.d_pix[p] - ann.d_pix[q] - len).abs() < 1e-9);
-                        let edge = 0.5 * f64::from(ann.cost[p] + ann.cost[q]) * len;
+                        let edge = 0.5 * (ann.cost[p] + ann.cost[q]) * len;
                         prop_assert!(ann.geodesic.dist[q] < ann.geodesic.dist[p]);
                         prop_assert!((ann.geodesic.dist[p] - ann.geodesic.dist[q] - edge).abs() < 1e-6 * (1.0 + ann.geodesic.dist[p]));
                     }

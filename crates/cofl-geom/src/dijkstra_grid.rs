@@ -14,7 +14,7 @@ use std::borrow::Cow;
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{GeomError, Result, check_nonempty, check_shape};
-use crate::math::{Cell, NEIGHBORS_8, Scalar};
+use crate::math::{Cell, NEIGHBORS_8, Real};
 use crate::radix_heap::RadixHeap;
 
 /// `pred` value of cells that have no predecessor: sources, obstacles and unreachable cells.
@@ -108,12 +108,16 @@ fn flat<'a, T: Copy>(a: &'a ArrayView2<T>) -> Cow<'a, [T]> {
     }
 }
 
-fn validate(free: &[bool], cost: &[Scalar], sources: &[bool], cols: usize) -> Result<()> {
+fn validate<T: Real>(free: &[bool], cost: &[T], sources: &[bool], cols: usize) -> Result<()> {
     let cell = |i: usize| (i / cols, i % cols);
     for (i, (&f, &c)) in free.iter().zip(cost).enumerate() {
-        if f && !(c.is_finite() && c >= 0.0) {
+        if f && !(c.finite() && c >= T::default()) {
             let (row, col) = cell(i);
-            return Err(GeomError::InvalidCost { row, col, value: c });
+            return Err(GeomError::InvalidCost {
+                row,
+                col,
+                value: c.to_f64() as f32,
+            });
         }
     }
     let mut any = false;
@@ -133,13 +137,19 @@ fn validate(free: &[bool], cost: &[Scalar], sources: &[bool], cols: usize) -> Re
 }
 
 /// Multi-source Dijkstra over the free cells of `free`, from every `true` cell of `sources`, with
-/// per-cell traversal cost `cost` (only free cells are read).
+/// per-cell traversal cost `cost` (`f32` or `f64`; only free cells are read). Distances are summed
+/// in `f64`.
+///
+/// Ties are broken canonically, independent of the queue: when several neighbours give a cell the
+/// same (bit-identical) distance, its `pred` is the one with the smallest distance, then the
+/// smallest flat index — the predecessor a binary heap of `(distance, row, col)` entries with strict
+/// improvement would pick (for edges of positive cost; across zero-cost edges the first wins).
 ///
 /// Errors: an empty raster, shapes that differ, a NaN / infinite / negative cost on a free cell,
 /// no source, or a source on an obstacle.
-pub fn try_dijkstra_grid(
+pub fn try_dijkstra_grid<T: Real>(
     free: &ArrayView2<bool>,
-    cost: &ArrayView2<Scalar>,
+    cost: &ArrayView2<T>,
     sources: &ArrayView2<bool>,
 ) -> Result<GridGeodesic> {
     let shape = free.dim();
@@ -155,9 +165,9 @@ pub fn try_dijkstra_grid(
 ///
 /// # Panics
 /// When the input violates the contract of [`try_dijkstra_grid`].
-pub fn dijkstra_grid(
+pub fn dijkstra_grid<T: Real>(
     free: &ArrayView2<bool>,
-    cost: &ArrayView2<Scalar>,
+    cost: &ArrayView2<T>,
     sources: &ArrayView2<bool>,
 ) -> GridGeodesic {
     match try_dijkstra_grid(free, cost, sources) {
@@ -166,21 +176,21 @@ pub fn dijkstra_grid(
     }
 }
 
-/// One cell of the padded working grid: everything a relaxation reads or writes, in 16 bytes.
+/// One cell of the padded working grid: everything a relaxation reads or writes.
 #[derive(Clone, Copy)]
 struct Node {
     /// Tentative distance.
     dist: f64,
     /// Traversal cost; `+inf` on blocked cells, so a relaxation into them yields `+inf` and never
     /// improves a distance.
-    cost: f32,
+    cost: f64,
     /// Unpadded index of the predecessor, [`NO_PRED`] when none.
     pred: u32,
 }
 
-fn dijkstra_unchecked(
+fn dijkstra_unchecked<T: Real>(
     free: &[bool],
-    cost: &[Scalar],
+    cost: &[T],
     sources: &[bool],
     (h, w): (usize, usize),
 ) -> GridGeodesic {
@@ -189,7 +199,7 @@ fn dijkstra_unchecked(
     let padded = |r: usize, c: usize| (r + 1) * pw + c + 1;
     let blocked = Node {
         dist: f64::INFINITY,
-        cost: f32::INFINITY,
+        cost: f64::INFINITY,
         pred: NO_PRED,
     };
     let mut cell = vec![blocked; ph * pw];
@@ -203,7 +213,7 @@ fn dijkstra_unchecked(
         );
         for (k, dst) in cell[row..row + w].iter_mut().enumerate() {
             if f[k] {
-                dst.cost = c[k];
+                dst.cost = c[k].to_f64();
             }
             if s[k] {
                 dst.dist = 0.0;
@@ -232,13 +242,23 @@ fn dijkstra_unchecked(
         .iter()
         .zip(cost)
         .filter(|&(&f, _)| f)
-        .fold((f32::INFINITY, 0.0f32), |(lo, hi), (_, &c)| {
-            (lo.min(c), hi.max(c))
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), (_, &c)| {
+            (lo.min(c.to_f64()), hi.max(c.to_f64()))
         });
     let reachable_bound = free.iter().filter(|&&f| f).count() as f64;
-    let order = match BucketPlan::new(f64::from(cmin), f64::from(cmax), reachable_bound) {
-        Some(plan) => settle_buckets(&mut cell, &seeds, &offsets, &unpadded, plan),
-        None => settle_radix(&mut cell, &seeds, &offsets, &unpadded),
+    // Unpadded index → padded index, for the tie rule's look-up of the current predecessor.
+    let padded_of = |u: u32| {
+        let u = u as usize;
+        (u / w + 1) * pw + u % w + 1
+    };
+    let grid = Grid {
+        offsets,
+        unpadded: &unpadded,
+        padded: &padded_of,
+    };
+    let order = match BucketPlan::new(cmin, cmax, reachable_bound) {
+        Some(plan) => settle_buckets(&mut cell, &seeds, &grid, plan),
+        None => settle_radix(&mut cell, &seeds, &grid),
     };
 
     let mut out_dist = Vec::with_capacity(h * w);
@@ -286,14 +306,51 @@ impl BucketPlan {
     }
 }
 
+/// The padded grid's neighbourhood and index maps.
+struct Grid<'a> {
+    /// Padded index offset and half step length of the 8 neighbours.
+    offsets: [(isize, f64); 8],
+    /// Padded → unpadded index.
+    unpadded: &'a dyn Fn(usize) -> usize,
+    /// Unpadded → padded index.
+    padded: &'a dyn Fn(u32) -> usize,
+}
+
+impl Grid<'_> {
+    /// Relax the 8 neighbours of padded cell `i` (distance `d`, cost `cp`, unpadded index `iu`),
+    /// calling `push(j, nd)` for each improved neighbour. An equal distance replaces the
+    /// predecessor when `(d, iu)` is lexicographically smaller than the current one's.
+    #[inline]
+    fn relax(
+        &self,
+        cell: &mut [Node],
+        i: usize,
+        d: f64,
+        cp: f64,
+        iu: u32,
+        mut push: impl FnMut(usize, f64),
+    ) {
+        for &(off, half_len) in &self.offsets {
+            let j = (i as isize + off) as usize;
+            let q = cell[j];
+            let nd = d + (cp + q.cost) * half_len;
+            if nd < q.dist {
+                cell[j].dist = nd;
+                cell[j].pred = iu;
+                push(j, nd);
+            } else if nd == q.dist && d < nd && q.pred != NO_PRED && q.pred != iu {
+                // (`d < nd`: a zero-cost edge could otherwise re-parent an already settled cell.)
+                let old = cell[(self.padded)(q.pred)].dist;
+                if d < old || (d == old && iu < q.pred) {
+                    cell[j].pred = iu;
+                }
+            }
+        }
+    }
+}
+
 /// Dijkstra with a bucket queue (see [`BucketPlan`]); returns the settle order (unpadded).
-fn settle_buckets(
-    cell: &mut [Node],
-    seeds: &[u32],
-    offsets: &[(isize, f64); 8],
-    unpadded: &impl Fn(usize) -> usize,
-    plan: BucketPlan,
-) -> Vec<u32> {
+fn settle_buckets(cell: &mut [Node], seeds: &[u32], grid: &Grid<'_>, plan: BucketPlan) -> Vec<u32> {
     let mut order = Vec::with_capacity(cell.len());
     let mut settled = vec![false; cell.len()];
     let mut buckets: Vec<Vec<u32>> = vec![Vec::new(); plan.ring];
@@ -310,26 +367,20 @@ fn settle_buckets(
                 continue; // a stale duplicate
             }
             settled[i] = true;
-            let Node { dist: d, cost, .. } = cell[i];
-            let cp = f64::from(cost);
-            let iu = unpadded(i) as u32;
+            let Node {
+                dist: d, cost: cp, ..
+            } = cell[i];
+            let iu = (grid.unpadded)(i) as u32;
             order.push(iu);
-            for &(off, half_len) in offsets {
-                let j = (i as isize + off) as usize;
-                let q = &mut cell[j];
-                let nd = d + (cp + f64::from(q.cost)) * half_len;
-                if nd < q.dist {
-                    q.dist = nd;
-                    q.pred = iu;
-                    let b = (nd * plan.inv_width) as usize;
-                    debug_assert!(
-                        b > k && b < k + plan.ring,
-                        "bucket {b} outside ({k}, {k} + ring)"
-                    );
-                    buckets[b % plan.ring].push(j as u32);
-                    pending += 1;
-                }
-            }
+            grid.relax(cell, i, d, cp, iu, |j, nd| {
+                let b = (nd * plan.inv_width) as usize;
+                debug_assert!(
+                    b > k && b < k + plan.ring,
+                    "bucket {b} outside ({k}, {k} + ring)"
+                );
+                buckets[b % plan.ring].push(j as u32);
+                pending += 1;
+            });
         }
         items.clear();
         buckets[slot] = items;
@@ -339,12 +390,7 @@ fn settle_buckets(
 }
 
 /// Dijkstra with the monotone radix heap (any non-negative costs); returns the settle order.
-fn settle_radix(
-    cell: &mut [Node],
-    seeds: &[u32],
-    offsets: &[(isize, f64); 8],
-    unpadded: &impl Fn(usize) -> usize,
-) -> Vec<u32> {
+fn settle_radix(cell: &mut [Node], seeds: &[u32], grid: &Grid<'_>) -> Vec<u32> {
     let mut heap = RadixHeap::new();
     for &s in seeds {
         heap.push(0, s);
@@ -354,23 +400,17 @@ fn settle_radix(
     while let Some((key, i)) = heap.pop() {
         let i = i as usize;
         let d = f64::from_bits(key);
-        let Node { dist: di, cost, .. } = cell[i];
+        let Node {
+            dist: di, cost: cp, ..
+        } = cell[i];
         if d > di {
             continue; // stale entry
         }
-        let cp = f64::from(cost);
-        let iu = unpadded(i) as u32;
+        let iu = (grid.unpadded)(i) as u32;
         order.push(iu);
-        for &(off, half_len) in offsets {
-            let j = (i as isize + off) as usize;
-            let q = &mut cell[j];
-            let nd = d + (cp + f64::from(q.cost)) * half_len;
-            if nd < q.dist {
-                q.dist = nd;
-                q.pred = iu;
-                heap.push(nd.to_bits(), j as u32);
-            }
-        }
+        grid.relax(cell, i, d, cp, iu, |j, nd| {
+            heap.push(nd.to_bits(), j as u32)
+        });
     }
     order
 }

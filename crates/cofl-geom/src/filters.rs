@@ -9,41 +9,10 @@
 //! Every filter works on `f32` and `f64` rasters alike ([`Real`]); the arithmetic runs in the
 //! raster's own precision, as scipy's does for `float32` and `float64` input.
 
-use std::ops::{Add, AddAssign, Mul, Sub};
-
 use ndarray::{Array2, ArrayView2};
 
 use crate::error::{GeomError, Result, check_nonempty};
-
-/// The floating-point types the filters accept: `f32` and `f64`.
-pub trait Real:
-    Copy
-    + Default
-    + PartialOrd
-    + Add<Output = Self>
-    + AddAssign
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Send
-    + Sync
-    + std::fmt::Debug
-    + 'static
-{
-    /// Round an `f64` to this type.
-    fn from_f64(v: f64) -> Self;
-}
-
-impl Real for f32 {
-    fn from_f64(v: f64) -> Self {
-        v as f32
-    }
-}
-
-impl Real for f64 {
-    fn from_f64(v: f64) -> Self {
-        v
-    }
-}
+pub use crate::math::Real;
 
 /// scipy's default `truncate` of the Gaussian kernel, in standard deviations.
 pub const GAUSSIAN_TRUNCATE: f64 = 4.0;

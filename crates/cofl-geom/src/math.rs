@@ -13,6 +13,54 @@
 //!   and bilinear sampling reads raster values as located at `(px, py)` in pixel space
 //!   (see [`crate::bilinear`]).
 
+use std::ops::{Add, AddAssign, Mul, Sub};
+
+/// The floating-point raster types the kernels accept: `f32` and `f64`.
+pub trait Real:
+    Copy
+    + Default
+    + PartialOrd
+    + Add<Output = Self>
+    + AddAssign
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Send
+    + Sync
+    + std::fmt::Debug
+    + 'static
+{
+    /// Round an `f64` to this type.
+    fn from_f64(v: f64) -> Self;
+    /// Widen (or keep) as `f64`.
+    fn to_f64(self) -> f64;
+    /// Whether the value is neither NaN nor infinite.
+    fn finite(self) -> bool;
+}
+
+impl Real for f32 {
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
+    fn finite(self) -> bool {
+        self.is_finite()
+    }
+}
+
+impl Real for f64 {
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    fn to_f64(self) -> f64 {
+        self
+    }
+    fn finite(self) -> bool {
+        self.is_finite()
+    }
+}
+
 /// The scalar type of rasters (distances, filtered fields, flow components).
 pub type Scalar = f32;
 

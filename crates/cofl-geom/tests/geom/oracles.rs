@@ -198,6 +198,18 @@ proptest! {
             let w = 0.5 * (cost[[r, c]] as f64 + cost[q] as f64) * step_len;
             prop_assert!((d - geo.dist[q] - w).abs() <= 1e-9 * d.max(1.0));
             prop_assert!((len[[r, c]] - len[q] - step_len).abs() < 1e-9);
+            // Canonical ties: among the neighbours that give exactly this distance, pred has the
+            // smallest (distance, flat index).
+            let best = neighbors((r, c), shape)
+                .filter(|&(n, _)| free[n] && geo.dist[n] < d)
+                .filter(|&(n, l)| {
+                    geo.dist[n] + (cost[n] as f64 + cost[[r, c]] as f64) * (0.5 * l) == d
+                })
+                .map(|(n, _)| (geo.dist[n], n.0 * shape.1 + n.1))
+                .min_by(|a, b| a.partial_cmp(b).unwrap());
+            if w > 0.0 {
+                prop_assert_eq!(best.map(|b| b.1), Some(q.0 * shape.1 + q.1));
+            }
         }
         // Settle order: every reached cell exactly once, after its predecessor, with distances
         // non-decreasing up to the cheapest edge (cells of one bucket settle in any order).
