@@ -1,0 +1,1 @@
+//! Rollout of CoFL flow fields: the FlowField trait, raster fields, dense and lazily evaluated query grids, Euler integration with the stabilized inverse-time rule and its ablation variants, and closed-loop replanning.
