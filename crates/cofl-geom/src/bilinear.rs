@@ -45,6 +45,52 @@ fn stencil(p: NormalizedPoint, rows: usize, cols: usize) -> Stencil {
     }
 }
 
+/// The four cells a bilinear lookup at a normalized point reads, and its weights, in `f64`: the
+/// same rule as the samplers (`fx = u·W`, `fy = v·H`, clamped to `[0, W−1] × [0, H−1]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BilinearStencil {
+    /// Left column.
+    pub x0: usize,
+    /// Right column (`x0 + 1`, or `x0` at the last column).
+    pub x1: usize,
+    /// Top row.
+    pub y0: usize,
+    /// Bottom row (`y0 + 1`, or `y0` at the last row).
+    pub y1: usize,
+    /// Weight of the right column, `fx − x0`.
+    pub tx: f64,
+    /// Weight of the bottom row, `fy − y0`.
+    pub ty: f64,
+}
+
+impl BilinearStencil {
+    /// The stencil of the normalized point `p` on a `rows × cols` raster (`rows, cols > 0`).
+    /// A NaN coordinate reads cell 0 with NaN weights.
+    #[inline]
+    pub fn new(p: [f64; 2], rows: usize, cols: usize) -> Self {
+        let fx = (p[0] * cols as f64).clamp(0.0, (cols - 1) as f64);
+        let fy = (p[1] * rows as f64).clamp(0.0, (rows - 1) as f64);
+        let x0 = fx.floor() as usize;
+        let y0 = fy.floor() as usize;
+        Self {
+            x0,
+            x1: (x0 + 1).min(cols - 1),
+            y0,
+            y1: (y0 + 1).min(rows - 1),
+            tx: fx - x0 as f64,
+            ty: fy - y0 as f64,
+        }
+    }
+
+    /// Interpolate the values at `(y0, x0)`, `(y0, x1)`, `(y1, x0)`, `(y1, x1)`.
+    #[inline]
+    pub fn interpolate(&self, v00: f64, v01: f64, v10: f64, v11: f64) -> f64 {
+        let top = v00 + (v01 - v00) * self.tx;
+        let bottom = v10 + (v11 - v10) * self.tx;
+        top + (bottom - top) * self.ty
+    }
+}
+
 fn contiguous<'a>(
     view: Option<&'a [Scalar]>,
     iter: impl Iterator<Item = Scalar>,
@@ -152,6 +198,22 @@ impl<'a> VectorSampler<'a> {
         }
         Ok(())
     }
+
+    /// The vector at `p`, with the lookup and interpolation in `f64`.
+    #[inline]
+    pub fn sample_f64(&self, p: [f64; 2]) -> [f64; 2] {
+        let s = BilinearStencil::new(p, self.rows, self.cols);
+        let d = &self.data;
+        let at = |y: usize, x: usize, k: usize| f64::from(d[2 * (y * self.cols + x) + k]);
+        [0, 1].map(|k| {
+            s.interpolate(
+                at(s.y0, s.x0, k),
+                at(s.y0, s.x1, k),
+                at(s.y1, s.x0, k),
+                at(s.y1, s.x1, k),
+            )
+        })
+    }
 }
 
 fn check_len(points: usize, out: usize) -> Result<()> {
@@ -179,6 +241,21 @@ pub fn sample_bilinear_vec2(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn f64_lookup_matches_f32_and_reads_cells_exactly() {
+        let f =
+            ndarray::Array3::from_shape_fn((3, 4, 2), |(r, c, k)| (r * 10 + c + 100 * k) as f32);
+        let s = VectorSampler::new(f.view()).unwrap();
+        assert_eq!(s.sample_f64([0.25, 1.0 / 3.0]), [11.0, 111.0]);
+        let a = s.sample_f64([0.4, 0.55]);
+        let b = s.sample([0.4, 0.55]);
+        assert!((a[0] - f64::from(b[0])).abs() < 1e-4 && (a[1] - f64::from(b[1])).abs() < 1e-4);
+        // Beyond the last row/column: the border.
+        assert_eq!(s.sample_f64([1.0, 1.0]), [23.0, 123.0]);
+        let st = BilinearStencil::new([0.999, 0.0], 3, 4);
+        assert_eq!((st.x0, st.x1), (3, 3));
+    }
     use crate::math::normalized_from_cell;
     use ndarray::{Array2, Array3};
 
