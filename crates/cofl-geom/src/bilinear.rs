@@ -244,8 +244,7 @@ mod tests {
 
     #[test]
     fn f64_lookup_matches_f32_and_reads_cells_exactly() {
-        let f =
-            ndarray::Array3::from_shape_fn((3, 4, 2), |(r, c, k)| (r * 10 + c + 100 * k) as f32);
+        let f = Array3::from_shape_fn((3, 4, 2), |(r, c, k)| (r * 10 + c + 100 * k) as f32);
         let s = VectorSampler::new(f.view()).unwrap();
         assert_eq!(s.sample_f64([0.25, 1.0 / 3.0]), [11.0, 111.0]);
         let a = s.sample_f64([0.4, 0.55]);
