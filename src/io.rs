@@ -194,6 +194,19 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
+/// Write an array as `.npy` atomically.
+pub fn write_atomic_npy<A, S, D>(path: &Path, array: &ArrayBase<S, D>) -> Result<()>
+where
+    A: WritableElement,
+    S: Data<Elem = A>,
+    D: Dimension,
+{
+    let mut buf = Vec::new();
+    ndarray_npy::WriteNpyExt::write_npy(array, &mut buf)
+        .with_context(|| format!("{}: cannot encode .npy", path.display()))?;
+    write_atomic(path, &buf)
+}
+
 /// Encode an RGB image as PNG and write it atomically.
 pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<()> {
     let mut buf = Vec::new();

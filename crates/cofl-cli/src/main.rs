@@ -12,6 +12,7 @@ use cofl::annotate_job::{AnnotateJob, TargetSource, run_annotate};
 use cofl::io::parse_point;
 use cofl::render::FlowStyle;
 use cofl::render_job::{RenderJob, run_render};
+use cofl::rollout_job::{RolloutJob, run_rollout};
 
 // The pipelines allocate and free megabytes of rasters per call; mimalloc keeps those pages
 // mapped where glibc's allocator returns them to the kernel and faults them in again (BENCHMARKS.md).
@@ -33,6 +34,49 @@ enum Command {
     Annotate(AnnotateArgs),
     /// Draw a map or BEV image with a flow field, goal sources and trajectories as a PNG.
     Render(RenderArgs),
+    /// Integrate a raster flow field with the paper's Euler rule; writes [T+1, 2] (or [N, T+1, 2]
+    /// with --starts).
+    Rollout(RolloutArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum ModeArg {
+    Stabilized,
+    InverseTime,
+    UnitSpeed,
+}
+
+#[derive(Debug, Args)]
+struct RolloutArgs {
+    /// Flow field .npy: float32 [H, W, 2] (component 0 = x, 1 = y, normalized units).
+    #[arg(long, value_name = "FLOW.npy")]
+    field: PathBuf,
+    /// Start, normalized X,Y in [0, 1] (x right, y down).
+    #[arg(
+        long,
+        value_name = "X,Y",
+        allow_hyphen_values = true,
+        required_unless_present = "starts"
+    )]
+    start: Option<String>,
+    /// Or many starts at once: .npy [N, 2] (float32 or float64); the output is then [N, T+1, 2].
+    #[arg(long, value_name = "STARTS.npy", conflicts_with = "start")]
+    starts: Option<PathBuf>,
+    /// Euler steps T (Δt = 1/T).
+    #[arg(long, value_name = "T", default_value_t = cofl::rollout::DEFAULT_STEPS)]
+    steps: usize,
+    /// α of the stabilized rule v/((1−t)+β·t^α).
+    #[arg(long, value_name = "A", allow_hyphen_values = true)]
+    alpha: Option<f64>,
+    /// β of the stabilized rule.
+    #[arg(long, value_name = "B", allow_hyphen_values = true)]
+    beta: Option<f64>,
+    /// Time rescaling rule.
+    #[arg(long, value_enum, default_value_t = ModeArg::Stabilized)]
+    mode: ModeArg,
+    /// Output .npy (float32).
+    #[arg(long, value_name = "TRAJ.npy")]
+    out: PathBuf,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -232,6 +276,44 @@ fn render(a: RenderArgs) -> Result<()> {
     Ok(())
 }
 
+fn rollout(a: RolloutArgs) -> Result<()> {
+    use cofl::rollout::{DEFAULT_ALPHA, DEFAULT_BETA, RolloutParams, TimeRule};
+    let rule = match a.mode {
+        ModeArg::Stabilized => TimeRule::Stabilized {
+            alpha: a.alpha.unwrap_or(DEFAULT_ALPHA),
+            beta: a.beta.unwrap_or(DEFAULT_BETA),
+        },
+        other => {
+            if a.alpha.is_some() || a.beta.is_some() {
+                anyhow::bail!("--alpha and --beta apply only to --mode stabilized");
+            }
+            match other {
+                ModeArg::InverseTime => TimeRule::InverseTime,
+                _ => TimeRule::UnitSpeed,
+            }
+        }
+    };
+    let job = RolloutJob {
+        field: a.field,
+        start: a.start.as_deref().map(parse_point).transpose()?,
+        starts: a.starts,
+        params: RolloutParams {
+            steps: a.steps,
+            rule,
+        },
+        out: a.out,
+    };
+    let n = run_rollout(&job)?;
+    println!(
+        "wrote {} ({n} trajector{} of {} points, {})",
+        job.out.display(),
+        if n == 1 { "y" } else { "ies" },
+        job.params.steps + 1,
+        job.params.rule
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -260,6 +342,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Annotate(a) => annotate(a),
         Command::Render(a) => render(a),
+        Command::Rollout(a) => rollout(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

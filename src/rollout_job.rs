@@ -1,0 +1,63 @@
+//! The `cofl rollout` job: integrate a raster flow field from one or many starts.
+
+use std::path::PathBuf;
+
+use anyhow::{Result, bail};
+use ndarray::{Array2, Ix2, Ix3};
+
+use cofl_rollout::{RasterField, RolloutParams, rollout};
+
+use crate::io::{read_npy, write_atomic_npy};
+
+/// Everything `cofl rollout` needs.
+#[derive(Debug, Clone)]
+pub struct RolloutJob {
+    /// Flow field `.npy`, f32 `[H, W, 2]`.
+    pub field: PathBuf,
+    /// One start (writes `[T+1, 2]`).
+    pub start: Option<[f64; 2]>,
+    /// Or a file of starts, f32/f64 `[N, 2]` (writes `[N, T+1, 2]`).
+    pub starts: Option<PathBuf>,
+    /// Steps and rule.
+    pub params: RolloutParams,
+    /// Output `.npy`.
+    pub out: PathBuf,
+}
+
+/// Run the job; returns the number of trajectories written.
+pub fn run_rollout(job: &RolloutJob) -> Result<usize> {
+    let field = read_npy::<f32, Ix3>(&job.field, "a flow field (float32 [H, W, 2])")?;
+    let mut raster = RasterField::new(field.view())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", job.field.display()))?;
+    let starts: Vec<[f64; 2]> = match (&job.start, &job.starts) {
+        (Some(s), None) => vec![*s],
+        (None, Some(p)) => {
+            let a: Array2<f64> = match read_npy::<f64, Ix2>(p, "starts") {
+                Ok(a) => a,
+                Err(_) => {
+                    read_npy::<f32, Ix2>(p, "starts (float32 or float64 [N, 2])")?.mapv(f64::from)
+                }
+            };
+            if a.ncols() != 2 || a.nrows() == 0 {
+                bail!(
+                    "{}: starts must be [N, 2] with N >= 1, found {:?}",
+                    p.display(),
+                    a.shape()
+                );
+            }
+            a.rows().into_iter().map(|r| [r[0], r[1]]).collect()
+        }
+        _ => bail!("give exactly one of --start X,Y and --starts STARTS.npy"),
+    };
+    let trajs = rollout(&mut raster, &starts, &job.params).map_err(|e| match &job.starts {
+        Some(p) => anyhow::anyhow!("{}: {e}", p.display()),
+        None => anyhow::anyhow!("--start: {e}"),
+    })?;
+    let arr = trajs.to_array();
+    if job.start.is_some() {
+        write_atomic_npy(&job.out, &arr.index_axis(ndarray::Axis(0), 0))?;
+    } else {
+        write_atomic_npy(&job.out, &arr)?;
+    }
+    Ok(trajs.count())
+}
