@@ -109,6 +109,70 @@ pub fn apartment(n: usize, seed: u64) -> Array2<u16> {
     m
 }
 
+/// Categories [`random_floor_plan`] furnishes with (mpcat40 indices), with their size range in
+/// fractions of the map side.
+const FURNITURE: [(u16, f64, f64); 9] = [
+    (label::SOFA, 0.10, 0.16),
+    (label::BED, 0.12, 0.18),
+    (label::TABLE, 0.06, 0.12),
+    (label::CHAIR, 0.025, 0.04),
+    (label::CABINET, 0.04, 0.10),
+    (label::PLANT, 0.02, 0.035),
+    (18, 0.03, 0.05), // toilet
+    (15, 0.03, 0.05), // sink
+    (31, 0.05, 0.12), // shelving
+];
+
+/// A random `h × w` floor plan (h, w ≥ 48): outer walls, one to three interior walls with
+/// doorways, and 4–12 pieces of furniture of the categories above at random positions, sizes and
+/// orientations (furniture may touch walls and each other). Deterministic in `seed`.
+pub fn random_floor_plan(h: usize, w: usize, seed: u64) -> Array2<u16> {
+    use label::*;
+    let (h, w) = (h.max(48), w.max(48));
+    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0xD1B5_4A32_D192_ED03) | 1;
+    let mut rnd = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (hf, wf) = (h as f64, w as f64);
+    let s = hf.min(wf);
+    let t = (s / 112.0).max(1.0) * 2.0;
+    let p = PixelPoint::new;
+    let ok = "shapes are finite and inside the map";
+    let mut m = Array2::from_elem((h, w), WALL);
+    let mut v = m.view_mut();
+    fill_rect(&mut v, p(t, t), p(wf - t, hf - t), FLOOR).expect(ok);
+    let walls = 1 + (rnd() * 3.0) as usize;
+    for _ in 0..walls {
+        let vertical = rnd() < 0.5;
+        let (len, across) = if vertical { (hf, wf) } else { (wf, hf) };
+        let at = across * (0.25 + 0.5 * rnd());
+        let door = len * (0.15 + 0.7 * rnd());
+        let half = s * (0.05 + 0.04 * rnd());
+        let seg = |a: f64, b: f64| if vertical { (p(at, a), p(at, b)) } else { (p(a, at), p(b, at)) };
+        let (a0, a1) = seg(0.0, door - half);
+        let (b0, b1) = seg(door + half, len);
+        fill_thick_line(&mut v, a0, a1, t, WALL).expect(ok);
+        fill_thick_line(&mut v, b0, b1, t, WALL).expect(ok);
+    }
+    let pieces = 4 + (rnd() * 9.0) as usize;
+    for _ in 0..pieces {
+        let (lab, lo, hi) = FURNITURE[(rnd() * FURNITURE.len() as f64) as usize % FURNITURE.len()];
+        let size = s * (lo + (hi - lo) * rnd());
+        let aspect = 0.4 + 0.6 * rnd();
+        let centre = p(wf * (0.08 + 0.84 * rnd()), hf * (0.08 + 0.84 * rnd()));
+        if lab == PLANT {
+            fill_disc(&mut v, centre, size / 2.0, lab).expect(ok);
+        } else {
+            let angle = if rnd() < 0.6 { 0.0 } else { (rnd() - 0.5) * std::f64::consts::PI };
+            fill_rotated_rect(&mut v, centre, size / 2.0, size * aspect / 2.0, angle, lab).expect(ok);
+        }
+    }
+    m
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -137,5 +201,17 @@ mod tests {
         )
         .unwrap();
         assert_eq!(chairs.goal.instances.len(), 4);
+    }
+
+    #[test]
+    fn random_floor_plans_are_deterministic_and_furnished() {
+        let a = random_floor_plan(96, 128, 11);
+        assert_eq!(a, random_floor_plan(96, 128, 11));
+        assert_ne!(a, random_floor_plan(96, 128, 12));
+        let labels = LabelMap::mpcat40();
+        let free = labels.free_mask(&a.view()).unwrap();
+        let frac = free.iter().filter(|&&f| f).count() as f64 / (96.0 * 128.0);
+        assert!((0.4..0.95).contains(&frac), "{frac}");
+        assert!(!crate::goal::present_targets(&labels, &a.view()).is_empty());
     }
 }
