@@ -10,7 +10,7 @@ use crate::error::{Result, RolloutError};
 use crate::field::FlowField;
 
 /// Default `α` of the stabilized rule (see the crate README for how it was chosen).
-pub const DEFAULT_ALPHA: f64 = 2.0;
+pub const DEFAULT_ALPHA: f64 = 1.0;
 /// Default `β` of the stabilized rule.
 pub const DEFAULT_BETA: f64 = 0.01;
 /// Default number of Euler steps `T` (the paper's 100).
