@@ -4,7 +4,7 @@
 //! Each layer of the workspace is re-exported under a short name (`cofl::geom`,
 //! `cofl::annotate`, `cofl::rollout`, `cofl::metrics`); see `ARCHITECTURE.md` for the crate table. The jobs behind the `cofl`
 //! commands live here, so that the binary (`cofl-cli`) only parses arguments:
-//! [`annotate_job::run_annotate`], [`render_job::run_render`], [`rollout_job::run_rollout`].
+//! [`annotate_job::run_annotate`], [`render_job::run_render`], [`rollout_job::run_rollout`], [`metrics_job::run_metrics`].
 
 pub use cofl_annotate as annotate;
 pub use cofl_geom as geom;
@@ -14,6 +14,7 @@ pub use cofl_rollout as rollout;
 pub mod annotate_job;
 pub mod gt_eval;
 pub mod io;
+pub mod metrics_job;
 pub mod render;
 pub mod render_job;
 pub mod rollout_job;

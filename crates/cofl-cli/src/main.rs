@@ -10,6 +10,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use cofl::annotate::{AnnotateParams, Side, TargetSpec};
 use cofl::annotate_job::{AnnotateJob, TargetSource, run_annotate};
 use cofl::io::parse_point;
+use cofl::metrics_job::{MetricsJob, run_metrics};
 use cofl::render::FlowStyle;
 use cofl::render_job::{RenderJob, run_render};
 use cofl::rollout_job::{RolloutJob, run_rollout};
@@ -37,6 +38,31 @@ enum Command {
     /// Integrate a raster flow field with the paper's Euler rule; writes [T+1, 2] (or [N, T+1, 2]
     /// with --starts).
     Rollout(RolloutArgs),
+    /// Score a predicted trajectory (and field) against the reference: prints one JSON object with
+    /// fge, cr, curv, plr (and ae, me with --field-pred/--field-ref).
+    Metrics(MetricsArgs),
+}
+
+#[derive(Debug, Args)]
+struct MetricsArgs {
+    /// Predicted trajectory .npy, [K, 2] float32/float64, normalized.
+    #[arg(long, value_name = "TRAJ.npy")]
+    pred: PathBuf,
+    /// Reference (annotated) trajectory .npy, [K, 2].
+    #[arg(long = "ref", value_name = "TRAJ.npy")]
+    reference: PathBuf,
+    /// Obstacle mask: .npy [H, W] (non-zero = obstacle) or a grayscale PNG (non-zero = obstacle).
+    #[arg(long, value_name = "MASK.npy|MASK.png")]
+    obstacles: PathBuf,
+    /// Predicted flow field .npy, float32 [H, W, 2] on the annotated grid.
+    #[arg(long, value_name = "F.npy", requires = "field_ref")]
+    field_pred: Option<PathBuf>,
+    /// Annotated flow field .npy, float32 [H, W, 2].
+    #[arg(long, value_name = "F.npy", requires = "field_pred")]
+    field_ref: Option<PathBuf>,
+    /// Points of the arc-length resampling.
+    #[arg(long, value_name = "K", default_value_t = cofl::metrics::DEFAULT_K)]
+    k: usize,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -314,6 +340,19 @@ fn rollout(a: RolloutArgs) -> Result<()> {
     Ok(())
 }
 
+fn metrics(a: MetricsArgs) -> Result<()> {
+    let job = MetricsJob {
+        pred: a.pred,
+        reference: a.reference,
+        obstacles: a.obstacles,
+        fields: a.field_pred.zip(a.field_ref),
+        k: a.k,
+    };
+    let m = run_metrics(&job)?;
+    println!("{}", serde_json::to_string(&m)?);
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -334,8 +373,17 @@ fn main() -> ExitCode {
             }
             // One line: clap's first line, without the usage block.
             let text = e.render().to_string();
-            let first = text.lines().next().unwrap_or("error: invalid arguments");
-            eprintln!("{first} (see --help)");
+            let head: Vec<&str> = text
+                .lines()
+                .take_while(|l| !l.trim().is_empty())
+                .map(str::trim)
+                .collect();
+            let line = if head.is_empty() {
+                "error: invalid arguments".to_string()
+            } else {
+                head.join(" ")
+            };
+            eprintln!("{line} (see --help)");
             return ExitCode::from(2);
         }
     };
@@ -343,6 +391,7 @@ fn main() -> ExitCode {
         Command::Annotate(a) => annotate(a),
         Command::Render(a) => render(a),
         Command::Rollout(a) => rollout(a),
+        Command::Metrics(a) => metrics(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

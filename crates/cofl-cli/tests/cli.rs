@@ -336,3 +336,157 @@ fn render_rejects_mismatched_rasters() {
     );
     assert!(!out.exists());
 }
+
+#[test]
+fn rollout_and_metrics_follow_the_contract() {
+    let d = scratch("rollout_metrics");
+    // A 20×30 field pointing at (0.8, 0.5) with magnitude = distance to go.
+    let (h, w) = (20, 30);
+    let field = Array3::from_shape_fn((h, w, 2), |(r, c, k)| {
+        let p = [c as f32 / w as f32, r as f32 / h as f32];
+        [0.8 - p[0], 0.5 - p[1]][k]
+    });
+    ndarray_npy::write_npy(d.join("flow.npy"), &field).unwrap();
+    let traj = d.join("traj.npy");
+    run_ok(
+        cofl()
+            .args([
+                "rollout",
+                "--start",
+                "0.1,0.1",
+                "--steps",
+                "40",
+                "--mode",
+                "inverse-time",
+            ])
+            .arg("--field")
+            .arg(d.join("flow.npy"))
+            .arg("--out")
+            .arg(&traj),
+    );
+    let t: Array2<f32> = read_npy(&traj).unwrap();
+    assert_eq!(t.dim(), (41, 2));
+    assert!(
+        (t[[40, 0]] - 0.8).abs() < 0.02 && (t[[40, 1]] - 0.5).abs() < 0.02,
+        "{:?}",
+        t.row(40)
+    );
+    // Many starts.
+    ndarray_npy::write_npy(
+        d.join("starts.npy"),
+        &ndarray::array![[0.1f64, 0.1], [0.9, 0.9], [0.5, 0.2]],
+    )
+    .unwrap();
+    run_ok(
+        cofl()
+            .arg("rollout")
+            .arg("--field")
+            .arg(d.join("flow.npy"))
+            .arg("--starts")
+            .arg(d.join("starts.npy"))
+            .arg("--out")
+            .arg(d.join("many.npy")),
+    );
+    let many: Array3<f32> = read_npy(d.join("many.npy")).unwrap();
+    assert_eq!(many.dim(), (3, 101, 2));
+
+    // Metrics of the reference against itself: zero error, no collision, PLR 1.
+    let reference = Array2::from_shape_fn((50, 2), |(i, k)| [0.1 + 0.01 * i as f32, 0.5][k]);
+    ndarray_npy::write_npy(d.join("ref.npy"), &reference).unwrap();
+    let mask = Array2::<u8>::zeros((h, w));
+    ndarray_npy::write_npy(d.join("mask.npy"), &mask).unwrap();
+    let out = run_ok(
+        cofl()
+            .arg("metrics")
+            .arg("--pred")
+            .arg(d.join("ref.npy"))
+            .arg("--ref")
+            .arg(d.join("ref.npy"))
+            .arg("--obstacles")
+            .arg(d.join("mask.npy"))
+            .arg("--field-pred")
+            .arg(d.join("flow.npy"))
+            .arg("--field-ref")
+            .arg(d.join("flow.npy")),
+    );
+    let m: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert!(m["fge"].as_f64().unwrap() < 1e-6, "{m}");
+    assert_eq!(m["cr"], 0);
+    assert!(m["curv"].as_f64().unwrap() < 1e-9);
+    assert!((m["plr"].as_f64().unwrap() - 1.0).abs() < 1e-6);
+    assert!(m["me"].as_f64().unwrap() < 1e-12);
+    assert!(m["ae"].as_f64().unwrap() < 1.0);
+    // A wall across the path is a collision (PNG mask, non-zero = obstacle).
+    let mut wall = Array2::<u8>::zeros((h, w));
+    wall.column_mut(15).fill(255);
+    write_gray(&d.join("wall.png"), &wall);
+    let out = run_ok(
+        cofl()
+            .arg("metrics")
+            .arg("--pred")
+            .arg(d.join("ref.npy"))
+            .arg("--ref")
+            .arg(d.join("ref.npy"))
+            .arg("--obstacles")
+            .arg(d.join("wall.png")),
+    );
+    let m: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(m["cr"], 1);
+    assert!(m.get("ae").is_none());
+
+    // Bad input.
+    let never = d.join("never.npy");
+    let rollout = |field: &Path, start: &str| {
+        let mut c = cofl();
+        c.arg("rollout")
+            .arg("--field")
+            .arg(field)
+            .args(["--start", start])
+            .arg("--out")
+            .arg(&never);
+        c
+    };
+    ndarray_npy::write_npy(d.join("f64.npy"), &field.mapv(f64::from)).unwrap();
+    run_err(&mut rollout(&d.join("f64.npy"), "0.5,0.5"), "f64.npy");
+    ndarray_npy::write_npy(d.join("three.npy"), &Array3::<f32>::zeros((4, 4, 3))).unwrap();
+    run_err(&mut rollout(&d.join("three.npy"), "0.5,0.5"), "[H, W, 2]");
+    let mut nan = field.clone();
+    nan[[3, 4, 1]] = f32::NAN;
+    ndarray_npy::write_npy(d.join("nan.npy"), &nan).unwrap();
+    run_err(
+        &mut rollout(&d.join("nan.npy"), "0.5,0.5"),
+        "row 3, column 4",
+    );
+    run_err(
+        &mut rollout(&d.join("flow.npy"), "1.2,0.5"),
+        "outside [0, 1]",
+    );
+    assert!(!never.exists());
+    let mut nan_traj = reference.clone();
+    nan_traj[[7, 0]] = f32::NAN;
+    ndarray_npy::write_npy(d.join("nan_traj.npy"), &nan_traj).unwrap();
+    let metrics = |pred: &Path, mask: &Path| {
+        let mut c = cofl();
+        c.arg("metrics")
+            .arg("--pred")
+            .arg(pred)
+            .arg("--ref")
+            .arg(d.join("ref.npy"))
+            .arg("--obstacles")
+            .arg(mask);
+        c
+    };
+    run_err(
+        &mut metrics(&d.join("nan_traj.npy"), &d.join("mask.npy")),
+        "nan_traj.npy",
+    );
+    ndarray_npy::write_npy(d.join("small_mask.npy"), &Array2::<u8>::zeros((5, 5))).unwrap();
+    run_err(
+        metrics(&d.join("ref.npy"), &d.join("small_mask.npy"))
+            .arg("--field-pred")
+            .arg(d.join("flow.npy"))
+            .arg("--field-ref")
+            .arg(d.join("flow.npy")),
+        "small_mask.npy",
+    );
+}
