@@ -69,8 +69,9 @@ fn bench(c: &mut Criterion) {
             })
         });
         group.bench_function(format!("lazy{g}_rollout/1x100"), |b| {
+            let mut base = field.clone();
             b.iter(|| {
-                let mut l = LazyGrid::new(field.clone(), g).unwrap();
+                let mut l = LazyGrid::new(&mut base, g).unwrap();
                 rollout(&mut l, black_box(&starts[..1]), &params).unwrap()
             })
         });
