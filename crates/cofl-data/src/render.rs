@@ -1,0 +1,1 @@
+//! Rendering of scenes into BEV views (top-down and oblique) with semantic maps and calibration.
