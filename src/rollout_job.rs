@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use ndarray::{Array2, Ix2, Ix3};
 
-use cofl_rollout::{RasterField, RolloutParams, rollout};
+use cofl_rollout::{RasterField, RolloutError, RolloutParams, rollout};
 
 use crate::io::{read_npy, write_atomic_npy};
 
@@ -49,9 +49,10 @@ pub fn run_rollout(job: &RolloutJob) -> Result<usize> {
         }
         _ => bail!("give exactly one of --start X,Y and --starts STARTS.npy"),
     };
-    let trajs = rollout(&mut raster, &starts, &job.params).map_err(|e| match &job.starts {
-        Some(p) => anyhow::anyhow!("{}: {e}", p.display()),
-        None => anyhow::anyhow!("--start: {e}"),
+    let trajs = rollout(&mut raster, &starts, &job.params).map_err(|e| match (&e, &job.starts) {
+        (RolloutError::StartOutOfRange { .. }, Some(p)) => anyhow::anyhow!("{}: {e}", p.display()),
+        (RolloutError::StartOutOfRange { .. }, None) => anyhow::anyhow!("--start: {e}"),
+        _ => anyhow::anyhow!("{e}"),
     })?;
     let arr = trajs.to_array();
     if job.start.is_some() {

@@ -1,0 +1,540 @@
+//! The on-disk dataset: synthesis (sharded, resumable), merging, reading, statistics.
+//!
+//! Layout of a dataset directory (all paths in JSON are relative to it):
+//!
+//! ```text
+//! manifest.json                     format, version, generator config, label table, image size,
+//!                                   counts, per-category counts, splits {"train": [...], "val": [...]}
+//! samples.jsonl                     one JSON object per sample (see `SampleRecord`)
+//! scenes/<scene>/scene.json         the metric scene (rooms, walls, doors, objects)
+//! scenes/<scene>/samples.jsonl      the scene's samples (merged into the top-level file)
+//! scenes/<scene>/views/<view>.png       RGB view
+//! scenes/<scene>/views/<view>_sem.png   semantic map (8-bit grayscale, mpcat40 indices)
+//! scenes/<scene>/views/<view>.json      camera calibration (intrinsics, extrinsics, homography)
+//! ```
+//!
+//! A scene directory appears atomically (written under a hidden name, then renamed), so an
+//! interrupted `synth` resumes by skipping the scenes that exist; `samples.jsonl` and
+//! `manifest.json` are rebuilt from the scene directories at the end.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use image::{GrayImage, RgbImage};
+use rand::SeedableRng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use cofl_annotate::instruction::Meaning;
+use cofl_annotate::{LabelEntry, LabelMap, TargetSpec, vocabulary_for};
+
+use crate::error::{DataError, Result, format_err, io_err};
+use crate::render::{HeightField, RenderConfig, ViewKind, render_region_views};
+use crate::samples::{SampleConfig, samples_for_view};
+use crate::scene_gen::{SceneConfig, generate_scene, region_bounds};
+
+/// Name of the format in `manifest.json`.
+pub const FORMAT: &str = "cofl-dataset";
+/// Version of the format.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Everything that determines a synthetic dataset (with the seed and scene count).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SynthConfig {
+    /// Number of scenes.
+    pub scenes: usize,
+    /// Master seed; scene `i` is a pure function of (config, seed, i).
+    pub seed: u64,
+    /// Fraction of scenes in the validation split (scene-wise, default 0.2).
+    pub val_fraction: f64,
+    /// Room margin around each region's bounds, metres (default 0.3).
+    pub region_margin_m: f64,
+    /// Scene generator.
+    pub scene: SceneConfig,
+    /// Renderer (image size, views per region, difficulty).
+    pub render: RenderConfig,
+    /// Samples per view.
+    pub samples: SampleConfig,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        Self {
+            scenes: 10,
+            seed: 0,
+            val_fraction: 0.2,
+            region_margin_m: 0.3,
+            scene: SceneConfig::default(),
+            render: RenderConfig::default(),
+            samples: SampleConfig::default(),
+        }
+    }
+}
+
+/// A shard `K/N`: the scenes `i` with `i mod N == K`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// `K`, 0-based.
+    pub index: usize,
+    /// `N`.
+    pub count: usize,
+}
+
+impl Shard {
+    /// The whole dataset.
+    pub const ALL: Shard = Shard { index: 0, count: 1 };
+
+    /// Parse `K/N` (0 ≤ K < N).
+    pub fn parse(text: &str) -> Result<Self> {
+        let bad = || DataError::Config(format!("shard {text:?}: expected K/N with 0 <= K < N"));
+        let (k, n) = text.split_once('/').ok_or_else(bad)?;
+        let (index, count) = (k.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Self { index, count })
+    }
+
+    /// The scene indices of this shard among `0..scenes`.
+    pub fn scenes(&self, scenes: usize) -> Vec<usize> {
+        (self.index..scenes).step_by(self.count).collect()
+    }
+}
+
+/// One sample as stored in `samples.jsonl`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SampleRecord {
+    /// `scene/view/k`.
+    pub id: String,
+    /// Scene id.
+    pub scene: String,
+    /// Region (room) index in the scene.
+    pub region: usize,
+    /// View id within the scene (`r02_v3`).
+    pub view: String,
+    /// `top_down` or `oblique`.
+    pub kind: String,
+    /// RGB image, relative path.
+    pub image: String,
+    /// Semantic map, relative path.
+    pub semantic: String,
+    /// Camera calibration JSON, relative path.
+    pub calibration: String,
+    /// Image size `[H, W]`.
+    pub size: [usize; 2],
+    /// Instruction text.
+    pub instruction: String,
+    /// Its structured meaning.
+    pub meaning: Meaning,
+    /// Annotation target (category, instance, side).
+    pub target: TargetSpec,
+    /// Start, normalized `(x, y)`.
+    pub start: [f64; 2],
+    /// Reference trajectory, normalized.
+    pub trajectory: Vec<[f32; 2]>,
+}
+
+/// Counts of a dataset or split (the paper's Table II columns).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counts {
+    /// Scenes.
+    pub scenes: usize,
+    /// Regions (rooms with at least one view).
+    pub regions: usize,
+    /// Views.
+    pub views: usize,
+    /// Samples.
+    pub samples: usize,
+}
+
+/// `manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Always [`FORMAT`].
+    pub format: String,
+    /// [`FORMAT_VERSION`].
+    pub version: u32,
+    /// The generator configuration (`null` for imported datasets).
+    pub generator: Option<SynthConfig>,
+    /// The shard this directory holds, `null` for a whole (or merged) dataset.
+    pub shard: Option<Shard>,
+    /// Label table (mpcat40 for synthetic data).
+    pub labels: Vec<LabelEntry>,
+    /// Image size `[H, W]`.
+    pub image_size: [usize; 2],
+    /// Totals.
+    pub counts: Counts,
+    /// Per split.
+    pub split_counts: BTreeMap<String, Counts>,
+    /// Samples per target category.
+    pub categories: BTreeMap<String, usize>,
+    /// How scenes were assigned to splits.
+    pub split_rule: SplitRule,
+    /// Scene ids per split: `{"train": [...], "val": [...]}`.
+    pub splits: BTreeMap<String, Vec<String>>,
+}
+
+/// How scenes are assigned to splits: scene `id` is in `val` when a hash of (`seed`, `id`) falls
+/// below `val_fraction` — scene-wise, and independent of sharding and of the other scenes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SplitRule {
+    /// Seed of the hash.
+    pub seed: u64,
+    /// Fraction of scenes in `val`.
+    pub val_fraction: f64,
+}
+
+impl SplitRule {
+    /// The split (`train` or `val`) of scene `id`.
+    pub fn split_of(&self, id: &str) -> &'static str {
+        // FNV-1a of the id, then a SplitMix64 finaliser with the seed.
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in id.bytes() {
+            h = (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+        }
+        let z = mix(self.seed, h, 0x5EED);
+        if ((z >> 11) as f64 / (1u64 << 53) as f64) < self.val_fraction {
+            "val"
+        } else {
+            "train"
+        }
+    }
+}
+
+fn mix(seed: u64, a: u64, b: u64) -> u64 {
+    let mut z = seed
+        .wrapping_add(a.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add(b.wrapping_mul(0xD1B5_4A32_D192_ED03));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    fs::write(path, bytes).map_err(|e| io_err(path, e))
+}
+
+fn png_bytes_rgb(img: &RgbImage, path: &Path) -> Result<Vec<u8>> {
+    let mut buf = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
+        .map_err(|e| io_err(path, e))?;
+    Ok(buf)
+}
+
+fn png_bytes_gray(img: &GrayImage, path: &Path) -> Result<Vec<u8>> {
+    let mut buf = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
+        .map_err(|e| io_err(path, e))?;
+    Ok(buf)
+}
+
+/// Generate, render, annotate and write scene `index` into `root/scenes/<id>` (atomically).
+/// Returns the number of samples written; an existing scene directory is left as it is.
+pub fn synth_scene(root: &Path, cfg: &SynthConfig, index: usize) -> Result<usize> {
+    let scene = generate_scene(&cfg.scene, cfg.seed, index);
+    let scenes_dir = root.join("scenes");
+    let final_dir = scenes_dir.join(&scene.id);
+    if final_dir.join("samples.jsonl").exists() {
+        return Ok(0);
+    }
+    let stage = scenes_dir.join(format!(".{}.partial-{}", scene.id, std::process::id()));
+    if stage.exists() {
+        fs::remove_dir_all(&stage).map_err(|e| io_err(&stage, e))?;
+    }
+    fs::create_dir_all(stage.join("views")).map_err(|e| io_err(&stage, e))?;
+    let result = write_scene_into(&stage, &scene, cfg, index);
+    if result.is_err() {
+        fs::remove_dir_all(&stage).ok();
+        return result;
+    }
+    fs::rename(&stage, &final_dir).map_err(|e| io_err(&final_dir, e))?;
+    result
+}
+
+fn write_scene_into(stage: &Path, scene: &crate::scene::Scene, cfg: &SynthConfig, index: usize) -> Result<usize> {
+    let labels = LabelMap::mpcat40();
+    let vocab = vocabulary_for(&labels)?;
+    let scene_json = serde_json::to_string(scene).map_err(|e| io_err(stage, e))?;
+    write_file(&stage.join("scene.json"), scene_json.as_bytes())?;
+    let hf = HeightField::new(scene, &cfg.render);
+    let mut lines = String::new();
+    for room in 0..scene.rooms.len() {
+        let bounds = region_bounds(scene, room, cfg.region_margin_m);
+        let views = render_region_views(scene, &hf, room, bounds, &cfg.render, mix(cfg.seed, index as u64, room as u64));
+        for view in views {
+            let vid = format!("r{room:02}_v{}", view.index);
+            let rel = |suffix: &str| format!("scenes/{}/views/{vid}{suffix}", scene.id);
+            let (h, w) = view.semantic.dim();
+            let img_path = stage.join("views").join(format!("{vid}.png"));
+            write_file(&img_path, &png_bytes_rgb(&view.rgb, &img_path)?)?;
+            let sem_path = stage.join("views").join(format!("{vid}_sem.png"));
+            let sem = GrayImage::from_fn(w as u32, h as u32, |x, y| {
+                image::Luma([view.semantic[[y as usize, x as usize]].min(255) as u8])
+            });
+            write_file(&sem_path, &png_bytes_gray(&sem, &sem_path)?)?;
+            let cal_path = stage.join("views").join(format!("{vid}.json"));
+            let cal = serde_json::to_string_pretty(&view.camera).map_err(|e| io_err(&cal_path, e))?;
+            write_file(&cal_path, cal.as_bytes())?;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(cfg.seed ^ 0xA11CE, index as u64, (room * 64 + view.index) as u64));
+            let samples = samples_for_view(&view.semantic.view(), &labels, &vocab, &cfg.samples, &mut rng)?;
+            for (k, (s, _)) in samples.into_iter().enumerate() {
+                let rec = SampleRecord {
+                    id: format!("{}/{vid}/{k}", scene.id),
+                    scene: scene.id.clone(),
+                    region: room,
+                    view: vid.clone(),
+                    kind: match view.kind {
+                        ViewKind::TopDown => "top_down".into(),
+                        ViewKind::Oblique => "oblique".into(),
+                    },
+                    image: rel(".png"),
+                    semantic: rel("_sem.png"),
+                    calibration: rel(".json"),
+                    size: [h, w],
+                    instruction: s.instruction,
+                    meaning: s.meaning,
+                    target: s.target,
+                    start: s.start,
+                    trajectory: s.trajectory,
+                };
+                lines.push_str(&serde_json::to_string(&rec).map_err(|e| io_err(stage, e))?);
+                lines.push('\n');
+            }
+        }
+    }
+    let n = lines.lines().count();
+    write_file(&stage.join("samples.jsonl"), lines.as_bytes())?;
+    Ok(n)
+}
+
+/// Synthesize the scenes of `shard` into `root` (scenes in parallel on the rayon pool; existing
+/// scenes are skipped), then rebuild `samples.jsonl` and `manifest.json`. `progress(done, total)`
+/// is called after each scene.
+pub fn synth(root: &Path, cfg: &SynthConfig, shard: Shard, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<Manifest> {
+    validate_config(cfg)?;
+    fs::create_dir_all(root.join("scenes")).map_err(|e| io_err(root, e))?;
+    check_compatible(root, cfg)?;
+    let indices = shard.scenes(cfg.scenes);
+    let total = indices.len();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    indices
+        .par_iter()
+        .map(|&i| {
+            let r = synth_scene(root, cfg, i);
+            let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            progress(d, total);
+            r
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let expected: Vec<String> = indices.iter().map(|&i| generate_scene_id(i)).collect();
+    let rule = SplitRule {
+        seed: cfg.seed,
+        val_fraction: cfg.val_fraction,
+    };
+    finalize(root, Some(cfg), rule, (shard.count > 1).then_some(shard), Some(&expected))
+}
+
+/// The id of scene `index`.
+pub fn generate_scene_id(index: usize) -> String {
+    format!("scene_{index:05}")
+}
+
+fn validate_config(cfg: &SynthConfig) -> Result<()> {
+    if cfg.scenes == 0 {
+        return Err(DataError::Config("scenes must be at least 1".into()));
+    }
+    if !(0.0..=1.0).contains(&cfg.val_fraction) {
+        return Err(DataError::Config(format!("val_fraction {} is not in [0, 1]", cfg.val_fraction)));
+    }
+    cfg.samples.annotate.validate()?;
+    Ok(())
+}
+
+/// Refuse to resume into a directory made with a different configuration.
+fn check_compatible(root: &Path, cfg: &SynthConfig) -> Result<()> {
+    let path = root.join("manifest.json");
+    if !path.exists() {
+        return Ok(());
+    }
+    let m = read_manifest(root)?;
+    if let Some(g) = &m.generator
+        && (g.seed != cfg.seed || g.scene != cfg.scene || g.render != cfg.render || g.samples != cfg.samples)
+    {
+        return Err(format_err(
+            &path,
+            "was written with a different generator configuration; use a new --out directory",
+        ));
+    }
+    Ok(())
+}
+
+/// Read `manifest.json`.
+pub fn read_manifest(root: &Path) -> Result<Manifest> {
+    let path = root.join("manifest.json");
+    let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+    let m: Manifest = serde_json::from_str(&text).map_err(|e| format_err(&path, e.to_string()))?;
+    if m.format != FORMAT || m.version != FORMAT_VERSION {
+        return Err(format_err(&path, format!("not a {FORMAT} v{FORMAT_VERSION} manifest")));
+    }
+    Ok(m)
+}
+
+/// Read every sample of `samples.jsonl`.
+pub fn read_samples(root: &Path) -> Result<Vec<SampleRecord>> {
+    read_jsonl(&root.join("samples.jsonl"))
+}
+
+fn read_jsonl(path: &Path) -> Result<Vec<SampleRecord>> {
+    let text = fs::read_to_string(path).map_err(|e| io_err(path, e))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| serde_json::from_str(l).map_err(|e| format_err(path, format!("line {}: {e}", i + 1))))
+        .collect()
+}
+
+/// Rebuild `samples.jsonl` and `manifest.json` of `root` from its scene directories (sorted by
+/// id), assigning splits with `rule`. `expected`, when given, lists the scene ids that must be
+/// present.
+pub fn finalize(
+    root: &Path,
+    cfg: Option<&SynthConfig>,
+    rule: SplitRule,
+    shard: Option<Shard>,
+    expected: Option<&[String]>,
+) -> Result<Manifest> {
+    let scenes_dir = root.join("scenes");
+    let mut ids: Vec<String> = fs::read_dir(&scenes_dir)
+        .map_err(|e| io_err(&scenes_dir, e))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| !n.starts_with('.'))
+        .collect();
+    ids.sort();
+    if let Some(exp) = expected
+        && let Some(missing) = exp.iter().find(|e| !ids.contains(e))
+    {
+        return Err(format_err(&scenes_dir.join(missing), "scene missing after synthesis"));
+    }
+    let mut all = String::new();
+    let mut counts = Counts::default();
+    let mut split_counts: BTreeMap<String, Counts> = BTreeMap::new();
+    let mut categories: BTreeMap<String, usize> = BTreeMap::new();
+    let mut splits: BTreeMap<String, Vec<String>> = BTreeMap::from([("train".into(), vec![]), ("val".into(), vec![])]);
+    let mut image_size = [0, 0];
+    for id in &ids {
+        let frag = scenes_dir.join(id).join("samples.jsonl");
+        let records = read_jsonl(&frag)?;
+        let split = rule.split_of(id).to_string();
+        let mut regions = std::collections::BTreeSet::new();
+        let mut views = std::collections::BTreeSet::new();
+        let view_dir = scenes_dir.join(id).join("views");
+        if let Ok(rd) = fs::read_dir(&view_dir) {
+            for e in rd.flatten() {
+                let n = e.file_name().to_string_lossy().into_owned();
+                if let Some(v) = n.strip_suffix(".json") {
+                    views.insert(v.to_string());
+                    regions.insert(v.split('_').next().unwrap_or("").to_string());
+                }
+            }
+        }
+        for r in &records {
+            *categories.entry(r.target.category.clone()).or_default() += 1;
+            image_size = r.size;
+            all.push_str(&serde_json::to_string(r).map_err(|e| io_err(&frag, e))?);
+            all.push('\n');
+        }
+        for c in [&mut counts, split_counts.entry(split.clone()).or_default()] {
+            c.scenes += 1;
+            c.regions += regions.len();
+            c.views += views.len();
+            c.samples += records.len();
+        }
+        splits.entry(split).or_default().push(id.clone());
+    }
+    let manifest = Manifest {
+        format: FORMAT.into(),
+        version: FORMAT_VERSION,
+        generator: cfg.cloned(),
+        shard,
+        labels: LabelMap::mpcat40().entries().to_vec(),
+        image_size,
+        counts,
+        split_counts,
+        categories,
+        split_rule: rule,
+        splits,
+    };
+    atomic_write(&root.join("samples.jsonl"), all.as_bytes())?;
+    let text = serde_json::to_string_pretty(&manifest).map_err(|e| io_err(root, e))?;
+    atomic_write(&root.join("manifest.json"), text.as_bytes())?;
+    Ok(manifest)
+}
+
+/// Write a file atomically (temporary name in the same directory, then rename).
+pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension(format!("partial-{}", std::process::id()));
+    let mut f = fs::File::create(&tmp).map_err(|e| io_err(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| io_err(&tmp, e))?;
+    drop(f);
+    fs::rename(&tmp, path).map_err(|e| io_err(path, e))
+}
+
+/// Join shard directories into `out`: copy their scene directories (all shards must share one
+/// generator configuration) and rebuild the manifest as a single run would have written it.
+pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
+    if shards.is_empty() {
+        return Err(DataError::Config("merge needs at least one input directory".into()));
+    }
+    let mut cfg: Option<SynthConfig> = None;
+    let mut rule: Option<SplitRule> = None;
+    for dir in shards {
+        let m = read_manifest(dir)?;
+        match rule {
+            None => rule = Some(m.split_rule),
+            Some(r) if r == m.split_rule => {}
+            Some(_) => return Err(format_err(&dir.join("manifest.json"), "split rule differs from the first shard")),
+        }
+        match (&cfg, m.generator) {
+            (None, g) => cfg = g,
+            (Some(a), Some(b)) if a.seed == b.seed && a.scene == b.scene && a.render == b.render && a.samples == b.samples => {}
+            _ => return Err(format_err(&dir.join("manifest.json"), "generator configuration differs from the first shard")),
+        }
+    }
+    let target = out.join("scenes");
+    fs::create_dir_all(&target).map_err(|e| io_err(&target, e))?;
+    for dir in shards {
+        let src = dir.join("scenes");
+        for e in fs::read_dir(&src).map_err(|e| io_err(&src, e))?.flatten() {
+            let name = e.file_name();
+            if name.to_string_lossy().starts_with('.') || target.join(&name).exists() {
+                continue;
+            }
+            copy_dir(&e.path(), &target.join(&name))?;
+        }
+    }
+    let rule = rule.expect("at least one shard was read");
+    finalize(out, cfg.as_ref(), rule, None, None)
+}
+
+fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
+    let stage = dst.with_file_name(format!(".{}.partial-{}", dst.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
+    fn rec(src: &Path, dst: &Path) -> Result<()> {
+        fs::create_dir_all(dst).map_err(|e| io_err(dst, e))?;
+        for e in fs::read_dir(src).map_err(|e| io_err(src, e))?.flatten() {
+            let p = e.path();
+            let q = dst.join(e.file_name());
+            if p.is_dir() {
+                rec(&p, &q)?;
+            } else {
+                fs::copy(&p, &q).map_err(|e| io_err(&p, e))?;
+            }
+        }
+        Ok(())
+    }
+    rec(src, &stage)?;
+    fs::rename(&stage, dst).map_err(|e| io_err(dst, e))
+}

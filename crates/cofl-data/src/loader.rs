@@ -1,0 +1,264 @@
+//! Training examples from a dataset directory: image resized for the model, instruction, start,
+//! reference trajectory and `N_s` query points with their target vectors, annotated on the fly;
+//! deterministic by seed and prefetched on the rayon pool.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, sync_channel};
+
+use image::RgbImage;
+use image::imageops::FilterType;
+use ndarray::Array2;
+use rand::SeedableRng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use cofl_annotate::{AnnotateParams, LabelMap, annotate};
+use cofl_geom::bilinear::VectorSampler;
+
+use crate::dataset::{Manifest, SampleRecord, read_manifest, read_samples};
+use crate::error::{DataError, Result, format_err, io_err};
+use crate::sampler::QuerySampler;
+
+/// Which scenes to load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// The `train` scenes.
+    Train,
+    /// The `val` scenes.
+    Val,
+    /// Every scene.
+    All,
+}
+
+impl std::str::FromStr for Split {
+    type Err = DataError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "train" => Ok(Split::Train),
+            "val" => Ok(Split::Val),
+            "all" => Ok(Split::All),
+            o => Err(DataError::Config(format!("unknown split {o:?} (expected train, val or all)"))),
+        }
+    }
+}
+
+/// How examples are built.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LoaderConfig {
+    /// Side of the square image given to the model (default 224; bilinear resize).
+    pub image_size: usize,
+    /// `N_s`, queries per example (default 1000, the paper's).
+    pub queries: usize,
+    /// Query sampler (default stratified 16 × 16).
+    pub sampler: QuerySampler,
+    /// Seed of the query sampling and shuffling.
+    pub seed: u64,
+    /// Shuffle the sample order every epoch.
+    pub shuffle: bool,
+    /// Examples computed ahead (in chunks on the rayon pool).
+    pub prefetch: usize,
+}
+
+impl Default for LoaderConfig {
+    fn default() -> Self {
+        Self {
+            image_size: 224,
+            queries: 1000,
+            sampler: QuerySampler::default(),
+            seed: 0,
+            shuffle: true,
+            prefetch: 32,
+        }
+    }
+}
+
+/// One training example.
+#[derive(Debug, Clone)]
+pub struct Example {
+    /// Sample id.
+    pub id: String,
+    /// The view, resized to `image_size²`.
+    pub image: RgbImage,
+    /// Instruction text.
+    pub instruction: String,
+    /// Start, normalized.
+    pub start: [f64; 2],
+    /// Reference trajectory, normalized.
+    pub trajectory: Vec<[f32; 2]>,
+    /// Query points, normalized.
+    pub queries: Vec<[f32; 2]>,
+    /// `V*` bilinearly sampled at the queries.
+    pub targets: Vec<[f32; 2]>,
+}
+
+/// An opened dataset.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    root: PathBuf,
+    manifest: Manifest,
+    samples: Vec<SampleRecord>,
+    labels: LabelMap,
+    annotate: AnnotateParams,
+}
+
+impl Dataset {
+    /// Open `root` (reads `manifest.json` and `samples.jsonl`).
+    pub fn open(root: &Path) -> Result<Self> {
+        let manifest = read_manifest(root)?;
+        let samples = read_samples(root)?;
+        let labels = LabelMap::new(manifest.labels.clone())?;
+        let annotate = manifest
+            .generator
+            .as_ref()
+            .map(|g| g.samples.annotate.clone())
+            .unwrap_or_default();
+        Ok(Self {
+            root: root.to_path_buf(),
+            manifest,
+            samples,
+            labels,
+            annotate,
+        })
+    }
+
+    /// The manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// Every sample.
+    pub fn samples(&self) -> &[SampleRecord] {
+        &self.samples
+    }
+
+    /// The label table.
+    pub fn labels(&self) -> &LabelMap {
+        &self.labels
+    }
+
+    /// The dataset directory.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The samples of a split.
+    pub fn split(&self, split: Split) -> Vec<&SampleRecord> {
+        let in_split = |scene: &str| match split {
+            Split::All => true,
+            Split::Train => self.manifest.splits.get("train").is_some_and(|v| v.iter().any(|s| s == scene)),
+            Split::Val => self.manifest.splits.get("val").is_some_and(|v| v.iter().any(|s| s == scene)),
+        };
+        self.samples.iter().filter(|s| in_split(&s.scene)).collect()
+    }
+
+    /// Read a sample's semantic map.
+    pub fn semantic(&self, rec: &SampleRecord) -> Result<Array2<u16>> {
+        read_semantic(&self.root.join(&rec.semantic))
+    }
+
+    /// Read a sample's RGB view.
+    pub fn image(&self, rec: &SampleRecord) -> Result<RgbImage> {
+        let p = self.root.join(&rec.image);
+        Ok(image::open(&p).map_err(|e| io_err(&p, e))?.to_rgb8())
+    }
+
+    /// Build the example of `rec`: annotate its semantic map (the sample's target), resize the
+    /// image, draw queries with `rng_seed` and sample `V*` at them.
+    pub fn example(&self, rec: &SampleRecord, cfg: &LoaderConfig, rng_seed: u64) -> Result<Example> {
+        let semantic = self.semantic(rec)?;
+        let ann = annotate(&semantic.view(), &self.labels, &rec.target, &self.annotate)?;
+        let img = self.image(rec)?;
+        let image = if img.width() as usize == cfg.image_size && img.height() as usize == cfg.image_size {
+            img
+        } else {
+            image::imageops::resize(&img, cfg.image_size as u32, cfg.image_size as u32, FilterType::Triangle)
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(rng_seed);
+        let queries = cfg.sampler.sample(cfg.queries, &rec.trajectory, &mut rng);
+        let sampler = VectorSampler::new(ann.flow.view()).map_err(cofl_annotate::AnnotateError::from)?;
+        let mut targets = vec![[0.0f32; 2]; queries.len()];
+        sampler.sample_batch(&queries, &mut targets).map_err(cofl_annotate::AnnotateError::from)?;
+        Ok(Example {
+            id: rec.id.clone(),
+            image,
+            instruction: rec.instruction.clone(),
+            start: rec.start,
+            trajectory: rec.trajectory.clone(),
+            queries,
+            targets,
+        })
+    }
+
+    /// The examples of `split` for `epoch`, in a deterministic (optionally shuffled) order,
+    /// computed ahead on the rayon pool by a background thread.
+    pub fn loader(self: &Arc<Self>, split: Split, cfg: &LoaderConfig, epoch: u64) -> Loader {
+        let mut order: Vec<usize> = {
+            let wanted: std::collections::HashSet<&str> = self.split(split).iter().map(|r| r.id.as_str()).collect();
+            (0..self.samples.len()).filter(|&i| wanted.contains(self.samples[i].id.as_str())).collect()
+        };
+        if cfg.shuffle {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            for i in (1..order.len()).rev() {
+                order.swap(i, rand::RngExt::random_range(&mut rng, 0..=i));
+            }
+        }
+        let len = order.len();
+        let chunk = cfg.prefetch.max(1);
+        let (tx, rx) = sync_channel::<Result<Example>>(chunk * 2);
+        let ds = Arc::clone(self);
+        let cfg = cfg.clone();
+        std::thread::spawn(move || {
+            for part in order.chunks(chunk) {
+                let batch: Vec<Result<Example>> = part
+                    .par_iter()
+                    .map(|&i| {
+                        let seed = cfg.seed ^ epoch.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                        ds.example(&ds.samples[i], &cfg, seed)
+                    })
+                    .collect();
+                for ex in batch {
+                    if tx.send(ex).is_err() {
+                        return; // the consumer hung up
+                    }
+                }
+            }
+        });
+        Loader { rx, remaining: len }
+    }
+}
+
+/// Prefetching iterator of examples (see [`Dataset::loader`]).
+pub struct Loader {
+    rx: Receiver<Result<Example>>,
+    remaining: usize,
+}
+
+impl Iterator for Loader {
+    type Item = Result<Example>;
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.remaining == 0 {
+            return None;
+        }
+        self.remaining -= 1;
+        self.rx.recv().ok()
+    }
+
+    fn size_hint(&self) -> (usize, Option<usize>) {
+        (self.remaining, Some(self.remaining))
+    }
+}
+
+/// Read an 8- or 16-bit grayscale semantic PNG.
+pub fn read_semantic(path: &Path) -> Result<Array2<u16>> {
+    let img = image::open(path).map_err(|e| io_err(path, e))?;
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let data: Vec<u16> = match img {
+        image::DynamicImage::ImageLuma8(g) => g.into_raw().into_iter().map(u16::from).collect(),
+        image::DynamicImage::ImageLuma16(g) => g.into_raw(),
+        other => return Err(format_err(path, format!("a {:?} image is not a semantic map (expected 8/16-bit grayscale)", other.color()))),
+    };
+    Array2::from_shape_vec((h, w), data).map_err(|e| format_err(path, e.to_string()))
+}
