@@ -121,8 +121,9 @@ pub struct SampleRecord {
     pub image: String,
     /// Semantic map, relative path.
     pub semantic: String,
-    /// Camera calibration JSON, relative path.
-    pub calibration: String,
+    /// Camera calibration JSON, relative path (absent for imported views without calibration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<String>,
     /// Image size `[H, W]`.
     pub size: [usize; 2],
     /// Instruction text.
@@ -292,7 +293,7 @@ fn write_scene_into(stage: &Path, scene: &crate::scene::Scene, cfg: &SynthConfig
                     },
                     image: rel(".png"),
                     semantic: rel("_sem.png"),
-                    calibration: rel(".json"),
+                    calibration: Some(rel(".json")),
                     size: [h, w],
                     instruction: s.instruction,
                     meaning: s.meaning,
@@ -334,7 +335,7 @@ pub fn synth(root: &Path, cfg: &SynthConfig, shard: Shard, progress: &(dyn Fn(us
         seed: cfg.seed,
         val_fraction: cfg.val_fraction,
     };
-    finalize(root, Some(cfg), rule, (shard.count > 1).then_some(shard), Some(&expected))
+    finalize(root, Some(cfg), &LabelMap::mpcat40(), rule, (shard.count > 1).then_some(shard), Some(&expected))
 }
 
 /// The id of scene `index`.
@@ -402,6 +403,7 @@ fn read_jsonl(path: &Path) -> Result<Vec<SampleRecord>> {
 pub fn finalize(
     root: &Path,
     cfg: Option<&SynthConfig>,
+    labels: &LabelMap,
     rule: SplitRule,
     shard: Option<Shard>,
     expected: Option<&[String]>,
@@ -435,7 +437,7 @@ pub fn finalize(
         if let Ok(rd) = fs::read_dir(&view_dir) {
             for e in rd.flatten() {
                 let n = e.file_name().to_string_lossy().into_owned();
-                if let Some(v) = n.strip_suffix(".json") {
+                if let Some(v) = n.strip_suffix("_sem.png") {
                     views.insert(v.to_string());
                     regions.insert(v.split('_').next().unwrap_or("").to_string());
                 }
@@ -460,7 +462,7 @@ pub fn finalize(
         version: FORMAT_VERSION,
         generator: cfg.cloned(),
         shard,
-        labels: LabelMap::mpcat40().entries().to_vec(),
+        labels: labels.entries().to_vec(),
         image_size,
         counts,
         split_counts,
@@ -491,8 +493,14 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
     }
     let mut cfg: Option<SynthConfig> = None;
     let mut rule: Option<SplitRule> = None;
+    let mut labels: Option<Vec<LabelEntry>> = None;
     for dir in shards {
         let m = read_manifest(dir)?;
+        match &labels {
+            None => labels = Some(m.labels.clone()),
+            Some(l) if *l == m.labels => {}
+            Some(_) => return Err(format_err(&dir.join("manifest.json"), "label table differs from the first shard")),
+        }
         match rule {
             None => rule = Some(m.split_rule),
             Some(r) if r == m.split_rule => {}
@@ -517,7 +525,8 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
         }
     }
     let rule = rule.expect("at least one shard was read");
-    finalize(out, cfg.as_ref(), rule, None, None)
+    let labels = LabelMap::new(labels.unwrap_or_default())?;
+    finalize(out, cfg.as_ref(), &labels, rule, None, None)
 }
 
 fn copy_dir(src: &Path, dst: &Path) -> Result<()> {

@@ -1,0 +1,166 @@
+//! The `cofl data …` jobs: synthesis with a progress bar, merging, statistics, import and preview
+//! contact sheets.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use image::RgbImage;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use cofl_annotate::annotate;
+use cofl_data::dataset::{Manifest, Shard, SynthConfig, merge, read_manifest, synth};
+use cofl_data::import::{ImportReport, import};
+use cofl_data::loader::Dataset;
+use cofl_data::samples::SampleConfig;
+
+use crate::io::write_png;
+use crate::render::{FlowStyle, Overlay, colorize_semantic, free_background, render};
+
+/// What a synthesis run reports.
+#[derive(Debug, Clone)]
+pub struct SynthReport {
+    /// The manifest written.
+    pub manifest: Manifest,
+    /// Wall-clock seconds.
+    pub seconds: f64,
+    /// Bytes on disk of the dataset directory.
+    pub bytes: u64,
+}
+
+fn progress_bar(total: usize, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(total as u64);
+    if let Ok(style) = ProgressStyle::with_template(&format!(
+        "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {what} ({{per_sec}}, ETA {{eta}})"
+    )) {
+        pb.set_style(style.progress_chars("=> "));
+    }
+    pb
+}
+
+/// Bytes under `dir`.
+pub fn dir_size(dir: &Path) -> u64 {
+    let mut total = 0;
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            let p = e.path();
+            total += if p.is_dir() {
+                dir_size(&p)
+            } else {
+                e.metadata().map(|m| m.len()).unwrap_or(0)
+            };
+        }
+    }
+    total
+}
+
+/// `cofl data synth`: generate the scenes of `shard` into `out` (resumable).
+pub fn run_synth(out: &Path, cfg: &SynthConfig, shard: Shard, show_progress: bool) -> Result<SynthReport> {
+    let t = Instant::now();
+    let total = shard.scenes(cfg.scenes).len();
+    let pb = progress_bar(total, "scenes");
+    if !show_progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let manifest = synth(out, cfg, shard, &|done, _| pb.set_position(done as u64))?;
+    pb.finish_and_clear();
+    Ok(SynthReport {
+        manifest,
+        seconds: t.elapsed().as_secs_f64(),
+        bytes: dir_size(out),
+    })
+}
+
+/// `cofl data merge`.
+pub fn run_merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
+    Ok(merge(out, shards)?)
+}
+
+/// `cofl data import`.
+pub fn run_import(layout: &Path, out: &Path, seed: u64, val_fraction: f64, strict: bool) -> Result<ImportReport> {
+    Ok(import(layout, out, &SampleConfig::default(), seed, val_fraction, strict)?)
+}
+
+/// `cofl data stats`: the paper's Table II columns per split and the per-category sample counts,
+/// as Markdown.
+pub fn stats_markdown(dir: &Path) -> Result<String> {
+    let m = read_manifest(dir)?;
+    let mut s = format!(
+        "{} ({} v{}, {}×{} px)\n\n| split | scenes | regions | views | samples |\n|---|---:|---:|---:|---:|\n",
+        dir.display(),
+        m.format,
+        m.version,
+        m.image_size[1],
+        m.image_size[0]
+    );
+    for (name, c) in &m.split_counts {
+        s.push_str(&format!("| {name} | {} | {} | {} | {} |\n", c.scenes, c.regions, c.views, c.samples));
+    }
+    let c = &m.counts;
+    s.push_str(&format!("| total | {} | {} | {} | {} |\n\n| category | samples |\n|---|---:|\n", c.scenes, c.regions, c.views, c.samples));
+    let mut cats: Vec<_> = m.categories.iter().collect();
+    cats.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
+    for (k, v) in cats {
+        s.push_str(&format!("| {k} | {v} |\n"));
+    }
+    Ok(s)
+}
+
+/// `cofl data preview`: a contact sheet of `count` samples (evenly spread over the dataset), one
+/// row each: image | semantic map | annotated field | trajectory over the image.
+pub fn run_preview(dir: &Path, out: &Path, count: usize) -> Result<PathBuf> {
+    let ds = Arc::new(Dataset::open(dir)?);
+    let samples = ds.samples();
+    anyhow::ensure!(!samples.is_empty(), "{}: the dataset has no samples", dir.display());
+    let count = count.clamp(1, samples.len());
+    let picks: Vec<usize> = (0..count).map(|i| i * samples.len() / count).collect();
+    let mut rows: Vec<[RgbImage; 4]> = Vec::new();
+    for &i in &picks {
+        let rec = &samples[i];
+        let semantic = ds.semantic(rec)?;
+        let rgb = ds.image(rec)?;
+        let ann = annotate(&semantic.view(), ds.labels(), &rec.target, &Default::default())
+            .with_context(|| format!("{}: annotating {}", dir.display(), rec.id))?;
+        let traj: Vec<[f32; 2]> = rec.trajectory.clone();
+        let sem = colorize_semantic(&semantic.view(), ds.labels());
+        let field = render(
+            &free_background(&ann.free.view()),
+            &Overlay {
+                flow: Some(ann.flow.clone()),
+                free: Some(ann.free.clone()),
+                sources: Some(ann.goal.sources.clone()),
+                style: FlowStyle::Arrows,
+                scale: 1,
+                step: 12,
+                ..Overlay::default()
+            },
+        );
+        let over = render(
+            &rgb,
+            &Overlay {
+                sources: Some(ann.goal.sources.clone()),
+                trajectories: vec![traj],
+                scale: 1,
+                style: FlowStyle::None,
+                ..Overlay::default()
+            },
+        );
+        rows.push([rgb, sem, field, over]);
+    }
+    let (pw, ph) = (rows[0][0].width(), rows[0][0].height());
+    let gap = 4;
+    let mut sheet = RgbImage::from_pixel(4 * pw + 3 * gap, rows.len() as u32 * (ph + gap), image::Rgb([255, 255, 255]));
+    for (r, row) in rows.iter().enumerate() {
+        for (c, panel) in row.iter().enumerate() {
+            let panel = if panel.width() != pw || panel.height() != ph {
+                image::imageops::resize(panel, pw, ph, image::imageops::FilterType::Triangle)
+            } else {
+                panel.clone()
+            };
+            image::imageops::replace(&mut sheet, &panel, i64::from(c as u32 * (pw + gap)), i64::from(r as u32 * (ph + gap)));
+        }
+    }
+    write_png(out, &sheet)?;
+    Ok(out.to_path_buf())
+}
