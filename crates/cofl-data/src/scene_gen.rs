@@ -2241,22 +2241,37 @@ fn living_room(p: &mut Placer<'_>, rng: &mut ChaCha8Rng) {
         if p.try_place(&tv, c, yaw, None).is_none() {
             p.try_wall(rng, &tv, &[opposite], false, None, 8);
         }
-        // Armchairs at the ends of the coffee table, facing it.
+        // Armchairs (or a second, shorter sofa) at the ends of the coffee table, facing it.
         if let Some(ti) = table_at {
+            let mut second_sofa = false;
             for sx in [1.0, -1.0] {
-                if !p.chance(rng, 0.45) {
+                let seat = if !second_sofa && p.chance(rng, 0.25) {
+                    second_sofa = true;
+                    let mut s2 = sofa_item(rng);
+                    if s2.half[0] > 0.95 {
+                        s2 = sofa_item(rng);
+                    }
+                    s2
+                } else if p.chance(rng, 0.45) {
+                    armchair_item(rng)
+                } else {
                     continue;
-                }
-                let arm = armchair_item(rng);
+                };
                 let tx = table.half[0].max(table.half[1]);
-                let off = rot(
-                    syaw,
-                    [sx * (tx + rng.random_range(0.3..0.5) + arm.half[1]), 0.0],
-                );
                 let tcen = p.objects[ti].center;
-                let c = [tcen[0] + off[0], tcen[1] + off[1]];
-                let yaw = syaw + sx * FRAC_PI_2 + rng.random_range(-0.4..0.4);
-                p.try_place(&arm, c, yaw, group);
+                let turn = if seat.label == label::SOFA {
+                    0.0
+                } else {
+                    rng.random_range(-0.4..0.4)
+                };
+                for gap in [0.45, 0.35, 0.6] {
+                    let off = rot(syaw, [sx * (tx + gap + seat.half[1]), 0.0]);
+                    let c = [tcen[0] + off[0], tcen[1] + off[1]];
+                    let yaw = syaw + sx * FRAC_PI_2 + turn;
+                    if p.try_place(&seat, c, yaw, group).is_some() {
+                        break;
+                    }
+                }
             }
         }
     } else {
@@ -2494,9 +2509,10 @@ fn kitchen(p: &mut Placer<'_>, rng: &mut ChaCha8Rng) {
         p.try_table_group(rng, &table, n, 2, false, 15);
     }
     for _ in 0..p.count(rng, 0, 2) {
+        // Spare stools stand by a wall.
         let flag = rng.random_bool(0.5);
         let stool = stool_item(rng, flag);
-        p.try_free(rng, &stool, false, 8);
+        p.try_wall(rng, &stool, &sides, false, None, 8);
     }
     decorate(p, rng, (0, 1), (0, 2), (0, 0));
 }

@@ -10,9 +10,19 @@ use cofl_data::scene_gen::{SceneConfig, generate_scene, label, object_contains, 
 
 const SEED: u64 = 7;
 
+/// Scenes `0..n` of dataset [`SEED`]; the geometric tests take `n` from `COFL_SCENE_GEN_N` when
+/// set (a stress run, e.g. `COFL_SCENE_GEN_N=500`).
 fn scenes(n: usize) -> Vec<Scene> {
     let cfg = SceneConfig::default();
     (0..n).map(|i| generate_scene(&cfg, SEED, i)).collect()
+}
+
+fn many(n: usize) -> Vec<Scene> {
+    let n = std::env::var("COFL_SCENE_GEN_N")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(n);
+    scenes(n)
 }
 
 /// Independent point-in-footprint test (object frame: `R(-yaw) (p - c)`).
@@ -163,7 +173,7 @@ fn deterministic_per_seed_and_index() {
 fn floor_plan_is_sane() {
     let cfg = SceneConfig::default();
     let mut corridors = 0;
-    for s in scenes(30) {
+    for s in many(30) {
         assert!(
             (cfg.min_size_m..=cfg.max_size_m + 1e-9).contains(&s.width_m),
             "{}",
@@ -243,7 +253,7 @@ fn floor_plan_is_sane() {
 
 #[test]
 fn every_room_is_reachable_through_doors() {
-    for s in scenes(20) {
+    for s in many(20) {
         let r = Raster::new(&s, 0.05, false, 0.0);
         // Room interiors are free of walls.
         for (i, room) in s.rooms.iter().enumerate() {
@@ -322,7 +332,7 @@ fn every_room_is_reachable_through_doors() {
 #[test]
 fn rooms_stay_connected_with_furniture() {
     // A 10 cm wide robot (objects inflated by 5 cm) reaches every door and part of every room.
-    for s in scenes(20) {
+    for s in many(20) {
         let r = Raster::new(&s, 0.05, true, 0.05);
         let start = r.cell(s.doors[0].center);
         assert!(!r.blocked[start], "{}: first door blocked", s.id);
@@ -358,7 +368,7 @@ fn rooms_stay_connected_with_furniture() {
 #[test]
 fn furniture_does_not_overlap_and_stays_in_its_room() {
     let res = 0.02;
-    for s in scenes(20) {
+    for s in many(20) {
         let nx = (s.width_m / res).ceil() as usize;
         let ny = (s.height_m / res).ceil() as usize;
         let mut owner: Vec<i32> = vec![-1; nx * ny];
@@ -401,7 +411,7 @@ fn furniture_does_not_overlap_and_stays_in_its_room() {
 fn doorways_are_kept_clear() {
     let clear = 0.8;
     let res = 0.02;
-    for s in scenes(20) {
+    for s in many(20) {
         for d in &s.doors {
             // The strip `width` wide and `clear` metres either side of the wall centre line.
             let (along, across) = (d.width / 2.0, clear);
@@ -526,7 +536,7 @@ fn size_range(l: u16) -> ([f64; 2], [f64; 2]) {
 
 #[test]
 fn sizes_are_realistic() {
-    for s in scenes(20) {
+    for s in many(20) {
         for o in &s.objects {
             let (len, h) = size_range(o.label);
             let long = 2.0 * o.half[0].max(o.half[1]);
@@ -591,7 +601,7 @@ fn shape_cues_and_orientations() {
                 }
                 label::SOFA => {
                     assert!(o.details.len() >= 3, "sofa without cushions");
-                    assert!(back_to_wall(&s, o) < 0.1, "sofa not against a wall");
+                    // A second sofa may stand free, facing the coffee table (checked below).
                 }
                 label::COUNTER | label::BATHTUB | label::TV_MONITOR | label::SHELVING => {
                     let island = o.label == label::COUNTER && back_to_wall(&s, o) >= 0.1;
@@ -618,6 +628,22 @@ fn shape_cues_and_orientations() {
                     o.category
                 );
             }
+        }
+        // In every room with sofas, one has its back to a wall.
+        let sofa_rooms: BTreeSet<usize> = s
+            .objects
+            .iter()
+            .filter(|o| o.label == label::SOFA)
+            .map(|o| o.room)
+            .collect();
+        for r in sofa_rooms {
+            assert!(
+                s.objects
+                    .iter()
+                    .any(|o| o.label == label::SOFA && o.room == r && back_to_wall(&s, o) < 0.1),
+                "{}: no sofa against a wall in room {r}",
+                s.id
+            );
         }
         // Chairs next to a table face it.
         for c in s
