@@ -56,7 +56,12 @@ pub fn dir_size(dir: &Path) -> u64 {
 }
 
 /// `cofl data synth`: generate the scenes of `shard` into `out` (resumable).
-pub fn run_synth(out: &Path, cfg: &SynthConfig, shard: Shard, show_progress: bool) -> Result<SynthReport> {
+pub fn run_synth(
+    out: &Path,
+    cfg: &SynthConfig,
+    shard: Shard,
+    show_progress: bool,
+) -> Result<SynthReport> {
     let t = Instant::now();
     let total = shard.scenes(cfg.scenes).len();
     let pb = progress_bar(total, "scenes");
@@ -78,8 +83,21 @@ pub fn run_merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
 }
 
 /// `cofl data import`.
-pub fn run_import(layout: &Path, out: &Path, seed: u64, val_fraction: f64, strict: bool) -> Result<ImportReport> {
-    Ok(import(layout, out, &SampleConfig::default(), seed, val_fraction, strict)?)
+pub fn run_import(
+    layout: &Path,
+    out: &Path,
+    seed: u64,
+    val_fraction: f64,
+    strict: bool,
+) -> Result<ImportReport> {
+    Ok(import(
+        layout,
+        out,
+        &SampleConfig::default(),
+        seed,
+        val_fraction,
+        strict,
+    )?)
 }
 
 /// `cofl data stats`: the paper's Table II columns per split and the per-category sample counts,
@@ -95,10 +113,16 @@ pub fn stats_markdown(dir: &Path) -> Result<String> {
         m.image_size[0]
     );
     for (name, c) in &m.split_counts {
-        s.push_str(&format!("| {name} | {} | {} | {} | {} |\n", c.scenes, c.regions, c.views, c.samples));
+        s.push_str(&format!(
+            "| {name} | {} | {} | {} | {} |\n",
+            c.scenes, c.regions, c.views, c.samples
+        ));
     }
     let c = &m.counts;
-    s.push_str(&format!("| total | {} | {} | {} | {} |\n\n| category | samples |\n|---|---:|\n", c.scenes, c.regions, c.views, c.samples));
+    s.push_str(&format!(
+        "| total | {} | {} | {} | {} |\n\n| category | samples |\n|---|---:|\n",
+        c.scenes, c.regions, c.views, c.samples
+    ));
     let mut cats: Vec<_> = m.categories.iter().collect();
     cats.sort_by(|a, b| b.1.cmp(a.1).then(a.0.cmp(b.0)));
     for (k, v) in cats {
@@ -112,7 +136,11 @@ pub fn stats_markdown(dir: &Path) -> Result<String> {
 pub fn run_preview(dir: &Path, out: &Path, count: usize) -> Result<PathBuf> {
     let ds = Arc::new(Dataset::open(dir)?);
     let samples = ds.samples();
-    anyhow::ensure!(!samples.is_empty(), "{}: the dataset has no samples", dir.display());
+    anyhow::ensure!(
+        !samples.is_empty(),
+        "{}: the dataset has no samples",
+        dir.display()
+    );
     let count = count.clamp(1, samples.len());
     let picks: Vec<usize> = (0..count).map(|i| i * samples.len() / count).collect();
     let mut rows: Vec<[RgbImage; 4]> = Vec::new();
@@ -120,8 +148,13 @@ pub fn run_preview(dir: &Path, out: &Path, count: usize) -> Result<PathBuf> {
         let rec = &samples[i];
         let semantic = ds.semantic(rec)?;
         let rgb = ds.image(rec)?;
-        let ann = annotate(&semantic.view(), ds.labels(), &rec.target, &Default::default())
-            .with_context(|| format!("{}: annotating {}", dir.display(), rec.id))?;
+        let ann = annotate(
+            &semantic.view(),
+            ds.labels(),
+            &rec.target,
+            &Default::default(),
+        )
+        .with_context(|| format!("{}: annotating {}", dir.display(), rec.id))?;
         let traj: Vec<[f32; 2]> = rec.trajectory.clone();
         let sem = colorize_semantic(&semantic.view(), ds.labels());
         let field = render(
@@ -150,7 +183,11 @@ pub fn run_preview(dir: &Path, out: &Path, count: usize) -> Result<PathBuf> {
     }
     let (pw, ph) = (rows[0][0].width(), rows[0][0].height());
     let gap = 4;
-    let mut sheet = RgbImage::from_pixel(4 * pw + 3 * gap, rows.len() as u32 * (ph + gap), image::Rgb([255, 255, 255]));
+    let mut sheet = RgbImage::from_pixel(
+        4 * pw + 3 * gap,
+        rows.len() as u32 * (ph + gap),
+        image::Rgb([255, 255, 255]),
+    );
     for (r, row) in rows.iter().enumerate() {
         for (c, panel) in row.iter().enumerate() {
             let panel = if panel.width() != pw || panel.height() != ph {
@@ -158,7 +195,12 @@ pub fn run_preview(dir: &Path, out: &Path, count: usize) -> Result<PathBuf> {
             } else {
                 panel.clone()
             };
-            image::imageops::replace(&mut sheet, &panel, i64::from(c as u32 * (pw + gap)), i64::from(r as u32 * (ph + gap)));
+            image::imageops::replace(
+                &mut sheet,
+                &panel,
+                i64::from(c as u32 * (pw + gap)),
+                i64::from(r as u32 * (ph + gap)),
+            );
         }
     }
     write_png(out, &sheet)?;

@@ -2,16 +2,18 @@
 //! the pipelines that join them.
 //!
 //! Each layer of the workspace is re-exported under a short name (`cofl::geom`,
-//! `cofl::annotate`, `cofl::rollout`, `cofl::metrics`); see `ARCHITECTURE.md` for the crate table. The jobs behind the `cofl`
+//! `cofl::annotate`, `cofl::rollout`, `cofl::metrics`, `cofl::data`); see `ARCHITECTURE.md` for the crate table. The jobs behind the `cofl`
 //! commands live here, so that the binary (`cofl-cli`) only parses arguments:
 //! [`annotate_job::run_annotate`], [`render_job::run_render`], [`rollout_job::run_rollout`], [`metrics_job::run_metrics`].
 
 pub use cofl_annotate as annotate;
+pub use cofl_data as data;
 pub use cofl_geom as geom;
 pub use cofl_metrics as metrics;
 pub use cofl_rollout as rollout;
 
 pub mod annotate_job;
+pub mod data_job;
 pub mod gt_eval;
 pub mod io;
 pub mod metrics_job;

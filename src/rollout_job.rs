@@ -49,11 +49,14 @@ pub fn run_rollout(job: &RolloutJob) -> Result<usize> {
         }
         _ => bail!("give exactly one of --start X,Y and --starts STARTS.npy"),
     };
-    let trajs = rollout(&mut raster, &starts, &job.params).map_err(|e| match (&e, &job.starts) {
-        (RolloutError::StartOutOfRange { .. }, Some(p)) => anyhow::anyhow!("{}: {e}", p.display()),
-        (RolloutError::StartOutOfRange { .. }, None) => anyhow::anyhow!("--start: {e}"),
-        _ => anyhow::anyhow!("{e}"),
-    })?;
+    let trajs =
+        rollout(&mut raster, &starts, &job.params).map_err(|e| match (&e, &job.starts) {
+            (RolloutError::StartOutOfRange { .. }, Some(p)) => {
+                anyhow::anyhow!("{}: {e}", p.display())
+            }
+            (RolloutError::StartOutOfRange { .. }, None) => anyhow::anyhow!("--start: {e}"),
+            _ => anyhow::anyhow!("{e}"),
+        })?;
     let arr = trajs.to_array();
     if job.start.is_some() {
         write_atomic_npy(&job.out, &arr.index_axis(ndarray::Axis(0), 0))?;

@@ -41,6 +41,97 @@ enum Command {
     /// Score a predicted trajectory (and field) against the reference: prints one JSON object with
     /// fge, cr, curv, plr (and ae, me with --field-pred/--field-ref).
     Metrics(MetricsArgs),
+    /// Datasets: synthesise procedural BEV scenes, merge shards, import external renders,
+    /// statistics, preview sheets.
+    #[command(subcommand)]
+    Data(DataCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum DataCommand {
+    /// Generate, render and annotate procedural indoor scenes into a dataset directory
+    /// (resumable: completed scenes are skipped).
+    Synth(SynthArgs),
+    /// Join shard directories into one dataset (identical to a single run).
+    Merge {
+        /// Output dataset directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Shard directories.
+        #[arg(required = true, value_name = "SHARD_DIR")]
+        shards: Vec<PathBuf>,
+    },
+    /// Print the paper's Table II columns (scenes, regions, views, samples) and per-category counts.
+    Stats {
+        /// Dataset directory.
+        #[arg(value_name = "DIR")]
+        dir: PathBuf,
+    },
+    /// Import external BEV renders: LAYOUT/rgb/*.png, LAYOUT/semantic/*.png, LAYOUT/labels.tsv,
+    /// optional LAYOUT/instructions.jsonl.
+    Import {
+        /// Layout directory.
+        #[arg(long, value_name = "DIR")]
+        layout: PathBuf,
+        /// Output dataset directory.
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+        /// Seed of synthesised instructions, starts and the split.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Fraction of scenes in the validation split.
+        #[arg(long, default_value_t = 0.2)]
+        val_fraction: f64,
+        /// Stop at the first corrupt or mismatched view instead of skipping it.
+        #[arg(long)]
+        strict: bool,
+    },
+    /// Write a contact sheet (image | semantic | field | trajectory) of a few samples.
+    Preview {
+        /// Dataset directory.
+        #[arg(value_name = "DIR")]
+        dir: PathBuf,
+        /// Output PNG.
+        #[arg(long, value_name = "SHEET.png")]
+        out: PathBuf,
+        /// Number of samples (rows).
+        #[arg(long, default_value_t = 6)]
+        count: usize,
+    },
+}
+
+#[derive(Debug, Args)]
+struct SynthArgs {
+    /// Output dataset directory.
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Number of scenes.
+    #[arg(long, value_name = "N")]
+    scenes: usize,
+    /// Master seed.
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    seed: u64,
+    /// Image side in pixels.
+    #[arg(long, value_name = "PX")]
+    size: Option<u32>,
+    /// Views per region (1 top-down + the rest oblique).
+    #[arg(long, value_name = "V")]
+    views: Option<usize>,
+    /// Only the scenes i with i mod N == K (a job of a job array).
+    #[arg(long, value_name = "K/N")]
+    shard: Option<String>,
+    /// Generator configuration (TOML, fields of SynthConfig); flags override it.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    /// Appearance difficulty in [0, 1].
+    #[arg(long, value_name = "F")]
+    difficulty: Option<f64>,
+    /// Samples per view.
+    #[arg(long, value_name = "K")]
+    samples_per_view: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Debug, Args)]
@@ -353,6 +444,95 @@ fn metrics(a: MetricsArgs) -> Result<()> {
     Ok(())
 }
 
+fn data(cmd: DataCommand) -> Result<()> {
+    use cofl::data::dataset::{Shard, SynthConfig};
+    use cofl::data_job::{run_import, run_merge, run_preview, run_synth, stats_markdown};
+    match cmd {
+        DataCommand::Synth(a) => {
+            let mut cfg: SynthConfig = match &a.config {
+                Some(p) => {
+                    let text = std::fs::read_to_string(p)
+                        .map_err(|e| anyhow::anyhow!("{}: cannot read ({e})", p.display()))?;
+                    toml::from_str(&text)
+                        .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?
+                }
+                None => SynthConfig::default(),
+            };
+            cfg.scenes = a.scenes;
+            cfg.seed = a.seed;
+            if let Some(s) = a.size {
+                cfg.render.size = s;
+            }
+            if let Some(v) = a.views {
+                anyhow::ensure!(v >= 1, "--views must be at least 1 (one top-down view)");
+                cfg.render.oblique_views = v - 1;
+            }
+            if let Some(d) = a.difficulty {
+                anyhow::ensure!(
+                    (0.0..=1.0).contains(&d),
+                    "--difficulty {d} is not in [0, 1]"
+                );
+                cfg.render.difficulty = d;
+            }
+            if let Some(k) = a.samples_per_view {
+                cfg.samples.per_view = k;
+            }
+            let shard = match &a.shard {
+                Some(s) => Shard::parse(s)?,
+                None => Shard::ALL,
+            };
+            let r = run_synth(&a.out, &cfg, shard, !a.quiet)?;
+            let c = &r.manifest.counts;
+            println!(
+                "wrote {}: {} scenes, {} regions, {} views, {} samples in {:.1} s ({:.1} samples/s, {:.1} KB per sample)",
+                a.out.display(),
+                c.scenes,
+                c.regions,
+                c.views,
+                c.samples,
+                r.seconds,
+                c.samples as f64 / r.seconds.max(1e-9),
+                r.bytes as f64 / 1024.0 / c.samples.max(1) as f64
+            );
+        }
+        DataCommand::Merge { out, shards } => {
+            let m = run_merge(&out, &shards)?;
+            println!(
+                "wrote {}: {} scenes, {} samples",
+                out.display(),
+                m.counts.scenes,
+                m.counts.samples
+            );
+        }
+        DataCommand::Stats { dir } => print!("{}", stats_markdown(&dir)?),
+        DataCommand::Import {
+            layout,
+            out,
+            seed,
+            val_fraction,
+            strict,
+        } => {
+            let r = run_import(&layout, &out, seed, val_fraction, strict)?;
+            for s in &r.skipped {
+                eprintln!("skipped: {s}");
+            }
+            println!(
+                "wrote {}: {} scenes, {} views, {} samples ({} views skipped)",
+                out.display(),
+                r.manifest.counts.scenes,
+                r.manifest.counts.views,
+                r.manifest.counts.samples,
+                r.skipped.len()
+            );
+        }
+        DataCommand::Preview { dir, out, count } => {
+            let p = run_preview(&dir, &out, count)?;
+            println!("wrote {}", p.display());
+        }
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -392,6 +572,7 @@ fn main() -> ExitCode {
         Command::Render(a) => render(a),
         Command::Rollout(a) => rollout(a),
         Command::Metrics(a) => metrics(a),
+        Command::Data(c) => data(c),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -31,7 +31,7 @@ use cofl_annotate::instruction::Meaning;
 use cofl_annotate::{LabelEntry, LabelMap, TargetSpec, vocabulary_for};
 
 use crate::error::{DataError, Result, format_err, io_err};
-use crate::render::{HeightField, RenderConfig, ViewKind, render_region_views};
+use crate::render::{HeightField, HeightFieldConfig, RenderConfig, ViewKind, render_region_views};
 use crate::samples::{SampleConfig, samples_for_view};
 use crate::scene_gen::{SceneConfig, generate_scene, region_bounds};
 
@@ -54,6 +54,8 @@ pub struct SynthConfig {
     pub region_margin_m: f64,
     /// Scene generator.
     pub scene: SceneConfig,
+    /// Rasterisation of scenes for rendering.
+    pub heightfield: HeightFieldConfig,
     /// Renderer (image size, views per region, difficulty).
     pub render: RenderConfig,
     /// Samples per view.
@@ -68,6 +70,7 @@ impl Default for SynthConfig {
             val_fraction: 0.2,
             region_margin_m: 0.3,
             scene: SceneConfig::default(),
+            heightfield: HeightFieldConfig::default(),
             render: RenderConfig::default(),
             samples: SampleConfig::default(),
         }
@@ -91,7 +94,10 @@ impl Shard {
     pub fn parse(text: &str) -> Result<Self> {
         let bad = || DataError::Config(format!("shard {text:?}: expected K/N with 0 <= K < N"));
         let (k, n) = text.split_once('/').ok_or_else(bad)?;
-        let (index, count) = (k.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        let (index, count) = (
+            k.trim().parse().map_err(|_| bad())?,
+            n.trim().parse().map_err(|_| bad())?,
+        );
         if count == 0 || index >= count {
             return Err(bad());
         }
@@ -255,16 +261,27 @@ pub fn synth_scene(root: &Path, cfg: &SynthConfig, index: usize) -> Result<usize
     result
 }
 
-fn write_scene_into(stage: &Path, scene: &crate::scene::Scene, cfg: &SynthConfig, index: usize) -> Result<usize> {
+fn write_scene_into(
+    stage: &Path,
+    scene: &crate::scene::Scene,
+    cfg: &SynthConfig,
+    index: usize,
+) -> Result<usize> {
     let labels = LabelMap::mpcat40();
     let vocab = vocabulary_for(&labels)?;
     let scene_json = serde_json::to_string(scene).map_err(|e| io_err(stage, e))?;
     write_file(&stage.join("scene.json"), scene_json.as_bytes())?;
-    let hf = HeightField::new(scene, &cfg.render);
+    let hf = HeightField::build(scene, &cfg.heightfield);
     let mut lines = String::new();
     for room in 0..scene.rooms.len() {
         let bounds = region_bounds(scene, room, cfg.region_margin_m);
-        let views = render_region_views(scene, &hf, room, bounds, &cfg.render, mix(cfg.seed, index as u64, room as u64));
+        let views = render_region_views(
+            scene,
+            &hf,
+            bounds,
+            &cfg.render,
+            mix(cfg.seed, index as u64, room as u64),
+        );
         for view in views {
             let vid = format!("r{room:02}_v{}", view.index);
             let rel = |suffix: &str| format!("scenes/{}/views/{vid}{suffix}", scene.id);
@@ -277,10 +294,21 @@ fn write_scene_into(stage: &Path, scene: &crate::scene::Scene, cfg: &SynthConfig
             });
             write_file(&sem_path, &png_bytes_gray(&sem, &sem_path)?)?;
             let cal_path = stage.join("views").join(format!("{vid}.json"));
-            let cal = serde_json::to_string_pretty(&view.camera).map_err(|e| io_err(&cal_path, e))?;
+            let cal =
+                serde_json::to_string_pretty(&view.camera).map_err(|e| io_err(&cal_path, e))?;
             write_file(&cal_path, cal.as_bytes())?;
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(cfg.seed ^ 0xA11CE, index as u64, (room * 64 + view.index) as u64));
-            let samples = samples_for_view(&view.semantic.view(), &labels, &vocab, &cfg.samples, &mut rng)?;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(
+                cfg.seed ^ 0xA11CE,
+                index as u64,
+                (room * 64 + view.index) as u64,
+            ));
+            let samples = samples_for_view(
+                &view.semantic.view(),
+                &labels,
+                &vocab,
+                &cfg.samples,
+                &mut rng,
+            )?;
             for (k, (s, _)) in samples.into_iter().enumerate() {
                 let rec = SampleRecord {
                     id: format!("{}/{vid}/{k}", scene.id),
@@ -314,7 +342,12 @@ fn write_scene_into(stage: &Path, scene: &crate::scene::Scene, cfg: &SynthConfig
 /// Synthesize the scenes of `shard` into `root` (scenes in parallel on the rayon pool; existing
 /// scenes are skipped), then rebuild `samples.jsonl` and `manifest.json`. `progress(done, total)`
 /// is called after each scene.
-pub fn synth(root: &Path, cfg: &SynthConfig, shard: Shard, progress: &(dyn Fn(usize, usize) + Sync)) -> Result<Manifest> {
+pub fn synth(
+    root: &Path,
+    cfg: &SynthConfig,
+    shard: Shard,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Manifest> {
     validate_config(cfg)?;
     fs::create_dir_all(root.join("scenes")).map_err(|e| io_err(root, e))?;
     check_compatible(root, cfg)?;
@@ -335,7 +368,14 @@ pub fn synth(root: &Path, cfg: &SynthConfig, shard: Shard, progress: &(dyn Fn(us
         seed: cfg.seed,
         val_fraction: cfg.val_fraction,
     };
-    finalize(root, Some(cfg), &LabelMap::mpcat40(), rule, (shard.count > 1).then_some(shard), Some(&expected))
+    finalize(
+        root,
+        Some(cfg),
+        &LabelMap::mpcat40(),
+        rule,
+        (shard.count > 1).then_some(shard),
+        Some(&expected),
+    )
 }
 
 /// The id of scene `index`.
@@ -348,7 +388,10 @@ fn validate_config(cfg: &SynthConfig) -> Result<()> {
         return Err(DataError::Config("scenes must be at least 1".into()));
     }
     if !(0.0..=1.0).contains(&cfg.val_fraction) {
-        return Err(DataError::Config(format!("val_fraction {} is not in [0, 1]", cfg.val_fraction)));
+        return Err(DataError::Config(format!(
+            "val_fraction {} is not in [0, 1]",
+            cfg.val_fraction
+        )));
     }
     cfg.samples.annotate.validate()?;
     Ok(())
@@ -362,7 +405,11 @@ fn check_compatible(root: &Path, cfg: &SynthConfig) -> Result<()> {
     }
     let m = read_manifest(root)?;
     if let Some(g) = &m.generator
-        && (g.seed != cfg.seed || g.scene != cfg.scene || g.render != cfg.render || g.samples != cfg.samples)
+        && (g.seed != cfg.seed
+            || g.scene != cfg.scene
+            || g.heightfield != cfg.heightfield
+            || g.render != cfg.render
+            || g.samples != cfg.samples)
     {
         return Err(format_err(
             &path,
@@ -378,7 +425,10 @@ pub fn read_manifest(root: &Path) -> Result<Manifest> {
     let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
     let m: Manifest = serde_json::from_str(&text).map_err(|e| format_err(&path, e.to_string()))?;
     if m.format != FORMAT || m.version != FORMAT_VERSION {
-        return Err(format_err(&path, format!("not a {FORMAT} v{FORMAT_VERSION} manifest")));
+        return Err(format_err(
+            &path,
+            format!("not a {FORMAT} v{FORMAT_VERSION} manifest"),
+        ));
     }
     Ok(m)
 }
@@ -393,7 +443,9 @@ fn read_jsonl(path: &Path) -> Result<Vec<SampleRecord>> {
     text.lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| serde_json::from_str(l).map_err(|e| format_err(path, format!("line {}: {e}", i + 1))))
+        .map(|(i, l)| {
+            serde_json::from_str(l).map_err(|e| format_err(path, format!("line {}: {e}", i + 1)))
+        })
         .collect()
 }
 
@@ -419,13 +471,17 @@ pub fn finalize(
     if let Some(exp) = expected
         && let Some(missing) = exp.iter().find(|e| !ids.contains(e))
     {
-        return Err(format_err(&scenes_dir.join(missing), "scene missing after synthesis"));
+        return Err(format_err(
+            &scenes_dir.join(missing),
+            "scene missing after synthesis",
+        ));
     }
     let mut all = String::new();
     let mut counts = Counts::default();
     let mut split_counts: BTreeMap<String, Counts> = BTreeMap::new();
     let mut categories: BTreeMap<String, usize> = BTreeMap::new();
-    let mut splits: BTreeMap<String, Vec<String>> = BTreeMap::from([("train".into(), vec![]), ("val".into(), vec![])]);
+    let mut splits: BTreeMap<String, Vec<String>> =
+        BTreeMap::from([("train".into(), vec![]), ("val".into(), vec![])]);
     let mut image_size = [0, 0];
     for id in &ids {
         let frag = scenes_dir.join(id).join("samples.jsonl");
@@ -489,7 +545,9 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
 /// generator configuration) and rebuild the manifest as a single run would have written it.
 pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
     if shards.is_empty() {
-        return Err(DataError::Config("merge needs at least one input directory".into()));
+        return Err(DataError::Config(
+            "merge needs at least one input directory".into(),
+        ));
     }
     let mut cfg: Option<SynthConfig> = None;
     let mut rule: Option<SplitRule> = None;
@@ -499,17 +557,37 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
         match &labels {
             None => labels = Some(m.labels.clone()),
             Some(l) if *l == m.labels => {}
-            Some(_) => return Err(format_err(&dir.join("manifest.json"), "label table differs from the first shard")),
+            Some(_) => {
+                return Err(format_err(
+                    &dir.join("manifest.json"),
+                    "label table differs from the first shard",
+                ));
+            }
         }
         match rule {
             None => rule = Some(m.split_rule),
             Some(r) if r == m.split_rule => {}
-            Some(_) => return Err(format_err(&dir.join("manifest.json"), "split rule differs from the first shard")),
+            Some(_) => {
+                return Err(format_err(
+                    &dir.join("manifest.json"),
+                    "split rule differs from the first shard",
+                ));
+            }
         }
         match (&cfg, m.generator) {
             (None, g) => cfg = g,
-            (Some(a), Some(b)) if a.seed == b.seed && a.scene == b.scene && a.render == b.render && a.samples == b.samples => {}
-            _ => return Err(format_err(&dir.join("manifest.json"), "generator configuration differs from the first shard")),
+            (Some(a), Some(b))
+                if a.seed == b.seed
+                    && a.scene == b.scene
+                    && a.heightfield == b.heightfield
+                    && a.render == b.render
+                    && a.samples == b.samples => {}
+            _ => {
+                return Err(format_err(
+                    &dir.join("manifest.json"),
+                    "generator configuration differs from the first shard",
+                ));
+            }
         }
     }
     let target = out.join("scenes");
@@ -530,7 +608,13 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
 }
 
 fn copy_dir(src: &Path, dst: &Path) -> Result<()> {
-    let stage = dst.with_file_name(format!(".{}.partial-{}", dst.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(), std::process::id()));
+    let stage = dst.with_file_name(format!(
+        ".{}.partial-{}",
+        dst.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+        std::process::id()
+    ));
     fn rec(src: &Path, dst: &Path) -> Result<()> {
         fs::create_dir_all(dst).map_err(|e| io_err(dst, e))?;
         for e in fs::read_dir(src).map_err(|e| io_err(src, e))?.flatten() {

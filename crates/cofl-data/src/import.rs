@@ -54,7 +54,14 @@ fn scene_of(name: &str) -> &str {
 
 /// Import `layout` into the dataset directory `out`. `strict` turns the first bad view into an
 /// error; `seed` drives the synthesised instructions, starts and the split.
-pub fn import(layout: &Path, out: &Path, cfg: &SampleConfig, seed: u64, val_fraction: f64, strict: bool) -> Result<ImportReport> {
+pub fn import(
+    layout: &Path,
+    out: &Path,
+    cfg: &SampleConfig,
+    seed: u64,
+    val_fraction: f64,
+    strict: bool,
+) -> Result<ImportReport> {
     let labels = LabelMap::from_tsv_path(&layout.join("labels.tsv"))?;
     let vocab = vocabulary_for(&labels)?;
     let rgb_dir = layout.join("rgb");
@@ -72,17 +79,34 @@ pub fn import(layout: &Path, out: &Path, cfg: &SampleConfig, seed: u64, val_frac
     let ipath = layout.join("instructions.jsonl");
     if ipath.exists() {
         let text = fs::read_to_string(&ipath).map_err(|e| io_err(&ipath, e))?;
-        for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-            let l: InstructionLine =
-                serde_json::from_str(line).map_err(|e| format_err(&ipath, format!("line {}: {e}", i + 1)))?;
-            instructions.entry(l.image.trim_end_matches(".png").to_string()).or_default().push(l);
+        for (i, line) in text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+        {
+            let l: InstructionLine = serde_json::from_str(line)
+                .map_err(|e| format_err(&ipath, format!("line {}: {e}", i + 1)))?;
+            instructions
+                .entry(l.image.trim_end_matches(".png").to_string())
+                .or_default()
+                .push(l);
         }
     }
     let mut skipped = Vec::new();
     let mut per_scene: BTreeMap<String, Vec<SampleRecord>> = BTreeMap::new();
     for (vi, name) in names.iter().enumerate() {
         let scene = scene_of(name).to_string();
-        let result = import_view(layout, out, name, &scene, &labels, &vocab, cfg, instructions.get(name), seed ^ vi as u64);
+        let result = import_view(
+            layout,
+            out,
+            name,
+            &scene,
+            &labels,
+            &vocab,
+            cfg,
+            instructions.get(name),
+            seed ^ vi as u64,
+        );
         match result {
             Ok(records) => per_scene.entry(scene).or_default().extend(records),
             Err(e) if !strict => skipped.push(e.to_string()),
@@ -98,7 +122,14 @@ pub fn import(layout: &Path, out: &Path, cfg: &SampleConfig, seed: u64, val_frac
         }
         atomic_write(&dir.join("samples.jsonl"), text.as_bytes())?;
     }
-    let manifest = finalize(out, None, &labels, SplitRule { seed, val_fraction }, None, None)?;
+    let manifest = finalize(
+        out,
+        None,
+        &labels,
+        SplitRule { seed, val_fraction },
+        None,
+        None,
+    )?;
     Ok(ImportReport { manifest, skipped })
 }
 
@@ -116,7 +147,9 @@ fn import_view(
 ) -> Result<Vec<SampleRecord>> {
     let rgb_path = layout.join("rgb").join(format!("{name}.png"));
     let sem_path = layout.join("semantic").join(format!("{name}.png"));
-    let rgb = image::open(&rgb_path).map_err(|e| io_err(&rgb_path, e))?.to_rgb8();
+    let rgb = image::open(&rgb_path)
+        .map_err(|e| io_err(&rgb_path, e))?
+        .to_rgb8();
     if !sem_path.exists() {
         return Err(format_err(&sem_path, "missing semantic map for this view"));
     }
@@ -125,23 +158,35 @@ fn import_view(
     if (rgb.height() as usize, rgb.width() as usize) != (h, w) {
         return Err(format_err(
             &sem_path,
-            format!("is {w}x{h} but {} is {}x{}", rgb_path.display(), rgb.width(), rgb.height()),
+            format!(
+                "is {w}x{h} but {} is {}x{}",
+                rgb_path.display(),
+                rgb.width(),
+                rgb.height()
+            ),
         ));
     }
-    labels.check_map(&semantic.view()).map_err(|e| format_err(&sem_path, e.to_string()))?;
+    labels
+        .check_map(&semantic.view())
+        .map_err(|e| format_err(&sem_path, e.to_string()))?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut samples = Vec::new();
     match lines {
         Some(lines) => {
             for l in lines {
-                let (target, meaning) = target_from_instruction(&semantic.view(), labels, &l.instruction)
-                    .map_err(|e| format_err(&sem_path, format!("instruction {:?}: {e}", l.instruction)))?;
+                let (target, meaning) =
+                    target_from_instruction(&semantic.view(), labels, &l.instruction).map_err(
+                        |e| format_err(&sem_path, format!("instruction {:?}: {e}", l.instruction)),
+                    )?;
                 let ann = annotate(&semantic.view(), labels, &target, &cfg.annotate)?;
                 let traj = match l.start {
                     Some(s) => ann.trajectory_from(s, cfg.annotate.points)?,
                     None => ann.sample_trajectory(&mut rng)?,
                 };
-                let start = [traj.start_cell.1 as f64 / w as f64, traj.start_cell.0 as f64 / h as f64];
+                let start = [
+                    traj.start_cell.1 as f64 / w as f64,
+                    traj.start_cell.0 as f64 / h as f64,
+                ];
                 samples.push((l.instruction.clone(), meaning, target, start, traj.points));
             }
         }
@@ -159,22 +204,24 @@ fn import_view(
     Ok(samples
         .into_iter()
         .enumerate()
-        .map(|(k, (instruction, meaning, target, start, trajectory))| SampleRecord {
-            id: format!("{scene}/{name}/{k}"),
-            scene: scene.to_string(),
-            region: 0,
-            view: name.to_string(),
-            kind: "imported".into(),
-            image: rel(".png"),
-            semantic: rel("_sem.png"),
-            calibration: None,
-            size: [h, w],
-            instruction,
-            meaning,
-            target,
-            start,
-            trajectory,
-        })
+        .map(
+            |(k, (instruction, meaning, target, start, trajectory))| SampleRecord {
+                id: format!("{scene}/{name}/{k}"),
+                scene: scene.to_string(),
+                region: 0,
+                view: name.to_string(),
+                kind: "imported".into(),
+                image: rel(".png"),
+                semantic: rel("_sem.png"),
+                calibration: None,
+                size: [h, w],
+                instruction,
+                meaning,
+                target,
+                start,
+                trajectory,
+            },
+        )
         .collect())
 }
 

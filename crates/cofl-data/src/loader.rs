@@ -39,7 +39,9 @@ impl std::str::FromStr for Split {
             "train" => Ok(Split::Train),
             "val" => Ok(Split::Val),
             "all" => Ok(Split::All),
-            o => Err(DataError::Config(format!("unknown split {o:?} (expected train, val or all)"))),
+            o => Err(DataError::Config(format!(
+                "unknown split {o:?} (expected train, val or all)"
+            ))),
         }
     }
 }
@@ -148,8 +150,16 @@ impl Dataset {
     pub fn split(&self, split: Split) -> Vec<&SampleRecord> {
         let in_split = |scene: &str| match split {
             Split::All => true,
-            Split::Train => self.manifest.splits.get("train").is_some_and(|v| v.iter().any(|s| s == scene)),
-            Split::Val => self.manifest.splits.get("val").is_some_and(|v| v.iter().any(|s| s == scene)),
+            Split::Train => self
+                .manifest
+                .splits
+                .get("train")
+                .is_some_and(|v| v.iter().any(|s| s == scene)),
+            Split::Val => self
+                .manifest
+                .splits
+                .get("val")
+                .is_some_and(|v| v.iter().any(|s| s == scene)),
         };
         self.samples.iter().filter(|s| in_split(&s.scene)).collect()
     }
@@ -167,20 +177,34 @@ impl Dataset {
 
     /// Build the example of `rec`: annotate its semantic map (the sample's target), resize the
     /// image, draw queries with `rng_seed` and sample `V*` at them.
-    pub fn example(&self, rec: &SampleRecord, cfg: &LoaderConfig, rng_seed: u64) -> Result<Example> {
+    pub fn example(
+        &self,
+        rec: &SampleRecord,
+        cfg: &LoaderConfig,
+        rng_seed: u64,
+    ) -> Result<Example> {
         let semantic = self.semantic(rec)?;
         let ann = annotate(&semantic.view(), &self.labels, &rec.target, &self.annotate)?;
         let img = self.image(rec)?;
-        let image = if img.width() as usize == cfg.image_size && img.height() as usize == cfg.image_size {
-            img
-        } else {
-            image::imageops::resize(&img, cfg.image_size as u32, cfg.image_size as u32, FilterType::Triangle)
-        };
+        let image =
+            if img.width() as usize == cfg.image_size && img.height() as usize == cfg.image_size {
+                img
+            } else {
+                image::imageops::resize(
+                    &img,
+                    cfg.image_size as u32,
+                    cfg.image_size as u32,
+                    FilterType::Triangle,
+                )
+            };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(rng_seed);
         let queries = cfg.sampler.sample(cfg.queries, &rec.trajectory, &mut rng);
-        let sampler = VectorSampler::new(ann.flow.view()).map_err(cofl_annotate::AnnotateError::from)?;
+        let sampler =
+            VectorSampler::new(ann.flow.view()).map_err(cofl_annotate::AnnotateError::from)?;
         let mut targets = vec![[0.0f32; 2]; queries.len()];
-        sampler.sample_batch(&queries, &mut targets).map_err(cofl_annotate::AnnotateError::from)?;
+        sampler
+            .sample_batch(&queries, &mut targets)
+            .map_err(cofl_annotate::AnnotateError::from)?;
         Ok(Example {
             id: rec.id.clone(),
             image,
@@ -196,11 +220,16 @@ impl Dataset {
     /// computed ahead on the rayon pool by a background thread.
     pub fn loader(self: &Arc<Self>, split: Split, cfg: &LoaderConfig, epoch: u64) -> Loader {
         let mut order: Vec<usize> = {
-            let wanted: std::collections::HashSet<&str> = self.split(split).iter().map(|r| r.id.as_str()).collect();
-            (0..self.samples.len()).filter(|&i| wanted.contains(self.samples[i].id.as_str())).collect()
+            let wanted: std::collections::HashSet<&str> =
+                self.split(split).iter().map(|r| r.id.as_str()).collect();
+            (0..self.samples.len())
+                .filter(|&i| wanted.contains(self.samples[i].id.as_str()))
+                .collect()
         };
         if cfg.shuffle {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                cfg.seed ^ epoch.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            );
             for i in (1..order.len()).rev() {
                 order.swap(i, rand::RngExt::random_range(&mut rng, 0..=i));
             }
@@ -215,7 +244,9 @@ impl Dataset {
                 let batch: Vec<Result<Example>> = part
                     .par_iter()
                     .map(|&i| {
-                        let seed = cfg.seed ^ epoch.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                        let seed = cfg.seed
+                            ^ epoch.wrapping_mul(0xD1B5_4A32_D192_ED03)
+                            ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
                         ds.example(&ds.samples[i], &cfg, seed)
                     })
                     .collect();
@@ -258,7 +289,15 @@ pub fn read_semantic(path: &Path) -> Result<Array2<u16>> {
     let data: Vec<u16> = match img {
         image::DynamicImage::ImageLuma8(g) => g.into_raw().into_iter().map(u16::from).collect(),
         image::DynamicImage::ImageLuma16(g) => g.into_raw(),
-        other => return Err(format_err(path, format!("a {:?} image is not a semantic map (expected 8/16-bit grayscale)", other.color()))),
+        other => {
+            return Err(format_err(
+                path,
+                format!(
+                    "a {:?} image is not a semantic map (expected 8/16-bit grayscale)",
+                    other.color()
+                ),
+            ));
+        }
     };
     Array2::from_shape_vec((h, w), data).map_err(|e| format_err(path, e.to_string()))
 }

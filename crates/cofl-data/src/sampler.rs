@@ -33,7 +33,12 @@ impl Default for QuerySampler {
 
 impl QuerySampler {
     /// Draw `n` query points in `[0, 1]²`.
-    pub fn sample<R: Rng + ?Sized>(&self, n: usize, reference: &[[f32; 2]], rng: &mut R) -> Vec<[f32; 2]> {
+    pub fn sample<R: Rng + ?Sized>(
+        &self,
+        n: usize,
+        reference: &[[f32; 2]],
+        rng: &mut R,
+    ) -> Vec<[f32; 2]> {
         match *self {
             QuerySampler::Stratified { grid } => stratified(n, grid.max(1), rng),
             QuerySampler::Tube { half_width } => tube(n, reference, half_width, rng),
@@ -93,11 +98,21 @@ pub fn distance_to_polyline(p: [f64; 2], line: &[[f32; 2]]) -> f64 {
 }
 
 /// Tube sampling by rejection from the tube's bounding box (clipped to the unit square).
-pub fn tube<R: Rng + ?Sized>(n: usize, reference: &[[f32; 2]], half_width: f64, rng: &mut R) -> Vec<[f32; 2]> {
+pub fn tube<R: Rng + ?Sized>(
+    n: usize,
+    reference: &[[f32; 2]],
+    half_width: f64,
+    rng: &mut R,
+) -> Vec<[f32; 2]> {
     if reference.is_empty() {
         return stratified(n, 1, rng);
     }
-    let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut y0, mut x1, mut y1) = (
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    );
     for p in reference {
         x0 = x0.min(f64::from(p[0]));
         y0 = y0.min(f64::from(p[1]));
@@ -118,7 +133,11 @@ pub fn tube<R: Rng + ?Sized>(n: usize, reference: &[[f32; 2]], half_width: f64, 
 }
 
 /// Points uniform in arc length on the reference polyline.
-pub fn on_trajectory<R: Rng + ?Sized>(n: usize, reference: &[[f32; 2]], rng: &mut R) -> Vec<[f32; 2]> {
+pub fn on_trajectory<R: Rng + ?Sized>(
+    n: usize,
+    reference: &[[f32; 2]],
+    rng: &mut R,
+) -> Vec<[f32; 2]> {
     if reference.len() < 2 {
         let p = reference.first().copied().unwrap_or([0.5, 0.5]);
         return vec![p; n];
@@ -171,7 +190,10 @@ mod tests {
         assert_eq!(stratified(n, g, &mut rng(1)), pts, "deterministic by seed");
         // Fewer queries than cells: distinct cells, one point each.
         let few = stratified(10, 16, &mut rng(2));
-        let mut cells: Vec<usize> = few.iter().map(|p| (p[1] * 16.0) as usize * 16 + (p[0] * 16.0) as usize).collect();
+        let mut cells: Vec<usize> = few
+            .iter()
+            .map(|p| (p[1] * 16.0) as usize * 16 + (p[0] * 16.0) as usize)
+            .collect();
         cells.sort_unstable();
         cells.dedup();
         assert_eq!(cells.len(), 10);
@@ -188,17 +210,26 @@ mod tests {
             assert!((0.0..=1.0).contains(&p[0]) && (0.0..=1.0).contains(&p[1]));
         }
         // The tube is filled: some points are far from the path's vertices.
-        assert!(pts.iter().any(|p| distance_to_polyline([f64::from(p[0]), f64::from(p[1])], &path) > 0.1));
+        assert!(
+            pts.iter()
+                .any(|p| distance_to_polyline([f64::from(p[0]), f64::from(p[1])], &path) > 0.1)
+        );
     }
 
     #[test]
     fn on_trajectory_points_lie_on_the_path() {
         let path = [[0.1f32, 0.1], [0.5, 0.1], [0.5, 0.8]];
         let pts = on_trajectory(500, &path, &mut rng(4));
-        assert!(pts.iter().all(|p| distance_to_polyline([f64::from(p[0]), f64::from(p[1])], &path) < 1e-6));
+        assert!(
+            pts.iter()
+                .all(|p| distance_to_polyline([f64::from(p[0]), f64::from(p[1])], &path) < 1e-6)
+        );
         // Uniform in arc length: the second segment (0.7 long) gets ~64 % of 1.1.
         let second = pts.iter().filter(|p| p[1] > 0.1 + 1e-6).count() as f64 / 500.0;
         assert!((second - 0.7 / 1.1).abs() < 0.07, "{second}");
-        assert_eq!(on_trajectory(3, &[[0.2, 0.3]], &mut rng(5)), vec![[0.2, 0.3]; 3]);
+        assert_eq!(
+            on_trajectory(3, &[[0.2, 0.3]], &mut rng(5)),
+            vec![[0.2, 0.3]; 3]
+        );
     }
 }

@@ -80,7 +80,8 @@ pub fn samples_for_view<R: Rng + ?Sized>(
     }
     let mut out = Vec::new();
     while out.len() < cfg.per_view && !candidates.is_empty() {
-        let (category, instance, centroids) = candidates.swap_remove(rng.random_range(0..candidates.len()));
+        let (category, instance, centroids) =
+            candidates.swap_remove(rng.random_range(0..candidates.len()));
         let side = (rng.random_range(0.0..1.0) < cfg.side_probability)
             .then(|| Side::ALL[rng.random_range(0..4)]);
         let Ok(instruction) = synthesize(vocab, &category, &centroids, instance, side, rng) else {
@@ -96,7 +97,10 @@ pub fn samples_for_view<R: Rng + ?Sized>(
             continue; // no start far enough from the goal
         };
         let (h, w) = ann.shape();
-        let start = [traj.start_cell.1 as f64 / w as f64, traj.start_cell.0 as f64 / h as f64];
+        let start = [
+            traj.start_cell.1 as f64 / w as f64,
+            traj.start_cell.0 as f64 / h as f64,
+        ];
         out.push((
             ViewSample {
                 instruction: instruction.text,
