@@ -129,7 +129,10 @@ const FURNITURE: [(u16, f64, f64); 9] = [
 pub fn random_floor_plan(h: usize, w: usize, seed: u64) -> Array2<u16> {
     use label::*;
     let (h, w) = (h.max(48), w.max(48));
-    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(0xD1B5_4A32_D192_ED03) | 1;
+    let mut state = seed
+        .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(0xD1B5_4A32_D192_ED03)
+        | 1;
     let mut rnd = move || {
         state ^= state << 13;
         state ^= state >> 7;
@@ -151,7 +154,13 @@ pub fn random_floor_plan(h: usize, w: usize, seed: u64) -> Array2<u16> {
         let at = across * (0.25 + 0.5 * rnd());
         let door = len * (0.15 + 0.7 * rnd());
         let half = s * (0.05 + 0.04 * rnd());
-        let seg = |a: f64, b: f64| if vertical { (p(at, a), p(at, b)) } else { (p(a, at), p(b, at)) };
+        let seg = |a: f64, b: f64| {
+            if vertical {
+                (p(at, a), p(at, b))
+            } else {
+                (p(a, at), p(b, at))
+            }
+        };
         let (a0, a1) = seg(0.0, door - half);
         let (b0, b1) = seg(door + half, len);
         fill_thick_line(&mut v, a0, a1, t, WALL).expect(ok);
@@ -166,8 +175,13 @@ pub fn random_floor_plan(h: usize, w: usize, seed: u64) -> Array2<u16> {
         if lab == PLANT {
             fill_disc(&mut v, centre, size / 2.0, lab).expect(ok);
         } else {
-            let angle = if rnd() < 0.6 { 0.0 } else { (rnd() - 0.5) * std::f64::consts::PI };
-            fill_rotated_rect(&mut v, centre, size / 2.0, size * aspect / 2.0, angle, lab).expect(ok);
+            let angle = if rnd() < 0.6 {
+                0.0
+            } else {
+                (rnd() - 0.5) * std::f64::consts::PI
+            };
+            fill_rotated_rect(&mut v, centre, size / 2.0, size * aspect / 2.0, angle, lab)
+                .expect(ok);
         }
     }
     m
