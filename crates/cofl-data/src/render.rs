@@ -116,6 +116,8 @@ pub struct HeightField {
     labels: Array2<u16>,
     top: Array2<f32>,
     albedo: Array3<u8>,
+    /// `albedo` averaged over 2×2 cells.
+    albedo_half: Array3<u8>,
     /// Surface id per cell: 0 floor / void, 1 wall, then objects and details (index into
     /// `side_colors`).
     owner: Array2<u16>,
@@ -125,6 +127,8 @@ pub struct HeightField {
     side_colors: Vec<[u8; 3]>,
     /// Maximum of `top` over blocks of `BLOCK × BLOCK` cells.
     coarse: Array2<f32>,
+    /// Minimum of `top` over the same blocks.
+    coarse_min: Array2<f32>,
     max_height: f32,
 }
 
@@ -240,7 +244,7 @@ fn material_of(label: u16) -> Material {
 }
 
 fn mul_color(c: [u8; 3], f: f64) -> [u8; 3] {
-    c.map(|v| (v as f64 * f).round().clamp(0.0, 255.0) as u8)
+    c.map(|v| ((v as f64 * f).clamp(0.0, 255.0) + 0.5) as u8)
 }
 
 impl HeightField {
@@ -410,7 +414,7 @@ impl HeightField {
                     let col = object_texture(obj, &fp, lx, ly, oseed, cell);
                     let basin = basin_depth(obj, &fp, lx, ly);
                     labels[[r, c]] = obj.label;
-                    top[[r, c]] = h - basin;
+                    top[[r, c]] = h - basin - dome_drop(obj, &fp, lx, ly, oseed);
                     owner[[r, c]] = id;
                     let (nxv, nyv) = fp.normal(lx, ly);
                     normal[[r, c]] = [(nxv * 127.0) as i8, (nyv * 127.0) as i8];
@@ -462,14 +466,25 @@ impl HeightField {
             bake_ambient_occlusion(&top, &labels, &mut albedo, res, cfg.ambient_occlusion);
         }
 
+        let (hy, hx) = (ny.div_ceil(2), nx.div_ceil(2));
+        let albedo_half = Array3::from_shape_fn((hy, hx, 3), |(r, c, k)| {
+            let (r0, c0) = (2 * r, 2 * c);
+            let (r1, c1) = ((r0 + 1).min(ny - 1), (c0 + 1).min(nx - 1));
+            let sum = albedo[[r0, c0, k]] as u32
+                + albedo[[r0, c1, k]] as u32
+                + albedo[[r1, c0, k]] as u32
+                + albedo[[r1, c1, k]] as u32;
+            ((sum + 2) / 4) as u8
+        });
         let nbx = nx.div_ceil(BLOCK);
         let nby = ny.div_ceil(BLOCK);
         let mut coarse = Array2::<f32>::zeros((nby, nbx));
+        let mut coarse_min = Array2::<f32>::from_elem((nby, nbx), f32::INFINITY);
         for ((r, c), &t) in top.indexed_iter() {
             let b = &mut coarse[[r / BLOCK, c / BLOCK]];
-            if t > *b {
-                *b = t;
-            }
+            *b = b.max(t);
+            let b = &mut coarse_min[[r / BLOCK, c / BLOCK]];
+            *b = b.min(t);
         }
         let max_height = top.iter().fold(0.0f32, |a, &b| a.max(b));
         Self {
@@ -478,10 +493,12 @@ impl HeightField {
             labels,
             top,
             albedo,
+            albedo_half,
             owner,
             normal,
             side_colors,
             coarse,
+            coarse_min,
             max_height,
         }
     }
@@ -560,6 +577,18 @@ fn bevel(edge_dist: f64, cell: f64, edge: f64) -> f64 {
 fn puff(edge_dist: f64, fp: &Footprint) -> f64 {
     let m = fp.hx.min(fp.hy).max(1e-3);
     0.9 + 0.12 * (edge_dist / m).clamp(0.0, 1.0)
+}
+
+/// How far below the object's height its top lies at `(lx, ly)`: plants are domes with a
+/// leafy, uneven crown; everything else is flat.
+fn dome_drop(obj: &Object, fp: &Footprint, lx: f64, ly: f64, seed: u32) -> f32 {
+    if material_of(obj.label) != Material::Plant {
+        return 0.0;
+    }
+    let q = ((lx / fp.hx).powi(2) + (ly / fp.hy).powi(2)).min(1.0);
+    let leaves = fbm(lx * 12.0, ly * 12.0, seed ^ 0x1eaf, 2);
+    let crown = 0.35 * obj.height.min(1.0);
+    (crown * (1.0 - (1.0 - q).sqrt()) + 0.06 * leaves) as f32
 }
 
 /// Depth of the basin of sinks and bathtubs (a lowered inner area), metres.
@@ -1222,19 +1251,62 @@ struct Grid<'a> {
     nby: usize,
     top: &'a [f32],
     coarse: &'a [f32],
+    coarse_min: &'a [f32],
     zmax: f64,
 }
 
-/// DDA state along one axis.
-#[inline]
-fn axis_setup(o: f64, d: f64, cell: usize, size: f64) -> (isize, f64, f64) {
-    if d > 0.0 {
-        (1, ((cell + 1) as f64 * size - o) / d, size / d)
-    } else if d < 0.0 {
-        (-1, (cell as f64 * size - o) / d, -size / d)
-    } else {
-        (0, f64::INFINITY, f64::INFINITY)
+/// A ray `o + t d` in grid units (x, y in cells, z in metres) with its precomputed inverse.
+#[derive(Debug, Clone, Copy)]
+struct Ray {
+    o: [f64; 3],
+    d: [f64; 3],
+    /// `1 / d` for x and y (infinite for 0).
+    inv: [f64; 2],
+}
+
+impl Ray {
+    fn new(o: [f64; 3], d: [f64; 3]) -> Self {
+        let inv = [
+            if d[0] != 0.0 {
+                1.0 / d[0]
+            } else {
+                f64::INFINITY
+            },
+            if d[1] != 0.0 {
+                1.0 / d[1]
+            } else {
+                f64::INFINITY
+            },
+        ];
+        Self { o, d, inv }
     }
+
+    /// DDA state along axis `k` for cells of `size` starting in cell `cell`: step, first
+    /// boundary crossing, crossing interval.
+    #[inline]
+    fn axis(&self, k: usize, cell: usize, size: f64) -> (isize, f64, f64) {
+        let (o, d, inv) = (self.o[k], self.d[k], self.inv[k]);
+        if d > 0.0 {
+            (1, ((cell + 1) as f64 * size - o) * inv, size * inv)
+        } else if d < 0.0 {
+            (-1, (cell as f64 * size - o) * inv, -size * inv)
+        } else {
+            (0, f64::INFINITY, f64::INFINITY)
+        }
+    }
+}
+
+/// `min` without NaN handling (the arguments are never NaN here).
+#[inline]
+fn fmin(a: f64, b: f64) -> f64 {
+    if a < b { a } else { b }
+}
+
+/// `⌊x⌋` clamped to `[lo, hi)` as an index (truncation is the floor for `x ≥ 0`).
+#[inline]
+fn cell_index(x: f64, lo: usize, hi: usize) -> usize {
+    let i = if x > 0.0 { x as usize } else { 0 };
+    i.clamp(lo, hi - 1)
 }
 
 impl<'a> Grid<'a> {
@@ -1248,25 +1320,27 @@ impl<'a> Grid<'a> {
             nby,
             top: hf.top.as_slice()?,
             coarse: hf.coarse.as_slice()?,
+            coarse_min: hf.coarse_min.as_slice()?,
             zmax: hf.max_height as f64 + 1e-3,
         })
     }
 
-    /// March the ray `o + t d` (x, y in cells, z in metres) over `t ∈ [t0, t1]`, clipped to the
-    /// grid; returns the first cell whose top is reached.
-    fn march(&self, o: [f64; 3], d: [f64; 3], t0: f64, t1: f64) -> Option<Hit> {
+    /// March `ray` over `t ∈ [t0, t1]`, clipped to the grid; returns the first cell whose top
+    /// is reached.
+    fn march(&self, ray: &Ray, t0: f64, t1: f64) -> Option<Hit> {
+        let (o, d) = (ray.o, ray.d);
         let (mut t0, mut t1) = (t0, t1);
         let mut axis = 2u8;
         for (k, n) in [(0usize, self.nx), (1, self.ny)] {
             if d[k] != 0.0 {
-                let a = (0.0 - o[k]) / d[k];
-                let b = (n as f64 - o[k]) / d[k];
+                let a = (0.0 - o[k]) * ray.inv[k];
+                let b = (n as f64 - o[k]) * ray.inv[k];
                 let (lo, hi) = if a < b { (a, b) } else { (b, a) };
                 if lo > t0 {
                     t0 = lo;
                     axis = k as u8;
                 }
-                t1 = t1.min(hi);
+                t1 = fmin(t1, hi);
             } else if o[k] < 0.0 || o[k] >= n as f64 {
                 return None;
             }
@@ -1275,20 +1349,27 @@ impl<'a> Grid<'a> {
             return None;
         }
         let b = BLOCK as f64;
-        let px = o[0] + t0 * d[0];
-        let py = o[1] + t0 * d[1];
-        let mut bx = ((px / b).floor().max(0.0) as usize).min(self.nbx - 1);
-        let mut by = ((py / b).floor().max(0.0) as usize).min(self.nby - 1);
-        let (sx, mut tmx, tdx) = axis_setup(o[0], d[0], bx, b);
-        let (sy, mut tmy, tdy) = axis_setup(o[1], d[1], by, b);
+        let inv_b = 1.0 / b;
+        let mut bx = cell_index((o[0] + t0 * d[0]) * inv_b, 0, self.nbx);
+        let mut by = cell_index((o[1] + t0 * d[1]) * inv_b, 0, self.nby);
+        let (sx, mut tmx, tdx) = ray.axis(0, bx, b);
+        let (sy, mut tmy, tdy) = ray.axis(1, by, b);
         let mut t_enter = t0;
         loop {
-            let t_exit = tmx.min(tmy).min(t1);
+            let t_exit = fmin(fmin(tmx, tmy), t1);
             let za = o[2] + t_enter * d[2];
             let zb = o[2] + t_exit * d[2];
-            if za.min(zb) <= self.coarse[by * self.nbx + bx] as f64 + 1e-9 {
-                if let Some(h) = self.march_block(o, d, t_enter, t_exit, bx, by, axis) {
-                    return Some(h);
+            let bi = by * self.nbx + bx;
+            let cmax = self.coarse[bi] as f64;
+            if fmin(za, zb) <= cmax + 1e-9 {
+                let hit = if self.coarse_min[bi] as f64 == cmax {
+                    // A flat block (mostly bare floor): the hit is found in closed form.
+                    self.flat_block_hit(ray, t_enter, t_exit, bx, by, axis, cmax)
+                } else {
+                    self.march_block(ray, t_enter, t_exit, bx, by, axis)
+                };
+                if hit.is_some() {
+                    return hit;
                 }
             }
             if t_exit >= t1 {
@@ -1316,30 +1397,60 @@ impl<'a> Grid<'a> {
         }
     }
 
-    /// Walk the cells of block `(bx, by)` over `t ∈ [ta, tb]`.
+    /// The hit in a block whose cells all have the top `h`, over `t ∈ [ta, tb]`.
     #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn flat_block_hit(
+        &self,
+        ray: &Ray,
+        ta: f64,
+        tb: f64,
+        bx: usize,
+        by: usize,
+        entry_axis: u8,
+        h: f64,
+    ) -> Option<Hit> {
+        let (o, d) = (ray.o, ray.d);
+        let za = o[2] + ta * d[2];
+        let (t, top_face) = if za <= h {
+            (ta, false)
+        } else if d[2] < 0.0 && o[2] + tb * d[2] <= h + 1e-9 {
+            (((h - o[2]) / d[2]).clamp(ta, tb), true)
+        } else {
+            return None;
+        };
+        let (x_lo, x_hi) = (bx * BLOCK, ((bx + 1) * BLOCK).min(self.nx));
+        let (y_lo, y_hi) = (by * BLOCK, ((by + 1) * BLOCK).min(self.ny));
+        Some(Hit {
+            t,
+            ix: cell_index(o[0] + t * d[0], x_lo, x_hi),
+            iy: cell_index(o[1] + t * d[1], y_lo, y_hi),
+            top_face,
+            axis: entry_axis,
+        })
+    }
+
+    /// Walk the cells of block `(bx, by)` over `t ∈ [ta, tb]`.
     fn march_block(
         &self,
-        o: [f64; 3],
-        d: [f64; 3],
+        ray: &Ray,
         ta: f64,
         tb: f64,
         bx: usize,
         by: usize,
         entry_axis: u8,
     ) -> Option<Hit> {
+        let (o, d) = (ray.o, ray.d);
         let (x_lo, x_hi) = (bx * BLOCK, ((bx + 1) * BLOCK).min(self.nx));
         let (y_lo, y_hi) = (by * BLOCK, ((by + 1) * BLOCK).min(self.ny));
-        let px = o[0] + ta * d[0];
-        let py = o[1] + ta * d[1];
-        let mut ix = (px.floor().max(0.0) as usize).clamp(x_lo, x_hi - 1);
-        let mut iy = (py.floor().max(0.0) as usize).clamp(y_lo, y_hi - 1);
-        let (sx, mut tmx, tdx) = axis_setup(o[0], d[0], ix, 1.0);
-        let (sy, mut tmy, tdy) = axis_setup(o[1], d[1], iy, 1.0);
+        let mut ix = cell_index(o[0] + ta * d[0], x_lo, x_hi);
+        let mut iy = cell_index(o[1] + ta * d[1], y_lo, y_hi);
+        let (sx, mut tmx, tdx) = ray.axis(0, ix, 1.0);
+        let (sy, mut tmy, tdy) = ray.axis(1, iy, 1.0);
         let mut t = ta;
         let mut axis = entry_axis;
         loop {
-            let t_next = tmx.min(tmy).min(tb);
+            let t_next = fmin(fmin(tmx, tmy), tb);
             let top = self.top[iy * self.nx + ix] as f64;
             let za = o[2] + t * d[2];
             if za <= top {
@@ -1393,12 +1504,13 @@ impl<'a> Grid<'a> {
 
     /// Whether the ray from `p` (cells, cells, metres) toward `dir` is blocked before it rises
     /// above the tallest top.
-    fn occluded(&self, p: [f64; 3], dir: [f64; 3]) -> bool {
-        if dir[2] <= 1e-9 || p[2] >= self.zmax {
+    fn occluded(&self, p: [f64; 3], dir: &Ray) -> bool {
+        if dir.d[2] <= 1e-9 || p[2] >= self.zmax {
             return false;
         }
-        let t1 = (self.zmax - p[2]) / dir[2];
-        self.march(p, dir, 0.0, t1).is_some()
+        let t1 = (self.zmax - p[2]) / dir.d[2];
+        let ray = Ray { o: p, ..*dir };
+        self.march(&ray, 0.0, t1).is_some()
     }
 }
 
@@ -1431,7 +1543,7 @@ pub fn render_view(
         let r = &camera.rotation;
         let c = camera.position;
         let o = [c[0] * res, c[1] * res, c[2]];
-        let sun_cells = [app.sun[0] * res, app.sun[1] * res, app.sun[2]];
+        let sun_ray = Ray::new([0.0; 3], [app.sun[0] * res, app.sun[1] * res, app.sun[2]]);
         let wall_rgb = scene.materials.wall_color;
         for v in 0..h {
             let b = (v as f64 + 0.5 - camera.cy) / camera.fy;
@@ -1452,12 +1564,23 @@ pub fn render_view(
                     } else {
                         0.0
                     };
-                    if let Some(hit) = grid.march(o, d, t_top, t_floor) {
+                    let ray = Ray::new(o, d);
+                    if let Some(hit) = grid.march(&ray, t_top, t_floor) {
                         let label = hf.labels[[hit.iy, hit.ix]];
                         if label != LABEL_VOID {
                             semantic[[v, u]] = label;
-                            color =
-                                shade(hf, &grid, &app, cfg.shadows, hit, o, d, sun_cells, wall_rgb);
+                            // Pixel footprint on a top face, in cells (for texture filtering).
+                            let len = (dw[0] * dw[0] + dw[1] * dw[1] + dw[2] * dw[2]).sqrt();
+                            let foot = hit.t * res / camera.fx * (len / -dw[2]).sqrt();
+                            let lookup = Lookup {
+                                o,
+                                d,
+                                foot,
+                                sun: &sun_ray,
+                                wall_rgb,
+                                shadows: cfg.shadows,
+                            };
+                            color = shade(hf, &grid, &app, hit, &lookup);
                         }
                     }
                 }
@@ -1470,11 +1593,8 @@ pub fn render_view(
     let mut rgb = RgbImage::new(w as u32, h as u32);
     for (i, px) in rgb.pixels_mut().enumerate() {
         let k = i * 3;
-        *px = Rgb([
-            buf[k].round().clamp(0.0, 255.0) as u8,
-            buf[k + 1].round().clamp(0.0, 255.0) as u8,
-            buf[k + 2].round().clamp(0.0, 255.0) as u8,
-        ]);
+        let q = |x: f32| (x.clamp(0.0, 255.0) + 0.5) as u8;
+        *px = Rgb([q(buf[k]), q(buf[k + 1]), q(buf[k + 2])]);
     }
     View {
         kind,
@@ -1486,19 +1606,29 @@ pub fn render_view(
     }
 }
 
+/// What [`shade`] needs to know about the primary ray.
+struct Lookup<'a> {
+    /// Ray origin (grid units).
+    o: [f64; 3],
+    /// Ray direction (grid units).
+    d: [f64; 3],
+    /// Pixel footprint on a top face, cells.
+    foot: f64,
+    /// Direction toward the sun (grid units).
+    sun: &'a Ray,
+    wall_rgb: [u8; 3],
+    shadows: bool,
+}
+
 /// Colour (0–255 scale, before the sensor model) of a hit.
-#[allow(clippy::too_many_arguments)]
 fn shade(
     hf: &HeightField,
     grid: &Grid<'_>,
     app: &Appearance,
-    shadows: bool,
     hit: Hit,
-    o: [f64; 3],
-    d: [f64; 3],
-    sun_cells: [f64; 3],
-    wall_rgb: [u8; 3],
+    lk: &Lookup<'_>,
 ) -> [f32; 3] {
+    let (o, d, shadows, wall_rgb) = (lk.o, lk.d, lk.shadows, lk.wall_rgb);
     let (iy, ix) = (hit.iy, hit.ix);
     let p = [
         o[0] + hit.t * d[0],
@@ -1506,11 +1636,22 @@ fn shade(
         o[2] + hit.t * d[2],
     ];
     let (albedo, cos, start, ambient_f) = if hit.top_face {
-        let a = [
-            hf.albedo[[iy, ix, 0]],
-            hf.albedo[[iy, ix, 1]],
-            hf.albedo[[iy, ix, 2]],
-        ];
+        // Far or grazing pixels cover several cells: read the half-resolution albedo there so
+        // that plank seams and grain do not alias.
+        let a = if lk.foot > 1.6 {
+            let (r, c) = (iy / 2, ix / 2);
+            [
+                hf.albedo_half[[r, c, 0]],
+                hf.albedo_half[[r, c, 1]],
+                hf.albedo_half[[r, c, 2]],
+            ]
+        } else {
+            [
+                hf.albedo[[iy, ix, 0]],
+                hf.albedo[[iy, ix, 1]],
+                hf.albedo[[iy, ix, 2]],
+            ]
+        };
         (a, app.sun[2], [p[0], p[1], p[2] + 1e-3], 1.0)
     } else {
         // Side face: the stored footprint normal when it faces the viewer, else the crossed
@@ -1546,7 +1687,7 @@ fn shade(
     };
     let mut light = app.ambient * ambient_f;
     if cos > 0.0 {
-        let lit = !shadows || !grid.occluded(start, sun_cells);
+        let lit = !shadows || !grid.occluded(start, lk.sun);
         if lit {
             light += app.direct * cos;
         }

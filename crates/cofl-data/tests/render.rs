@@ -578,3 +578,49 @@ fn demo_picture() {
     out.save(&path).unwrap();
     println!("wrote {}", path.display());
 }
+
+#[test]
+fn degenerate_inputs_do_not_panic() {
+    // An empty scene: everything is void.
+    let mut empty = scene();
+    empty.rooms.clear();
+    empty.walls.clear();
+    empty.doors.clear();
+    empty.objects.clear();
+    let hf = field(&empty);
+    let cfg = RenderConfig::default();
+    for v in render_region_views(&empty, &hf, LIVING, &cfg, 5) {
+        assert!(v.semantic.iter().all(|&l| l == 0));
+    }
+    // A region far outside the scene, a tiny image, a degenerate region.
+    let s = scene();
+    let hf = field(&s);
+    let tiny = RenderConfig {
+        size: 1,
+        oblique_views: 2,
+        ..RenderConfig::default()
+    };
+    assert_eq!(
+        render_region_views(&s, &hf, [50.0, 50.0, 52.0, 52.0], &cfg, 1).len(),
+        9
+    );
+    assert_eq!(render_region_views(&s, &hf, LIVING, &tiny, 1).len(), 3);
+    let v = render_view(
+        &s,
+        &hf,
+        &look_at_region([2.0, 2.0, 2.0, 2.0], 60.0, 10.0, 32, 50.0),
+        &cfg,
+        0,
+    );
+    assert_eq!(v.semantic.dim(), (32, 32));
+    // A coarse height field still renders.
+    let coarse = HeightField::build(
+        &s,
+        &HeightFieldConfig {
+            px_per_m: 7.0,
+            ..HeightFieldConfig::default()
+        },
+    );
+    let v = render_region_views(&s, &coarse, LIVING, &cfg, 2);
+    assert!(v[0].semantic.iter().any(|&l| l == TALL));
+}
