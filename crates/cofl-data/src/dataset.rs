@@ -60,6 +60,9 @@ pub struct SynthConfig {
     pub render: RenderConfig,
     /// Samples per view.
     pub samples: SampleConfig,
+    /// Also store each sample's annotated flow field as float16 `.npy` (the loader then reads it
+    /// instead of annotating; ~200 KB per 224² sample). Default false: annotate at load time.
+    pub cache_fields: bool,
 }
 
 impl Default for SynthConfig {
@@ -73,6 +76,7 @@ impl Default for SynthConfig {
             heightfield: HeightFieldConfig::default(),
             render: RenderConfig::default(),
             samples: SampleConfig::default(),
+            cache_fields: false,
         }
     }
 }
@@ -142,6 +146,10 @@ pub struct SampleRecord {
     pub start: [f64; 2],
     /// Reference trajectory, normalized.
     pub trajectory: Vec<[f32; 2]>,
+    /// Cached annotated flow field (float16 `.npy`, `[H, W, 2]`), when the dataset was made with
+    /// `cache_fields`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
 }
 
 /// Counts of a dataset or split (the paper's Table II columns).
@@ -309,7 +317,16 @@ fn write_scene_into(
                 &cfg.samples,
                 &mut rng,
             )?;
-            for (k, (s, _)) in samples.into_iter().enumerate() {
+            for (k, (s, ann)) in samples.into_iter().enumerate() {
+                let field = if cfg.cache_fields {
+                    let fdir = stage.join("fields");
+                    fs::create_dir_all(&fdir).map_err(|e| io_err(&fdir, e))?;
+                    let fpath = fdir.join(format!("{vid}_{k}.npy"));
+                    write_file(&fpath, &crate::f16npy::encode(&ann.flow))?;
+                    Some(format!("scenes/{}/fields/{vid}_{k}.npy", scene.id))
+                } else {
+                    None
+                };
                 let rec = SampleRecord {
                     id: format!("{}/{vid}/{k}", scene.id),
                     scene: scene.id.clone(),
@@ -328,6 +345,7 @@ fn write_scene_into(
                     target: s.target,
                     start: s.start,
                     trajectory: s.trajectory,
+                    field,
                 };
                 lines.push_str(&serde_json::to_string(&rec).map_err(|e| io_err(stage, e))?);
                 lines.push('\n');

@@ -220,6 +220,7 @@ fn import_view(
                 target,
                 start,
                 trajectory,
+                field: None,
             },
         )
         .collect())

@@ -7,6 +7,7 @@
 
 pub mod dataset;
 mod error;
+pub mod f16npy;
 pub mod import;
 pub mod loader;
 pub mod render;

@@ -175,16 +175,22 @@ impl Dataset {
         Ok(image::open(&p).map_err(|e| io_err(&p, e))?.to_rgb8())
     }
 
-    /// Build the example of `rec`: annotate its semantic map (the sample's target), resize the
-    /// image, draw queries with `rng_seed` and sample `V*` at them.
+    /// Build the example of `rec`: annotate its semantic map (the sample's target) — or read the
+    /// cached float16 field — resize the image, draw queries with `rng_seed` and sample `V*` at
+    /// them.
     pub fn example(
         &self,
         rec: &SampleRecord,
         cfg: &LoaderConfig,
         rng_seed: u64,
     ) -> Result<Example> {
-        let semantic = self.semantic(rec)?;
-        let ann = annotate(&semantic.view(), &self.labels, &rec.target, &self.annotate)?;
+        let flow = match &rec.field {
+            Some(f) => crate::f16npy::read(&self.root.join(f))?,
+            None => {
+                let semantic = self.semantic(rec)?;
+                annotate(&semantic.view(), &self.labels, &rec.target, &self.annotate)?.flow
+            }
+        };
         let img = self.image(rec)?;
         let image =
             if img.width() as usize == cfg.image_size && img.height() as usize == cfg.image_size {
@@ -200,7 +206,7 @@ impl Dataset {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(rng_seed);
         let queries = cfg.sampler.sample(cfg.queries, &rec.trajectory, &mut rng);
         let sampler =
-            VectorSampler::new(ann.flow.view()).map_err(cofl_annotate::AnnotateError::from)?;
+            VectorSampler::new(flow.view()).map_err(cofl_annotate::AnnotateError::from)?;
         let mut targets = vec![[0.0f32; 2]; queries.len()];
         sampler
             .sample_batch(&queries, &mut targets)

@@ -160,7 +160,126 @@ fn the_loader_is_deterministic_and_samples_the_annotated_field() {
     if ids.len() > 2 {
         assert_ne!(c, ids, "another epoch, another order");
     }
+    // With cached float16 fields the loader reads them instead of annotating: same queries, targets
+    // within float16 rounding.
+    let mut cached = cfg.clone();
+    cached.cache_fields = true;
+    let cdir = scratch("loader_cached");
+    synth(&cdir, &cached, Shard::ALL, &|_, _| {}).unwrap();
+    let cds = Arc::new(Dataset::open(&cdir).unwrap());
+    assert!(cds.samples().iter().all(|s| s.field.is_some()));
+    let cex: Vec<_> = cds.loader(Split::All, &lc, 0).map(|e| e.unwrap()).collect();
+    for (x, y) in a.iter().zip(&cex) {
+        assert_eq!((&x.id, &x.queries), (&y.id, &y.queries));
+        for (t, u) in x.targets.iter().zip(&y.targets) {
+            assert!(
+                (t[0] - u[0]).abs() <= 2e-3 * t[0].abs().max(1.0)
+                    && (t[1] - u[1]).abs() <= 2e-3 * t[1].abs().max(1.0)
+            );
+        }
+    }
     let train = ds.loader(Split::Train, &lc, 0).count();
     let val = ds.loader(Split::Val, &lc, 0).count();
     assert_eq!(train + val, ids.len());
+}
+
+#[test]
+fn sample_records_round_trip_through_json() {
+    let cfg = small();
+    let dir = scratch("roundtrip");
+    synth(&dir, &cfg, Shard::ALL, &|_, _| {}).unwrap();
+    let samples = read_samples(&dir).unwrap();
+    assert!(!samples.is_empty());
+    for s in &samples {
+        let text = serde_json::to_string(s).unwrap();
+        let back: cofl_data::dataset::SampleRecord = serde_json::from_str(&text).unwrap();
+        assert_eq!(&back, s);
+        for key in [
+            "id",
+            "scene",
+            "view",
+            "image",
+            "semantic",
+            "instruction",
+            "target",
+            "start",
+        ] {
+            assert!(
+                text.contains(&format!("\"{key}\":")),
+                "{key} missing in {text}"
+            );
+        }
+    }
+    let m = read_manifest(&dir).unwrap();
+    let text = serde_json::to_string(&m).unwrap();
+    assert_eq!(
+        serde_json::from_str::<cofl_data::dataset::Manifest>(&text).unwrap(),
+        m
+    );
+}
+
+#[test]
+fn import_takes_external_renders_and_reports_bad_views() {
+    use cofl_data::import::import;
+    use cofl_data::samples::SampleConfig;
+    let cfg = small();
+    let src = scratch("import_src");
+    synth(&src, &cfg, Shard::ALL, &|_, _| {}).unwrap();
+    // Lay two scenes' views out as an external render set would be.
+    let layout = scratch("import_layout");
+    std::fs::create_dir_all(layout.join("rgb")).unwrap();
+    std::fs::create_dir_all(layout.join("semantic")).unwrap();
+    std::fs::write(layout.join("labels.tsv"), LabelMap::mpcat40_tsv()).unwrap();
+    let samples = read_samples(&src).unwrap();
+    let mut names = Vec::new();
+    for s in samples.iter().filter(|s| s.view.ends_with("v0")).take(4) {
+        let name = format!("{}_{}", s.scene, s.view.replace('_', "-"));
+        if names.contains(&name) {
+            continue;
+        }
+        std::fs::copy(
+            src.join(&s.image),
+            layout.join("rgb").join(format!("{name}.png")),
+        )
+        .unwrap();
+        std::fs::copy(
+            src.join(&s.semantic),
+            layout.join("semantic").join(format!("{name}.png")),
+        )
+        .unwrap();
+        names.push(name);
+    }
+    // One instruction given explicitly.
+    let first = samples.iter().find(|s| s.view.ends_with("v0")).unwrap();
+    let line = serde_json::json!({"image": names[0], "instruction": first.instruction, "start": first.start});
+    std::fs::write(layout.join("instructions.jsonl"), format!("{line}\n")).unwrap();
+    // A corrupt view and a view without its semantic map.
+    std::fs::write(layout.join("rgb/bad_v1.png"), b"not a png").unwrap();
+    std::fs::write(layout.join("semantic/bad_v1.png"), b"not a png").unwrap();
+    std::fs::copy(
+        layout.join("rgb").join(format!("{}.png", names[0])),
+        layout.join("rgb/lonely_v1.png"),
+    )
+    .unwrap();
+
+    let out = scratch("import_out");
+    let r = import(&layout, &out, &SampleConfig::default(), 0, 0.5, false).unwrap();
+    assert_eq!(r.skipped.len(), 2, "{:?}", r.skipped);
+    assert!(r.skipped.iter().any(|s| s.contains("bad_v1.png")));
+    assert!(
+        r.skipped
+            .iter()
+            .any(|s| s.contains("lonely_v1.png") && s.contains("missing"))
+    );
+    assert_eq!(r.manifest.counts.views, names.len());
+    let imported = read_samples(&out).unwrap();
+    assert!(!imported.is_empty());
+    let given = imported.iter().find(|s| s.view == names[0]).unwrap();
+    assert_eq!(given.instruction, first.instruction);
+    assert_eq!(given.target, first.target);
+    // Scenes keep their identity (name before the last `_`), so splits stay scene-wise.
+    assert!(imported.iter().all(|s| s.scene.starts_with("scene_")));
+    // Strict mode stops at the first bad view.
+    let strict = scratch("import_strict");
+    assert!(import(&layout, &strict, &SampleConfig::default(), 0, 0.5, true).is_err());
 }
