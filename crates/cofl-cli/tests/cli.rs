@@ -490,3 +490,80 @@ fn rollout_and_metrics_follow_the_contract() {
         "small_mask.npy",
     );
 }
+
+#[test]
+fn data_commands_synthesise_merge_and_describe_a_dataset() {
+    let d = scratch("data");
+    let cfg = d.join("small.toml");
+    std::fs::write(
+        &cfg,
+        "[render]\nsize = 64\noblique_views = 1\n[samples]\nper_view = 1\nmin_target_pixels = 8\n",
+    )
+    .unwrap();
+    let synth = |out: &Path, extra: &[&str]| {
+        let mut c = cofl();
+        c.args(["data", "synth", "--scenes", "3", "--seed", "5", "--quiet"])
+            .arg("--config")
+            .arg(&cfg)
+            .arg("--out")
+            .arg(out)
+            .args(extra);
+        c
+    };
+    let whole = d.join("whole");
+    let out = run_ok(&mut synth(&whole, &[]));
+    assert!(
+        out.contains("3 scenes") && out.contains("samples/s"),
+        "{out}"
+    );
+    let (s0, s1) = (d.join("s0"), d.join("s1"));
+    run_ok(&mut synth(&s0, &["--shard", "0/2"]));
+    run_ok(&mut synth(&s1, &["--shard", "1/2"]));
+    let merged = d.join("merged");
+    run_ok(
+        cofl()
+            .args(["data", "merge", "--out"])
+            .arg(&merged)
+            .arg(&s0)
+            .arg(&s1),
+    );
+    assert_eq!(
+        std::fs::read(whole.join("samples.jsonl")).unwrap(),
+        std::fs::read(merged.join("samples.jsonl")).unwrap()
+    );
+    assert_eq!(
+        std::fs::read(whole.join("manifest.json")).unwrap(),
+        std::fs::read(merged.join("manifest.json")).unwrap()
+    );
+    let stats = run_ok(cofl().args(["data", "stats"]).arg(&whole));
+    assert!(stats.contains("| total | 3 |"), "{stats}");
+    let sheet = d.join("sheet.png");
+    run_ok(
+        cofl()
+            .args(["data", "preview", "--count", "2"])
+            .arg(&whole)
+            .arg("--out")
+            .arg(&sheet),
+    );
+    assert_eq!(image::open(&sheet).unwrap().width(), 4 * 64 + 12);
+    // Bad input.
+    run_err(&mut synth(&d.join("x"), &["--shard", "2/2"]), "shard");
+    run_err(
+        &mut synth(&d.join("x"), &["--difficulty", "2"]),
+        "difficulty",
+    );
+    run_err(
+        cofl().args(["data", "stats"]).arg(d.join("nowhere")),
+        "manifest.json",
+    );
+    std::fs::write(d.join("bad.toml"), "[render]\nsize = \"big\"\n").unwrap();
+    run_err(
+        cofl()
+            .args(["data", "synth", "--scenes", "1", "--config"])
+            .arg(d.join("bad.toml"))
+            .arg("--out")
+            .arg(d.join("x")),
+        "bad.toml",
+    );
+    assert!(!d.join("x").exists());
+}

@@ -136,6 +136,10 @@ pub struct SampleRecord {
     pub calibration: Option<String>,
     /// Image size `[H, W]`.
     pub size: [usize; 2],
+    /// Metric scale of the view: pixels per metre on the floor at the image centre (`null` for
+    /// imported views without calibration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub px_per_m: Option<f64>,
     /// Instruction text.
     pub instruction: String,
     /// Its structured meaning.
@@ -305,6 +309,7 @@ fn write_scene_into(
             let cal =
                 serde_json::to_string_pretty(&view.camera).map_err(|e| io_err(&cal_path, e))?;
             write_file(&cal_path, cal.as_bytes())?;
+            let px_per_m = floor_scale(&view.camera);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(mix(
                 cfg.seed ^ 0xA11CE,
                 index as u64,
@@ -340,6 +345,7 @@ fn write_scene_into(
                     semantic: rel("_sem.png"),
                     calibration: Some(rel(".json")),
                     size: [h, w],
+                    px_per_m,
                     instruction: s.instruction,
                     meaning: s.meaning,
                     target: s.target,
@@ -355,6 +361,16 @@ fn write_scene_into(
     let n = lines.lines().count();
     write_file(&stage.join("samples.jsonl"), lines.as_bytes())?;
     Ok(n)
+}
+
+/// Pixels per metre on the floor at the image centre of a view (mean of the x and y directions).
+fn floor_scale(cam: &crate::render::Camera) -> Option<f64> {
+    let p = cam.floor_point(cam.cx, cam.cy)?;
+    let o = cam.project_floor(p[0], p[1])?;
+    let ex = cam.project_floor(p[0] + 1.0, p[1])?;
+    let ey = cam.project_floor(p[0], p[1] + 1.0)?;
+    let d = |a: [f64; 2]| (a[0] - o[0]).hypot(a[1] - o[1]);
+    Some(0.5 * (d(ex) + d(ey)))
 }
 
 /// Synthesize the scenes of `shard` into `root` (scenes in parallel on the rayon pool; existing

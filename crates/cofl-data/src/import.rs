@@ -215,6 +215,7 @@ fn import_view(
                 semantic: rel("_sem.png"),
                 calibration: None,
                 size: [h, w],
+                px_per_m: None,
                 instruction,
                 meaning,
                 target,

@@ -115,6 +115,9 @@ fn splits_are_scene_wise_and_every_target_is_present_and_reachable() {
         );
         assert!(ann.is_reachable(start), "{}: start not reachable", s.id);
         assert_eq!(s.trajectory.len(), cfg.samples.annotate.points);
+        // Rooms of a few metres fill a 96-px view: tens of pixels per metre.
+        let ppm = s.px_per_m.unwrap();
+        assert!((3.0..200.0).contains(&ppm), "{}: {ppm} px/m", s.id);
         assert!(dir.join(&s.image).exists() && dir.join(s.calibration.as_ref().unwrap()).exists());
         // The stored instruction parses back to the stored target.
         let (t, _) =
