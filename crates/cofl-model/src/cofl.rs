@@ -1,0 +1,1 @@
+//! The CoFL fusion stack, query decoder and heads.
