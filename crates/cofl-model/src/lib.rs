@@ -3,3 +3,4 @@
 
 pub mod siglip;
 pub mod cofl;
+pub mod train;

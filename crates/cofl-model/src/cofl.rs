@@ -1,1 +1,0 @@
-//! The CoFL fusion stack, query decoder and heads.

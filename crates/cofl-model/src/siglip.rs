@@ -1,1 +1,0 @@
-//! SigLIP 2 vision and text towers with Hugging Face weight names.

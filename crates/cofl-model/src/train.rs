@@ -1,0 +1,252 @@
+//! Training utilities: AdamW with savable state (so a resumed run continues exactly), the cosine
+//! learning-rate schedule with linear warmup, and gradient-norm clipping.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::backprop::GradStore;
+use candle_core::{DType, Result, Tensor, Var};
+use candle_nn::VarMap;
+use serde::{Deserialize, Serialize};
+
+/// AdamW hyper-parameters (PyTorch's decoupled weight decay). Defaults: the paper's lr 1e-4 and
+/// weight decay 1e-5, β = (0.9, 0.999), ε = 1e-8.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AdamWConfig {
+    /// Peak learning rate.
+    pub lr: f64,
+    /// β₁.
+    pub beta1: f64,
+    /// β₂.
+    pub beta2: f64,
+    /// ε.
+    pub eps: f64,
+    /// Decoupled weight decay.
+    pub weight_decay: f64,
+}
+
+impl Default for AdamWConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 1e-5,
+        }
+    }
+}
+
+/// Cosine decay from the peak rate to `min_ratio · peak` over `total_steps`, after a linear warmup
+/// of `warmup_steps` from 0.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CosineSchedule {
+    /// Warmup steps.
+    pub warmup_steps: usize,
+    /// Total steps (warmup included).
+    pub total_steps: usize,
+    /// Final rate as a fraction of the peak.
+    pub min_ratio: f64,
+}
+
+impl CosineSchedule {
+    /// The learning-rate multiplier at `step` (0-based): `(step+1)/warmup` during warmup, then
+    /// `min + (1 − min)·½(1 + cos(π·progress))`.
+    pub fn factor(&self, step: usize) -> f64 {
+        if step < self.warmup_steps {
+            return (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        let span = self.total_steps.saturating_sub(self.warmup_steps).max(1);
+        let p = ((step - self.warmup_steps) as f64 / span as f64).min(1.0);
+        self.min_ratio + (1.0 - self.min_ratio) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
+    }
+}
+
+/// AdamW over the named variables of a [`VarMap`], with its moments addressable by name so they
+/// can be saved and restored.
+pub struct AdamW {
+    cfg: AdamWConfig,
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    step: usize,
+}
+
+impl AdamW {
+    /// An optimiser over every variable of `varmap` (sorted by name).
+    pub fn new(varmap: &VarMap, cfg: AdamWConfig) -> Result<Self> {
+        let mut vars: Vec<(String, Var)> = varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("var map lock poisoned".into()))?
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let m = vars.iter().map(|(_, v)| v.zeros_like()).collect::<Result<Vec<_>>>()?;
+        let v = vars.iter().map(|(_, v)| v.zeros_like()).collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            cfg,
+            vars,
+            m,
+            v,
+            step: 0,
+        })
+    }
+
+    /// Steps taken.
+    pub fn steps(&self) -> usize {
+        self.step
+    }
+
+    /// The global L2 norm of the gradients of the optimised variables.
+    pub fn grad_norm(&self, grads: &GradStore) -> Result<f64> {
+        let mut sq = 0.0f64;
+        for (_, var) in &self.vars {
+            if let Some(g) = grads.get(var) {
+                sq += g.to_dtype(DType::F64)?.sqr()?.sum_all()?.to_scalar::<f64>()?;
+            }
+        }
+        Ok(sq.sqrt())
+    }
+
+    /// One update with learning rate `lr`; gradients are scaled so their global norm is at most
+    /// `clip` (`None`: no clipping). Returns the gradient norm before clipping.
+    pub fn step(&mut self, grads: &GradStore, lr: f64, clip: Option<f64>) -> Result<f64> {
+        let norm = self.grad_norm(grads)?;
+        let scale = match clip {
+            Some(c) if norm > c && norm > 0.0 => c / norm,
+            _ => 1.0,
+        };
+        self.step += 1;
+        let t = self.step as i32;
+        let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
+        let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
+        for (i, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var) else { continue };
+            let g = (g * scale)?;
+            let m = ((&self.m[i] * b1)? + (&g * (1.0 - b1))?)?;
+            let v = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let m_hat = (&m / c1)?;
+            let v_hat = (&v / c2)?;
+            let decayed = (var.as_tensor() * (1.0 - lr * self.cfg.weight_decay))?;
+            let update = (m_hat / (v_hat.sqrt()? + self.cfg.eps)?)?;
+            var.set(&(decayed - (update * lr)?)?)?;
+            self.m[i] = m;
+            self.v[i] = v;
+        }
+        Ok(norm)
+    }
+
+    /// Save the moments and the step count (safetensors: `m.<name>`, `v.<name>`, `step`).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut map: HashMap<String, Tensor> = HashMap::new();
+        for (i, (name, _)) in self.vars.iter().enumerate() {
+            map.insert(format!("m.{name}"), self.m[i].clone());
+            map.insert(format!("v.{name}"), self.v[i].clone());
+        }
+        let dev = self.m.first().map_or(candle_core::Device::Cpu, |t| t.device().clone());
+        map.insert("step".into(), Tensor::new(&[self.step as u32], &dev)?);
+        candle_core::safetensors::save(&map, path)
+    }
+
+    /// Restore what [`AdamW::save`] wrote (the variables must have the same names and shapes).
+    pub fn load(&mut self, path: &Path) -> Result<()> {
+        let dev = self.m.first().map_or(candle_core::Device::Cpu, |t| t.device().clone());
+        let map = candle_core::safetensors::load(path, &dev)?;
+        for (i, (name, var)) in self.vars.iter().enumerate() {
+            for (prefix, slot) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
+                let t = map
+                    .get(&format!("{prefix}.{name}"))
+                    .ok_or_else(|| candle_core::Error::Msg(format!("{}: no {prefix}.{name}", path.display())))?;
+                if t.shape() != var.shape() {
+                    return Err(candle_core::Error::Msg(format!("{}: {prefix}.{name} has shape {:?}", path.display(), t.shape())));
+                }
+                *slot = t.clone();
+            }
+        }
+        let step = map
+            .get("step")
+            .ok_or_else(|| candle_core::Error::Msg(format!("{}: no step", path.display())))?;
+        self.step = step.to_vec1::<u32>()?.first().copied().unwrap_or(0) as usize;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+    use candle_nn::{Init, VarBuilder};
+
+    fn quadratic(varmap: &VarMap) -> Result<(Var, Tensor)> {
+        let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
+        let w = vb.get_with_hints(3, "w", Init::Const(1.0))?;
+        let target = Tensor::new(&[0.5f32, -1.0, 2.0], &Device::Cpu)?;
+        let var = varmap.data().lock().map_err(|_| candle_core::Error::Msg("lock".into()))?["w"].clone();
+        Ok((var, (w - target)?.sqr()?.sum_all()?))
+    }
+
+    #[test]
+    fn schedule_warms_up_then_decays() {
+        let s = CosineSchedule { warmup_steps: 10, total_steps: 110, min_ratio: 0.1 };
+        assert!((s.factor(0) - 0.1).abs() < 1e-12);
+        assert!((s.factor(9) - 1.0).abs() < 1e-12);
+        assert!((s.factor(10) - 1.0).abs() < 1e-12);
+        assert!((s.factor(60) - 0.55).abs() < 1e-12);
+        assert!((s.factor(110) - 0.1).abs() < 1e-12);
+        assert!((s.factor(500) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn first_step_matches_the_formula_and_resume_is_exact() -> Result<()> {
+        let varmap = VarMap::new();
+        let (var, loss) = quadratic(&varmap)?;
+        let cfg = AdamWConfig { lr: 0.1, weight_decay: 0.01, ..AdamWConfig::default() };
+        let mut opt = AdamW::new(&varmap, cfg)?;
+        let grads = loss.backward()?;
+        opt.step(&grads, 0.1, None)?;
+        // Step 1: m̂ = g, v̂ = g², so the update is lr·g/(|g| + ε) ≈ lr·sign(g); g = 2(w − t).
+        let w = var.as_tensor().to_vec1::<f32>()?;
+        let want = [1.0 * (1.0 - 0.1 * 0.01) - 0.1, 1.0 * (1.0 - 0.001) - 0.1, 1.0 * (1.0 - 0.001) + 0.1];
+        for (a, b) in w.iter().zip(want) {
+            assert!((f64::from(*a) - b).abs() < 1e-6, "{a} vs {b}");
+        }
+        // Resume: save after 5 steps, continue 5 more in a fresh optimiser = 10 uninterrupted.
+        let run = |steps: usize, resume: Option<&Path>, save: Option<&Path>| -> Result<Vec<f32>> {
+            let varmap = VarMap::new();
+            let (var, _) = quadratic(&varmap)?;
+            if let Some(p) = resume {
+                varmap.clone().load(p.with_extension("weights"))?;
+            }
+            let mut opt = AdamW::new(&varmap, cfg)?;
+            if let Some(p) = resume {
+                opt.load(p)?;
+            }
+            for _ in 0..steps {
+                let (_, loss) = quadratic_loss(&var)?;
+                opt.step(&loss.backward()?, 0.05, Some(1.0))?;
+            }
+            if let Some(p) = save {
+                varmap.save(p.with_extension("weights"))?;
+                opt.save(p)?;
+            }
+            var.as_tensor().to_vec1::<f32>()
+        };
+        let dir = std::env::temp_dir().join(format!("cofl-adamw-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let p = dir.join("opt.safetensors");
+        let straight = run(10, None, None)?;
+        run(5, None, Some(&p))?;
+        let resumed = run(5, Some(&p), None)?;
+        assert_eq!(straight, resumed);
+        std::fs::remove_dir_all(&dir).ok();
+        Ok(())
+    }
+
+    fn quadratic_loss(var: &Var) -> Result<((), Tensor)> {
+        let target = Tensor::new(&[0.5f32, -1.0, 2.0], &Device::Cpu)?;
+        Ok(((), (var.as_tensor() - target)?.sqr()?.sum_all()?))
+    }
+}
