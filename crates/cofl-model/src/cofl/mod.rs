@@ -1,0 +1,700 @@
+//! The CoFL network after the encoders (paper §III-B, §III-C): the vision–language fusion stack,
+//! the coordinate-query decoder with its magnitude and direction heads, the training loss, and a
+//! [`FlowField`] over a precomputed context.
+//!
+//! ```text
+//! Z_v (B, Nv, Dv) ──Linear+LN──▶ H⁰ (B, Nv, d) ─┐
+//! [pooled; Z_c] (B, 1+Nt, Dt) ──Linear+LN──▶ Z̃_c ┴─ L × {self-attn(H), cross-attn(H → Z̃_c), FFN} ─▶ C (B, Nv, d)
+//! X (B, Q, 2) ─Fourier─▶ Linear+LN ─▶ L̃ × {cross-attn(H̃ → C), FFN} ─▶ M = Softplus(MLP), D = MLP/(‖·‖+ε)
+//! V = M ⊙ D (B, Q, 2)
+//! ```
+//!
+//! Layer choices, where the paper leaves them open (each chosen so that the paper configuration
+//! has the paper's parameter counts, see [`CoflModel::summary`]):
+//! - **Post-norm** blocks, as `nn.TransformerDecoderLayer` (its default `norm_first = False`) and
+//!   DETR: `x = LN(x + Attn(x))`, then `x = LN(x + FFN(x))`. No final LayerNorm after the stack.
+//! - Attention has separate q/k/v/out projections with biases (4d² + 4d scalars, the count of
+//!   `nn.MultiheadAttention`); the FFN is `Linear(d, 4d) → ReLU → Linear(4d, d)`. No dropout (the
+//!   paper states none; leaving it out keeps CPU training deterministic).
+//! - Gaussian Fourier features: a fixed matrix `B ~ N(0, σ²)` of shape (2, F) with F = d/2, so the
+//!   features `[cos 2πxB, sin 2πxB]` have d entries and the projection is `Linear(d, d)` + LN. `B`
+//!   is a buffer (stored under `decoder.fourier.b`, never trained, not counted as a parameter). σ is
+//!   not given by the paper; 10 is the value of Tancik et al.
+//! - Heads: `MLP_mag`, `MLP_dir` are `Linear(d, d/2) → ReLU → Linear(d/2, 1 | 2)`.
+//!
+//! With d = 768, 12 heads, L = 4, L̃ = 2 this gives a head (query decoder + heads) of
+//! 15,359,619 parameters (paper: 15.36 M; the paper's L̃ = 1 and 3 rows, 8.27 M and 22.45 M, and its
+//! d = 512 / 1024 rows agree as well) and a fusion stack of 38,991,360 (the paper's encoder column,
+//! 414.18 M, minus SigLIP 2 B/16's 375.19 M).
+
+mod init;
+mod layers;
+mod tiny;
+
+use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_nn::{Init, VarBuilder};
+use cofl_rollout::{FlowField, RolloutError};
+use serde::{Deserialize, Serialize};
+
+pub use init::seeded_var_builder;
+pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoderConfig, TinyTextEncoder};
+
+use layers::{Attention, FeedForward, LayerNorm, LinearNorm, Mlp};
+
+/// Non-linearity of the feed-forward blocks and the head MLPs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// `max(x, 0)` (the PyTorch transformer default).
+    Relu,
+    /// GELU, tanh approximation.
+    Gelu,
+    /// GELU, exact (erf).
+    GeluErf,
+}
+
+/// Hyper-parameters of the CoFL fusion stack, query decoder, heads and loss.
+///
+/// [`Default`] is [`CoflConfig::paper`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CoflConfig {
+    /// Hidden dimension d of the fusion stack and the decoder (paper: 768).
+    pub hidden_size: usize,
+    /// Number of fusion layers L (paper: 4).
+    pub num_fusion_layers: usize,
+    /// Number of query-decoder layers L̃ (paper: 2).
+    pub num_decoder_layers: usize,
+    /// Attention heads in every attention block (12 for d = 768, head size 64).
+    pub num_attention_heads: usize,
+    /// Inner size of every FFN (4d).
+    pub intermediate_size: usize,
+    /// Dimension D_v of the visual tokens Z_v (768 for SigLIP 2 B/16).
+    pub vision_hidden_size: usize,
+    /// Dimension D_t of the text tokens Z_c and of the pooled text embedding (768 for SigLIP 2 B/16).
+    pub text_hidden_size: usize,
+    /// Number F of Gaussian Fourier frequencies; the encoding has 2F entries (d/2, so 2F = d).
+    pub num_fourier_features: usize,
+    /// Standard deviation σ of the Fourier frequency matrix B (in cycles per unit of the
+    /// normalized workspace).
+    pub fourier_scale: f64,
+    /// Hidden sizes of `MLP_mag` (paper configuration: `[d/2]`).
+    pub magnitude_hidden_sizes: Vec<usize>,
+    /// Hidden sizes of `MLP_dir` (paper configuration: `[d/2]`).
+    pub direction_hidden_sizes: Vec<usize>,
+    /// Non-linearity of the FFNs.
+    pub hidden_act: Activation,
+    /// Non-linearity of the head MLPs.
+    pub head_act: Activation,
+    /// ε of every LayerNorm.
+    pub layer_norm_eps: f64,
+    /// ε of the direction normalization `D = MLP/(‖MLP‖ + ε)` and of the cosine in `L_dir`.
+    pub eps: f64,
+    /// λ in `L = L_dir + λ·L_mag`.
+    pub loss_lambda: f64,
+}
+
+impl Default for CoflConfig {
+    fn default() -> Self {
+        Self::paper()
+    }
+}
+
+impl CoflConfig {
+    /// The paper configuration: d = 768, L = 4, L̃ = 2, 12 heads, FFN 3072, SigLIP 2 B/16 tokens.
+    pub fn paper() -> Self {
+        Self {
+            hidden_size: 768,
+            num_fusion_layers: 4,
+            num_decoder_layers: 2,
+            num_attention_heads: 12,
+            intermediate_size: 3072,
+            vision_hidden_size: 768,
+            text_hidden_size: 768,
+            num_fourier_features: 384,
+            fourier_scale: 10.0,
+            magnitude_hidden_sizes: vec![384],
+            direction_hidden_sizes: vec![384],
+            hidden_act: Activation::Relu,
+            head_act: Activation::Relu,
+            layer_norm_eps: 1e-5,
+            eps: 1e-6,
+            loss_lambda: 1.0,
+        }
+    }
+
+    /// A small configuration of the same architecture that trains on a CPU: d = 64, L = 2,
+    /// L̃ = 1, 4 heads, 64-dimensional encoder tokens (see [`TinyEncoderConfig`]).
+    pub fn tiny() -> Self {
+        Self {
+            hidden_size: 64,
+            num_fusion_layers: 2,
+            num_decoder_layers: 1,
+            num_attention_heads: 4,
+            intermediate_size: 256,
+            vision_hidden_size: 64,
+            text_hidden_size: 64,
+            num_fourier_features: 32,
+            fourier_scale: 3.0,
+            magnitude_hidden_sizes: vec![32],
+            direction_hidden_sizes: vec![32],
+            hidden_act: Activation::Gelu,
+            head_act: Activation::Gelu,
+            layer_norm_eps: 1e-5,
+            eps: 1e-6,
+            loss_lambda: 1.0,
+        }
+    }
+
+    /// Checks that the sizes are consistent.
+    pub fn validate(&self) -> Result<()> {
+        let positive = [
+            ("hidden_size", self.hidden_size),
+            ("num_attention_heads", self.num_attention_heads),
+            ("intermediate_size", self.intermediate_size),
+            ("vision_hidden_size", self.vision_hidden_size),
+            ("text_hidden_size", self.text_hidden_size),
+            ("num_fourier_features", self.num_fourier_features),
+        ];
+        for (name, v) in positive {
+            if v == 0 {
+                candle_core::bail!("CoflConfig.{name} must be positive");
+            }
+        }
+        if self.hidden_size % self.num_attention_heads != 0 {
+            candle_core::bail!(
+                "CoflConfig.hidden_size {} is not divisible by num_attention_heads {}",
+                self.hidden_size,
+                self.num_attention_heads
+            );
+        }
+        if !(self.eps > 0.0 && self.layer_norm_eps > 0.0) {
+            candle_core::bail!("CoflConfig.eps and layer_norm_eps must be positive");
+        }
+        if !(self.fourier_scale.is_finite() && self.loss_lambda.is_finite()) {
+            candle_core::bail!("CoflConfig.fourier_scale and loss_lambda must be finite");
+        }
+        Ok(())
+    }
+}
+
+/// One fusion layer 𝒟: post-norm self-attention over the visual tokens (non-causal),
+/// cross-attention to the text tokens, FFN. Keys `self_attn`, `norm1`, `cross_attn`, `norm2`,
+/// `ffn`, `norm3`.
+#[derive(Debug, Clone)]
+struct FusionLayer {
+    self_attn: Attention,
+    norm1: LayerNorm,
+    cross_attn: Attention,
+    norm2: LayerNorm,
+    ffn: FeedForward,
+    norm3: LayerNorm,
+}
+
+impl FusionLayer {
+    fn new(cfg: &CoflConfig, vb: VarBuilder) -> Result<Self> {
+        let (d, h, eps) = (cfg.hidden_size, cfg.num_attention_heads, cfg.layer_norm_eps);
+        Ok(Self {
+            self_attn: Attention::new(d, h, vb.pp("self_attn"))?,
+            norm1: LayerNorm::new(d, eps, vb.pp("norm1"))?,
+            cross_attn: Attention::new(d, h, vb.pp("cross_attn"))?,
+            norm2: LayerNorm::new(d, eps, vb.pp("norm2"))?,
+            ffn: FeedForward::new(d, cfg.intermediate_size, cfg.hidden_act, vb.pp("ffn"))?,
+            norm3: LayerNorm::new(d, eps, vb.pp("norm3"))?,
+        })
+    }
+
+    fn param_count(&self) -> usize {
+        self.self_attn.param_count()
+            + self.cross_attn.param_count()
+            + self.ffn.param_count()
+            + self.norm1.param_count()
+            + self.norm2.param_count()
+            + self.norm3.param_count()
+    }
+
+    /// h: (B, Nv, d), text: (B, Nc, d), bias: optional (B, 1, 1, Nc) → (B, Nv, d)
+    fn forward(&self, h: &Tensor, text: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        let h = self
+            .norm1
+            .forward(&(h + self.self_attn.forward(h, h, None)?)?)?;
+        let h = self
+            .norm2
+            .forward(&(&h + self.cross_attn.forward(&h, text, bias)?)?)?;
+        self.norm3.forward(&(&h + self.ffn.forward(&h)?)?)
+    }
+}
+
+/// The vision–language fusion stack (paper eqs. 3–6): projections of Z_v and Z_c to d with
+/// LayerNorm, then L fusion layers. Keys `vision_proj`, `text_proj`, `layers.{l}`.
+#[derive(Debug, Clone)]
+pub struct FusionStack {
+    vision_proj: LinearNorm,
+    text_proj: LinearNorm,
+    layers: Vec<FusionLayer>,
+}
+
+impl FusionStack {
+    /// Builds the stack; `vb` is its key prefix (`fusion` inside [`CoflModel`]).
+    pub fn new(cfg: &CoflConfig, vb: VarBuilder) -> Result<Self> {
+        cfg.validate()?;
+        let (d, eps) = (cfg.hidden_size, cfg.layer_norm_eps);
+        Ok(Self {
+            vision_proj: LinearNorm::new(cfg.vision_hidden_size, d, eps, vb.pp("vision_proj"))?,
+            text_proj: LinearNorm::new(cfg.text_hidden_size, d, eps, vb.pp("text_proj"))?,
+            layers: (0..cfg.num_fusion_layers)
+                .map(|l| FusionLayer::new(cfg, vb.pp(format!("layers.{l}"))))
+                .collect::<Result<Vec<_>>>()?,
+        })
+    }
+
+    /// Number of trainable scalars.
+    pub fn param_count(&self) -> usize {
+        self.vision_proj.param_count()
+            + self.text_proj.param_count()
+            + self
+                .layers
+                .iter()
+                .map(FusionLayer::param_count)
+                .sum::<usize>()
+    }
+
+    /// The context C.
+    ///
+    /// vision: (B, Nv, Dv) visual tokens Z_v; text: (B, Nt, Dt) text tokens; pooled: (B, Dt) pooled
+    /// text embedding, prepended to the text tokens as the global token; text_mask: optional
+    /// (B, Nt), 1 for real tokens and 0 for padding (the global token is always attended)
+    /// → C: (B, Nv, d).
+    pub fn forward(
+        &self,
+        vision: &Tensor,
+        text: &Tensor,
+        pooled: &Tensor,
+        text_mask: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        let (b, _, _) = vision.dims3()?;
+        let (bt, nt, _) = text.dims3()?;
+        let (bp, _) = pooled.dims2()?;
+        if bt != b || bp != b {
+            candle_core::bail!("batch sizes differ: vision {b}, text {bt}, pooled {bp}");
+        }
+        let zc = Tensor::cat(&[&pooled.unsqueeze(1)?, text], 1)?;
+        let bias = match text_mask {
+            None => None,
+            Some(mask) => {
+                let (bm, nm) = mask.dims2()?;
+                if (bm, nm) != (b, nt) {
+                    candle_core::bail!("text mask is ({bm}, {nm}), expected ({b}, {nt})");
+                }
+                let ones = Tensor::ones((b, 1), DType::F64, mask.device())?;
+                let full = Tensor::cat(&[&ones, &mask.to_dtype(DType::F64)?], 1)?;
+                Some(layers::key_padding_bias(&full, vision.dtype())?)
+            }
+        };
+        let zc = self.text_proj.forward(&zc)?;
+        let mut h = self.vision_proj.forward(vision)?;
+        for layer in &self.layers {
+            h = layer.forward(&h, &zc, bias.as_ref())?;
+        }
+        Ok(h)
+    }
+}
+
+/// One query-decoder layer 𝒟̃: post-norm cross-attention from the queries to C, then FFN; no
+/// query self-attention. Keys `cross_attn`, `norm1`, `ffn`, `norm2`.
+#[derive(Debug, Clone)]
+struct QueryLayer {
+    cross_attn: Attention,
+    norm1: LayerNorm,
+    ffn: FeedForward,
+    norm2: LayerNorm,
+}
+
+impl QueryLayer {
+    fn new(cfg: &CoflConfig, vb: VarBuilder) -> Result<Self> {
+        let (d, h, eps) = (cfg.hidden_size, cfg.num_attention_heads, cfg.layer_norm_eps);
+        Ok(Self {
+            cross_attn: Attention::new(d, h, vb.pp("cross_attn"))?,
+            norm1: LayerNorm::new(d, eps, vb.pp("norm1"))?,
+            ffn: FeedForward::new(d, cfg.intermediate_size, cfg.hidden_act, vb.pp("ffn"))?,
+            norm2: LayerNorm::new(d, eps, vb.pp("norm2"))?,
+        })
+    }
+
+    fn param_count(&self) -> usize {
+        self.cross_attn.param_count()
+            + self.ffn.param_count()
+            + self.norm1.param_count()
+            + self.norm2.param_count()
+    }
+
+    /// q: (B, Q, d), context: (B, Nv, d) → (B, Q, d)
+    fn forward(&self, q: &Tensor, context: &Tensor) -> Result<Tensor> {
+        let q = self
+            .norm1
+            .forward(&(q + self.cross_attn.forward(q, context, None)?)?)?;
+        self.norm2.forward(&(&q + self.ffn.forward(&q)?)?)
+    }
+}
+
+/// The decoder's outputs at Q query points.
+#[derive(Debug, Clone)]
+pub struct FlowOutput {
+    /// M = Softplus(MLP_mag(H̃)): (B, Q, 1), positive.
+    pub magnitude: Tensor,
+    /// D = MLP_dir(H̃) / (‖MLP_dir(H̃)‖ + ε): (B, Q, 2), unit length up to ε.
+    pub direction: Tensor,
+    /// V = M ⊙ D: (B, Q, 2), in normalized workspace units.
+    pub velocity: Tensor,
+}
+
+/// The coordinate-query decoder and its heads (paper eqs. 7–11): Gaussian Fourier features →
+/// Linear → LayerNorm → L̃ query layers → magnitude and direction heads. Keys `fourier.b`
+/// (buffer), `query_proj`, `layers.{l}`, `magnitude_head`, `direction_head`.
+#[derive(Debug, Clone)]
+pub struct QueryDecoder {
+    fourier: Tensor,
+    query_proj: LinearNorm,
+    layers: Vec<QueryLayer>,
+    magnitude_head: Mlp,
+    direction_head: Mlp,
+    eps: f64,
+}
+
+impl QueryDecoder {
+    /// Builds the decoder; `vb` is its key prefix (`decoder` inside [`CoflModel`]).
+    ///
+    /// The Fourier matrix is read from `fourier.b` when present, otherwise drawn from
+    /// `N(0, σ²)` by the builder (deterministic with [`seeded_var_builder`]); it is detached
+    /// from the graph, so no optimizer changes it.
+    pub fn new(cfg: &CoflConfig, vb: VarBuilder) -> Result<Self> {
+        cfg.validate()?;
+        let d = cfg.hidden_size;
+        let f = cfg.num_fourier_features;
+        let fourier = vb
+            .pp("fourier")
+            .get_with_hints(
+                (2, f),
+                "b",
+                Init::Randn {
+                    mean: 0.0,
+                    stdev: cfg.fourier_scale,
+                },
+            )?
+            .detach();
+        Ok(Self {
+            fourier,
+            query_proj: LinearNorm::new(2 * f, d, cfg.layer_norm_eps, vb.pp("query_proj"))?,
+            layers: (0..cfg.num_decoder_layers)
+                .map(|l| QueryLayer::new(cfg, vb.pp(format!("layers.{l}"))))
+                .collect::<Result<Vec<_>>>()?,
+            magnitude_head: Mlp::new(
+                d,
+                &cfg.magnitude_hidden_sizes,
+                1,
+                cfg.head_act,
+                vb.pp("magnitude_head"),
+            )?,
+            direction_head: Mlp::new(
+                d,
+                &cfg.direction_hidden_sizes,
+                2,
+                cfg.head_act,
+                vb.pp("direction_head"),
+            )?,
+            eps: cfg.eps,
+        })
+    }
+
+    /// Number of trainable scalars (the Fourier matrix is a buffer and not counted).
+    pub fn param_count(&self) -> usize {
+        self.query_proj.param_count()
+            + self
+                .layers
+                .iter()
+                .map(QueryLayer::param_count)
+                .sum::<usize>()
+            + self.magnitude_head.param_count()
+            + self.direction_head.param_count()
+    }
+
+    /// The fixed Fourier frequency matrix B: (2, F).
+    pub fn fourier_matrix(&self) -> &Tensor {
+        &self.fourier
+    }
+
+    /// Gaussian Fourier features. points: (B, Q, 2) normalized (x, y) → (B, Q, 2F)
+    /// `[cos 2πxB, sin 2πxB]`.
+    pub fn fourier_features(&self, points: &Tensor) -> Result<Tensor> {
+        let (b, q, two) = points.dims3()?;
+        if two != 2 {
+            candle_core::bail!("query points must be (B, Q, 2), got {:?}", points.shape());
+        }
+        let f = self.fourier.dim(1)?;
+        let fourier = self.fourier.to_dtype(points.dtype())?;
+        let proj = (points.reshape((b * q, 2))?.matmul(&fourier)? * std::f64::consts::TAU)?
+            .reshape((b, q, f))?;
+        Tensor::cat(&[&proj.cos()?, &proj.sin()?], D::Minus1)
+    }
+
+    /// points: (B, Q, 2) normalized query coordinates, context: (B, Nv, d) → [`FlowOutput`] at
+    /// the Q points.
+    pub fn forward(&self, points: &Tensor, context: &Tensor) -> Result<FlowOutput> {
+        let (b, _, _) = points.dims3()?;
+        let (bc, _, _) = context.dims3()?;
+        if b != bc {
+            candle_core::bail!("batch sizes differ: points {b}, context {bc}");
+        }
+        let mut h = self.query_proj.forward(&self.fourier_features(points)?)?;
+        for layer in &self.layers {
+            h = layer.forward(&h, context)?;
+        }
+        let magnitude = softplus(&self.magnitude_head.forward(&h)?)?;
+        let raw = self.direction_head.forward(&h)?;
+        let norm = raw.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?;
+        let direction = raw.broadcast_div(&(norm + self.eps)?)?;
+        let velocity = direction.broadcast_mul(&magnitude)?;
+        Ok(FlowOutput {
+            magnitude,
+            direction,
+            velocity,
+        })
+    }
+}
+
+/// Numerically stable `Softplus(x) = ln(1 + eˣ) = max(x, 0) + ln(1 + e^{-|x|})`.
+pub fn softplus(x: &Tensor) -> Result<Tensor> {
+    x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
+}
+
+/// The training loss and its parts (scalars, on the graph).
+#[derive(Debug, Clone)]
+pub struct FlowLoss {
+    /// L = L_dir + λ·L_mag.
+    pub total: Tensor,
+    /// L_dir = mean(1 − v·v* / (‖v‖‖v*‖ + ε)) (paper eq. 13).
+    pub direction: Tensor,
+    /// L_mag = mean((‖v‖ − ‖v*‖)²) (paper eq. 14).
+    pub magnitude: Tensor,
+}
+
+/// The paper's loss (eqs. 12–14), averaged over the batch and the queries.
+///
+/// pred: (B, Q, 2) predicted velocities v, target: (B, Q, 2) supervision v* (same dtype).
+pub fn flow_loss(pred: &Tensor, target: &Tensor, lambda: f64, eps: f64) -> Result<FlowLoss> {
+    if pred.dims() != target.dims() {
+        candle_core::bail!(
+            "prediction {:?} and target {:?} differ in shape",
+            pred.shape(),
+            target.shape()
+        );
+    }
+    let target = target.to_dtype(pred.dtype())?;
+    let dot = (pred * &target)?.sum(D::Minus1)?;
+    let norm_pred = pred.sqr()?.sum(D::Minus1)?.sqrt()?;
+    let norm_target = target.sqr()?.sum(D::Minus1)?.sqrt()?;
+    let cos = (dot / ((&norm_pred * &norm_target)? + eps)?)?;
+    let direction = cos.affine(-1.0, 1.0)?.mean_all()?;
+    let magnitude = (norm_pred - norm_target)?.sqr()?.mean_all()?;
+    let total = (&direction + (&magnitude * lambda)?)?;
+    Ok(FlowLoss {
+        total,
+        direction,
+        magnitude,
+    })
+}
+
+/// The CoFL network after the encoders: the fusion stack (keys `fusion.*`) and the query decoder
+/// with its heads (keys `decoder.*`).
+#[derive(Debug, Clone)]
+pub struct CoflModel {
+    config: CoflConfig,
+    fusion: FusionStack,
+    decoder: QueryDecoder,
+}
+
+impl CoflModel {
+    /// Builds the model with weights from `vb` (a [`seeded_var_builder`] to train from scratch, or
+    /// a safetensors builder to load a checkpoint).
+    pub fn new(cfg: &CoflConfig, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            config: cfg.clone(),
+            fusion: FusionStack::new(cfg, vb.pp("fusion"))?,
+            decoder: QueryDecoder::new(cfg, vb.pp("decoder"))?,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CoflConfig {
+        &self.config
+    }
+
+    /// The fusion stack.
+    pub fn fusion(&self) -> &FusionStack {
+        &self.fusion
+    }
+
+    /// The query decoder and heads.
+    pub fn decoder(&self) -> &QueryDecoder {
+        &self.decoder
+    }
+
+    /// The context C; see [`FusionStack::forward`] for the shapes.
+    pub fn context(
+        &self,
+        vision: &Tensor,
+        text: &Tensor,
+        pooled: &Tensor,
+        text_mask: Option<&Tensor>,
+    ) -> Result<Tensor> {
+        self.fusion.forward(vision, text, pooled, text_mask)
+    }
+
+    /// Decodes Q points against a context. points: (B, Q, 2), context: (B, Nv, d).
+    pub fn decode(&self, points: &Tensor, context: &Tensor) -> Result<FlowOutput> {
+        self.decoder.forward(points, context)
+    }
+
+    /// Encoder tokens and query points to velocities: [`Self::context`] then [`Self::decode`].
+    pub fn forward(
+        &self,
+        vision: &Tensor,
+        text: &Tensor,
+        pooled: &Tensor,
+        text_mask: Option<&Tensor>,
+        points: &Tensor,
+    ) -> Result<FlowOutput> {
+        let context = self.context(vision, text, pooled, text_mask)?;
+        self.decode(points, &context)
+    }
+
+    /// [`flow_loss`] with this configuration's λ and ε.
+    pub fn loss(&self, pred: &Tensor, target: &Tensor) -> Result<FlowLoss> {
+        flow_loss(pred, target, self.config.loss_lambda, self.config.eps)
+    }
+
+    /// Trainable scalars of the fusion stack (projections + L layers).
+    pub fn fusion_param_count(&self) -> usize {
+        self.fusion.param_count()
+    }
+
+    /// Trainable scalars of the head: query projection, L̃ decoder layers, magnitude and direction
+    /// MLPs (the paper's "Head param").
+    pub fn head_param_count(&self) -> usize {
+        self.decoder.param_count()
+    }
+
+    /// A few lines naming the configuration and the parameter counts.
+    pub fn summary(&self) -> String {
+        let c = &self.config;
+        let fusion = self.fusion_param_count();
+        let head = self.head_param_count();
+        format!(
+            "CoFL d={} L={} L̃={} heads={} ffn={} Dv={} Dt={} F={} σ={}\n\
+             fusion stack: {:>12} parameters ({:.2} M)\n\
+             head:         {:>12} parameters ({:.2} M)\n\
+             total:        {:>12} parameters ({:.2} M)",
+            c.hidden_size,
+            c.num_fusion_layers,
+            c.num_decoder_layers,
+            c.num_attention_heads,
+            c.intermediate_size,
+            c.vision_hidden_size,
+            c.text_hidden_size,
+            c.num_fourier_features,
+            c.fourier_scale,
+            fusion,
+            fusion as f64 / 1e6,
+            head,
+            head as f64 / 1e6,
+            fusion + head,
+            (fusion + head) as f64 / 1e6,
+        )
+    }
+
+    /// A [`FlowField`] over one sample's context C: (1, Nv, d) or (Nv, d).
+    pub fn context_field(&self, context: &Tensor) -> Result<ContextField> {
+        ContextField::new(self.decoder.clone(), context)
+    }
+}
+
+/// A [`FlowField`] answering point queries through the decoder against a context computed once
+/// for one (image, instruction); points are sent in chunks of [`ContextField::chunk_size`].
+#[derive(Debug, Clone)]
+pub struct ContextField {
+    decoder: QueryDecoder,
+    context: Tensor,
+    chunk_size: usize,
+}
+
+impl ContextField {
+    /// Default number of points per decoder call.
+    pub const DEFAULT_CHUNK_SIZE: usize = 4096;
+
+    /// context: (1, Nv, d) or (Nv, d).
+    pub fn new(decoder: QueryDecoder, context: &Tensor) -> Result<Self> {
+        let context = match context.rank() {
+            2 => context.unsqueeze(0)?,
+            3 if context.dim(0)? == 1 => context.clone(),
+            _ => candle_core::bail!(
+                "a context field needs one sample's context, got {:?}",
+                context.shape()
+            ),
+        };
+        Ok(Self {
+            decoder,
+            context,
+            chunk_size: Self::DEFAULT_CHUNK_SIZE,
+        })
+    }
+
+    /// Sets the number of points per decoder call (at least 1).
+    pub fn with_chunk_size(mut self, chunk_size: usize) -> Self {
+        self.chunk_size = chunk_size.max(1);
+        self
+    }
+
+    /// Points per decoder call.
+    pub fn chunk_size(&self) -> usize {
+        self.chunk_size
+    }
+
+    /// The context C: (1, Nv, d).
+    pub fn context(&self) -> &Tensor {
+        &self.context
+    }
+
+    /// Velocities at `points` (normalized coordinates) as a (N, 2) tensor row per point.
+    fn velocities(&self, points: &[[f64; 2]], device: &Device) -> Result<Vec<[f64; 2]>> {
+        let mut out = Vec::with_capacity(points.len());
+        for chunk in points.chunks(self.chunk_size) {
+            let flat: Vec<f64> = chunk.iter().flat_map(|p| [p[0], p[1]]).collect();
+            let pts = Tensor::from_vec(flat, (1, chunk.len(), 2), device)?
+                .to_dtype(self.context.dtype())?;
+            let v = self.decoder.forward(&pts, &self.context)?.velocity;
+            let v = v.to_dtype(DType::F64)?.squeeze(0)?.to_vec2::<f64>()?;
+            out.extend(v.into_iter().map(|r| [r[0], r[1]]));
+        }
+        Ok(out)
+    }
+}
+
+impl FlowField for ContextField {
+    fn query(&mut self, points: &[[f64; 2]], out: &mut [[f64; 2]]) -> cofl_rollout::Result<()> {
+        if points.len() != out.len() {
+            return Err(RolloutError::InvalidParameter(format!(
+                "{} query points but an output buffer of {}",
+                points.len(),
+                out.len()
+            )));
+        }
+        if points.is_empty() {
+            return Ok(());
+        }
+        let v = self
+            .velocities(points, self.context.device())
+            .map_err(|e| RolloutError::Field(Box::new(e)))?;
+        out.copy_from_slice(&v);
+        Ok(())
+    }
+}

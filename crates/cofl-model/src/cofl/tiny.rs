@@ -1,0 +1,384 @@
+//! Small trainable encoders for the tiny preset, so the whole network trains end to end on a CPU:
+//! a strided CNN that turns an image into 8×8 = 64 context tokens (in a probe, a small CNN with 64
+//! tokens learned more per CPU-second than a small ViT), and a one- or two-layer transformer over
+//! token ids with a masked-mean pooled embedding.
+
+use candle_core::{DType, Device, Module, Result, Tensor};
+use candle_nn::{Conv2d, Conv2dConfig, Embedding, Init, VarBuilder};
+use serde::{Deserialize, Serialize};
+
+use super::layers::{EncoderLayer, LayerNorm, key_padding_bias};
+use super::{Activation, CoflConfig, CoflModel, FlowOutput};
+
+/// Hyper-parameters of the tiny image and text encoders. Their token widths are the
+/// `vision_hidden_size` and `text_hidden_size` of the [`CoflConfig`] they feed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TinyEncoderConfig {
+    /// Channels of the CNN before the last convolution: a 4×4 stride-4 stem to `cnn_channels[0]`,
+    /// then one 3×3 stride-2 convolution per further entry and a last 3×3 stride-2 convolution to
+    /// `vision_hidden_size` (total stride 4·2^len).
+    pub cnn_channels: Vec<usize>,
+    /// The feature map is average-pooled (adaptively) to `grid_size × grid_size` tokens.
+    pub grid_size: usize,
+    /// Size of the token-id vocabulary.
+    pub vocab_size: usize,
+    /// Longest accepted instruction, in tokens (size of the learned position table).
+    pub max_text_len: usize,
+    /// Transformer layers of the text encoder.
+    pub num_text_layers: usize,
+    /// Attention heads of the text encoder.
+    pub num_text_heads: usize,
+    /// FFN size of the text encoder.
+    pub text_intermediate_size: usize,
+    /// Non-linearity of the CNN and the text FFN.
+    pub hidden_act: Activation,
+    /// ε of the LayerNorms.
+    pub layer_norm_eps: f64,
+}
+
+impl Default for TinyEncoderConfig {
+    fn default() -> Self {
+        Self::tiny()
+    }
+}
+
+impl TinyEncoderConfig {
+    /// CNN 3 → 32 (stride 4) → 64 (stride 2) → D_v (stride 2), 8×8 tokens; 512-token vocabulary,
+    /// 32 tokens, one text layer with 4 heads and FFN 256.
+    pub fn tiny() -> Self {
+        Self {
+            cnn_channels: vec![32, 64],
+            grid_size: 8,
+            vocab_size: 512,
+            max_text_len: 32,
+            num_text_layers: 1,
+            num_text_heads: 4,
+            text_intermediate_size: 256,
+            hidden_act: Activation::Gelu,
+            layer_norm_eps: 1e-5,
+        }
+    }
+}
+
+fn conv(
+    c_in: usize,
+    c_out: usize,
+    k: usize,
+    stride: usize,
+    padding: usize,
+    vb: VarBuilder,
+) -> Result<Conv2d> {
+    let bound = 1.0 / ((c_in * k * k) as f64).sqrt();
+    let init = Init::Uniform {
+        lo: -bound,
+        up: bound,
+    };
+    let w = vb.get_with_hints((c_out, c_in, k, k), "weight", init)?;
+    let b = vb.get_with_hints(c_out, "bias", init)?;
+    Ok(Conv2d::new(
+        w,
+        Some(b),
+        Conv2dConfig {
+            padding,
+            stride,
+            ..Default::default()
+        },
+    ))
+}
+
+/// (n_out, n_in) averaging matrix of adaptive average pooling (PyTorch's windows
+/// `[⌊i·n_in/n_out⌋, ⌈(i+1)·n_in/n_out⌉)`).
+fn adaptive_pool_matrix(n_in: usize, n_out: usize, dtype: DType, dev: &Device) -> Result<Tensor> {
+    let mut m = vec![0f64; n_out * n_in];
+    for i in 0..n_out {
+        let lo = i * n_in / n_out;
+        let hi = ((i + 1) * n_in).div_ceil(n_out).max(lo + 1);
+        for j in lo..hi {
+            m[i * n_in + j] = 1.0 / (hi - lo) as f64;
+        }
+    }
+    Tensor::from_vec(m, (n_out, n_in), dev)?.to_dtype(dtype)
+}
+
+/// A small strided CNN image encoder producing `grid_size²` tokens (not a ViT). Keys
+/// `convs.{i}`, `pos_embed` (grid², D_v), `norm`.
+#[derive(Debug, Clone)]
+pub struct TinyCnnEncoder {
+    convs: Vec<Conv2d>,
+    pos_embed: Tensor,
+    norm: LayerNorm,
+    grid_size: usize,
+    act: Activation,
+}
+
+impl TinyCnnEncoder {
+    /// Builds the encoder with `out_dim`-wide tokens.
+    pub fn new(cfg: &TinyEncoderConfig, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+        if cfg.cnn_channels.is_empty() || cfg.grid_size == 0 || out_dim == 0 {
+            candle_core::bail!("TinyEncoderConfig needs cnn_channels, a grid size and a width");
+        }
+        let mut convs = Vec::new();
+        let mut c_in = 3;
+        for (i, &c) in cfg
+            .cnn_channels
+            .iter()
+            .chain(std::iter::once(&out_dim))
+            .enumerate()
+        {
+            let vbi = vb.pp(format!("convs.{i}"));
+            convs.push(if i == 0 {
+                conv(c_in, c, 4, 4, 0, vbi)?
+            } else {
+                conv(c_in, c, 3, 2, 1, vbi)?
+            });
+            c_in = c;
+        }
+        let tokens = cfg.grid_size * cfg.grid_size;
+        let pos_embed = vb.get_with_hints(
+            (tokens, out_dim),
+            "pos_embed",
+            Init::Randn {
+                mean: 0.0,
+                stdev: 0.02,
+            },
+        )?;
+        Ok(Self {
+            convs,
+            pos_embed,
+            norm: LayerNorm::new(out_dim, cfg.layer_norm_eps, vb.pp("norm"))?,
+            grid_size: cfg.grid_size,
+            act: cfg.hidden_act,
+        })
+    }
+
+    /// Number of trainable scalars.
+    pub fn param_count(&self) -> usize {
+        self.convs
+            .iter()
+            .map(|c| c.weight().elem_count() + c.bias().map_or(0, Tensor::elem_count))
+            .sum::<usize>()
+            + self.pos_embed.elem_count()
+            + self.norm.param_count()
+    }
+
+    /// images: (B, 3, H, W), H and W at least 4·2^len(cnn_channels) → tokens (B, grid², D_v),
+    /// row-major over the grid (token `i·grid + j` covers row band i, column band j).
+    pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
+        let mut x = images.clone();
+        for (i, c) in self.convs.iter().enumerate() {
+            x = c.forward(&x)?;
+            if i + 1 < self.convs.len() {
+                x = self.act.apply(&x)?;
+            }
+        }
+        let (b, c, h, w) = x.dims4()?;
+        let g = self.grid_size;
+        if h != g || w != g {
+            let pw = adaptive_pool_matrix(w, g, x.dtype(), x.device())?.t()?; // (W, g)
+            let ph = adaptive_pool_matrix(h, g, x.dtype(), x.device())?.t()?; // (H, g)
+            let x1 = x
+                .reshape((b * c * h, w))?
+                .matmul(&pw)?
+                .reshape((b, c, h, g))?;
+            let x2 = x1
+                .transpose(2, 3)?
+                .contiguous()?
+                .reshape((b * c * g, h))?
+                .matmul(&ph)?
+                .reshape((b, c, g, g))?; // (B, C, w_out, h_out)
+            x = x2.transpose(2, 3)?;
+        }
+        let tokens = x.flatten_from(2)?.transpose(1, 2)?.contiguous()?; // (B, g², C)
+        self.norm.forward(&tokens.broadcast_add(&self.pos_embed)?)
+    }
+}
+
+/// A small transformer text encoder over token ids. Keys `token_embed`, `pos_embed`,
+/// `embed_norm`, `layers.{l}`.
+#[derive(Debug, Clone)]
+pub struct TinyTextEncoder {
+    token_embed: Embedding,
+    pos_embed: Tensor,
+    embed_norm: LayerNorm,
+    layers: Vec<EncoderLayer>,
+}
+
+impl TinyTextEncoder {
+    /// Builds the encoder with `dim`-wide tokens.
+    pub fn new(cfg: &TinyEncoderConfig, dim: usize, vb: VarBuilder) -> Result<Self> {
+        if cfg.vocab_size == 0 || cfg.max_text_len == 0 {
+            candle_core::bail!("TinyEncoderConfig needs a vocabulary and a maximum length");
+        }
+        let emb_init = Init::Randn {
+            mean: 0.0,
+            stdev: 0.02,
+        };
+        let table = vb.get_with_hints((cfg.vocab_size, dim), "token_embed", emb_init)?;
+        let pos_embed = vb.get_with_hints((cfg.max_text_len, dim), "pos_embed", emb_init)?;
+        Ok(Self {
+            token_embed: Embedding::new(table, dim),
+            pos_embed,
+            embed_norm: LayerNorm::new(dim, cfg.layer_norm_eps, vb.pp("embed_norm"))?,
+            layers: (0..cfg.num_text_layers)
+                .map(|l| {
+                    EncoderLayer::new(
+                        dim,
+                        cfg.num_text_heads,
+                        cfg.text_intermediate_size,
+                        cfg.hidden_act,
+                        cfg.layer_norm_eps,
+                        vb.pp(format!("layers.{l}")),
+                    )
+                })
+                .collect::<Result<Vec<_>>>()?,
+        })
+    }
+
+    /// Number of trainable scalars.
+    pub fn param_count(&self) -> usize {
+        self.token_embed.embeddings().elem_count()
+            + self.pos_embed.elem_count()
+            + self.embed_norm.param_count()
+            + self
+                .layers
+                .iter()
+                .map(EncoderLayer::param_count)
+                .sum::<usize>()
+    }
+
+    /// ids: (B, Nt) u32 token ids, mask: optional (B, Nt), 1 for real tokens and 0 for padding →
+    /// (tokens (B, Nt, D_t), pooled (B, D_t) = mean of the real tokens).
+    pub fn forward(&self, ids: &Tensor, mask: Option<&Tensor>) -> Result<(Tensor, Tensor)> {
+        let (b, nt) = ids.dims2()?;
+        let max = self.pos_embed.dim(0)?;
+        if nt == 0 || nt > max {
+            candle_core::bail!("{nt} text tokens, expected 1 to {max}");
+        }
+        let x = self
+            .token_embed
+            .forward(ids)?
+            .broadcast_add(&self.pos_embed.narrow(0, 0, nt)?)?;
+        let mut x = self.embed_norm.forward(&x)?;
+        let dtype = x.dtype();
+        let bias = mask.map(|m| key_padding_bias(m, dtype)).transpose()?;
+        for layer in &self.layers {
+            x = layer.forward(&x, bias.as_ref())?;
+        }
+        let weights = match mask {
+            Some(m) => m.to_dtype(dtype)?.reshape((b, nt, 1))?,
+            None => Tensor::ones((b, nt, 1), dtype, x.device())?,
+        };
+        let count = weights.sum(1)?.clamp(1.0, f64::MAX)?; // (B, 1)
+        let pooled = x.broadcast_mul(&weights)?.sum(1)?.broadcast_div(&count)?;
+        Ok((x, pooled))
+    }
+}
+
+/// The tiny CoFL trained end to end: [`TinyCnnEncoder`] (keys `image_encoder.*`) and
+/// [`TinyTextEncoder`] (keys `text_encoder.*`) feeding a [`CoflModel`] (keys `fusion.*`,
+/// `decoder.*`, as in the SigLIP-based model).
+#[derive(Debug, Clone)]
+pub struct TinyCofl {
+    image_encoder: TinyCnnEncoder,
+    text_encoder: TinyTextEncoder,
+    model: CoflModel,
+    encoder_config: TinyEncoderConfig,
+}
+
+impl TinyCofl {
+    /// Builds the encoders and the model.
+    pub fn new(cfg: &CoflConfig, encoders: &TinyEncoderConfig, vb: VarBuilder) -> Result<Self> {
+        Ok(Self {
+            image_encoder: TinyCnnEncoder::new(
+                encoders,
+                cfg.vision_hidden_size,
+                vb.pp("image_encoder"),
+            )?,
+            text_encoder: TinyTextEncoder::new(
+                encoders,
+                cfg.text_hidden_size,
+                vb.pp("text_encoder"),
+            )?,
+            model: CoflModel::new(cfg, vb)?,
+            encoder_config: encoders.clone(),
+        })
+    }
+
+    /// The image encoder.
+    pub fn image_encoder(&self) -> &TinyCnnEncoder {
+        &self.image_encoder
+    }
+
+    /// The text encoder.
+    pub fn text_encoder(&self) -> &TinyTextEncoder {
+        &self.text_encoder
+    }
+
+    /// The fusion stack and decoder.
+    pub fn model(&self) -> &CoflModel {
+        &self.model
+    }
+
+    /// The encoder configuration.
+    pub fn encoder_config(&self) -> &TinyEncoderConfig {
+        &self.encoder_config
+    }
+
+    /// Trainable scalars of both encoders, the fusion stack and the head.
+    pub fn param_count(&self) -> usize {
+        self.image_encoder.param_count()
+            + self.text_encoder.param_count()
+            + self.model.fusion_param_count()
+            + self.model.head_param_count()
+    }
+
+    /// images: (B, 3, H, W), ids: (B, Nt) u32, mask: optional (B, Nt) → context C (B, grid², d).
+    pub fn context(&self, images: &Tensor, ids: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
+        let zv = self.image_encoder.forward(images)?;
+        let (zc, pooled) = self.text_encoder.forward(ids, mask)?;
+        self.model.context(&zv, &zc, &pooled, mask)
+    }
+
+    /// [`Self::context`] then the decoder at points: (B, Q, 2).
+    pub fn forward(
+        &self,
+        images: &Tensor,
+        ids: &Tensor,
+        mask: Option<&Tensor>,
+        points: &Tensor,
+    ) -> Result<FlowOutput> {
+        let context = self.context(images, ids, mask)?;
+        self.model.decode(points, &context)
+    }
+
+    /// Encoders and model summary.
+    pub fn summary(&self) -> String {
+        format!(
+            "{}\nimage encoder: {:>11} parameters\ntext encoder:  {:>11} parameters\nall:          {:>12} parameters",
+            self.model.summary(),
+            self.image_encoder.param_count(),
+            self.text_encoder.param_count(),
+            self.param_count()
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::D;
+
+    #[test]
+    fn pool_matrix_rows_sum_to_one() -> Result<()> {
+        for (n_in, n_out) in [(14, 8), (8, 8), (4, 8), (28, 8)] {
+            let m = adaptive_pool_matrix(n_in, n_out, DType::F64, &Device::Cpu)?;
+            let sums = m.sum(D::Minus1)?.to_vec1::<f64>()?;
+            assert!(
+                sums.iter().all(|s| (s - 1.0).abs() < 1e-12),
+                "{n_in}->{n_out}"
+            );
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,550 @@
+#![allow(clippy::unwrap_used)]
+//! Tests of the CoFL fusion stack, query decoder, heads, loss, tiny encoders and context field.
+
+use std::time::Instant;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
+use cofl_model::cofl::{
+    Activation, CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConfig, flow_loss,
+    seeded_var_builder,
+};
+use cofl_rollout::{DenseGrid, FlowField, LazyGrid, grid_node_point};
+
+const CPU: Device = Device::Cpu;
+
+/// A deterministic pseudo-random tensor in [-1, 1) (no dependence on Candle's CPU RNG).
+fn pseudo_random(shape: &[usize], seed: u64, dtype: DType) -> Tensor {
+    let n: usize = shape.iter().product();
+    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let v: Vec<f64> = (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        })
+        .collect();
+    Tensor::from_vec(v, shape, &CPU)
+        .unwrap()
+        .to_dtype(dtype)
+        .unwrap()
+}
+
+/// Points in [0, 1]².
+fn points(b: usize, q: usize, seed: u64, dtype: DType) -> Tensor {
+    ((pseudo_random(&[b, q, 2], seed, DType::F64) + 1.0).unwrap() * 0.5)
+        .unwrap()
+        .to_dtype(dtype)
+        .unwrap()
+}
+
+/// Text mask (B, Nt): sample b has `len[b]` real tokens.
+fn text_mask(lens: &[usize], nt: usize, dtype: DType) -> Tensor {
+    let v: Vec<f64> = lens
+        .iter()
+        .flat_map(|&l| (0..nt).map(move |i| if i < l { 1.0 } else { 0.0 }))
+        .collect();
+    Tensor::from_vec(v, (lens.len(), nt), &CPU)
+        .unwrap()
+        .to_dtype(dtype)
+        .unwrap()
+}
+
+struct Inputs {
+    vision: Tensor,
+    text: Tensor,
+    pooled: Tensor,
+    mask: Tensor,
+}
+
+fn inputs(cfg: &CoflConfig, b: usize, nv: usize, nt: usize, dtype: DType) -> Inputs {
+    let lens: Vec<usize> = (0..b).map(|i| nt - (i % nt)).collect();
+    Inputs {
+        vision: pseudo_random(&[b, nv, cfg.vision_hidden_size], 1, dtype),
+        text: pseudo_random(&[b, nt, cfg.text_hidden_size], 2, dtype),
+        pooled: pseudo_random(&[b, cfg.text_hidden_size], 3, dtype),
+        mask: text_mask(&lens, nt, dtype),
+    }
+}
+
+fn build(cfg: &CoflConfig, seed: u64, dtype: DType) -> (VarMap, CoflModel) {
+    let varmap = VarMap::new();
+    let vb = seeded_var_builder(&varmap, seed, dtype, &CPU);
+    let model = CoflModel::new(cfg, vb).unwrap();
+    (varmap, model)
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_scalar::<f64>()
+        .unwrap()
+}
+
+fn scalar(t: &Tensor) -> f64 {
+    t.to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap()
+}
+
+#[test]
+fn output_shapes_and_head_invariants() {
+    let cfg = CoflConfig::tiny();
+    let (_vm, model) = build(&cfg, 7, DType::F32);
+    let x = inputs(&cfg, 3, 16, 5, DType::F32);
+    let c = model
+        .context(&x.vision, &x.text, &x.pooled, Some(&x.mask))
+        .unwrap();
+    assert_eq!(c.dims(), &[3, 16, cfg.hidden_size]);
+    let c_nomask = model.context(&x.vision, &x.text, &x.pooled, None).unwrap();
+    assert_eq!(c_nomask.dims(), c.dims());
+    let pts = points(3, 11, 4, DType::F32);
+    let feats = model.decoder().fourier_features(&pts).unwrap();
+    assert_eq!(feats.dims(), &[3, 11, 2 * cfg.num_fourier_features]);
+    assert_eq!(
+        model.decoder().fourier_matrix().dims(),
+        &[2, cfg.num_fourier_features]
+    );
+    let out = model.decode(&pts, &c).unwrap();
+    assert_eq!(out.magnitude.dims(), &[3, 11, 1]);
+    assert_eq!(out.direction.dims(), &[3, 11, 2]);
+    assert_eq!(out.velocity.dims(), &[3, 11, 2]);
+
+    // ‖D‖ = 1 (up to ε/‖MLP_dir‖), M > 0, V = M·D.
+    let norms = out
+        .direction
+        .sqr()
+        .unwrap()
+        .sum(2)
+        .unwrap()
+        .sqrt()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert!(norms.iter().all(|n| (n - 1.0).abs() < 1e-4), "{norms:?}");
+    let m = out
+        .magnitude
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    assert!(m.iter().all(|&m| m > 0.0 && m.is_finite()));
+    let v = out.direction.broadcast_mul(&out.magnitude).unwrap();
+    assert!(max_abs_diff(&v, &out.velocity) < 1e-6);
+
+    // forward = context + decode.
+    let full = model
+        .forward(&x.vision, &x.text, &x.pooled, Some(&x.mask), &pts)
+        .unwrap();
+    assert!(max_abs_diff(&full.velocity, &out.velocity) < 1e-6);
+
+    // The mask matters, and padded tokens do not: changing a padded token leaves C unchanged.
+    assert!(max_abs_diff(&c, &c_nomask) > 1e-4);
+    let last = x.text.narrow(1, 4, 1).unwrap(); // token 4: padding for samples 1 and 2
+    let noise = pseudo_random(last.dims(), 99, DType::F32);
+    let text2 = Tensor::cat(&[&x.text.narrow(1, 0, 4).unwrap(), &noise], 1).unwrap();
+    let c2 = model
+        .context(&x.vision, &text2, &x.pooled, Some(&x.mask))
+        .unwrap();
+    assert!(max_abs_diff(&c.narrow(0, 1, 2).unwrap(), &c2.narrow(0, 1, 2).unwrap()) < 1e-5);
+    assert!(max_abs_diff(&c.narrow(0, 0, 1).unwrap(), &c2.narrow(0, 0, 1).unwrap()) > 1e-5);
+}
+
+#[test]
+fn tiny_encoders_shapes() {
+    let cfg = CoflConfig::tiny();
+    let enc = TinyEncoderConfig::tiny();
+    let varmap = VarMap::new();
+    let tiny = TinyCofl::new(&cfg, &enc, seeded_var_builder(&varmap, 1, DType::F32, &CPU)).unwrap();
+    println!("{}", tiny.summary());
+    for side in [224, 128, 64] {
+        let img = pseudo_random(&[2, 3, side, side], 5, DType::F32);
+        let tokens = tiny.image_encoder().forward(&img).unwrap();
+        assert_eq!(tokens.dims(), &[2, 64, cfg.vision_hidden_size], "{side}");
+    }
+    let ids = Tensor::new(&[[1u32, 5, 9, 0], [3, 4, 0, 0]], &CPU).unwrap();
+    let mask = text_mask(&[3, 2], 4, DType::F32);
+    let (tok, pooled) = tiny.text_encoder().forward(&ids, Some(&mask)).unwrap();
+    assert_eq!(tok.dims(), &[2, 4, cfg.text_hidden_size]);
+    assert_eq!(pooled.dims(), &[2, cfg.text_hidden_size]);
+    let img = pseudo_random(&[2, 3, 128, 128], 6, DType::F32);
+    let out = tiny
+        .forward(&img, &ids, Some(&mask), &points(2, 9, 1, DType::F32))
+        .unwrap();
+    assert_eq!(out.velocity.dims(), &[2, 9, 2]);
+    // Every created variable is counted (the Fourier matrix is a buffer).
+    let stored: usize = varmap
+        .data()
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| !k.ends_with("fourier.b"))
+        .map(|(_, v)| v.elem_count())
+        .sum();
+    assert_eq!(stored, tiny.param_count());
+}
+
+#[test]
+fn paper_parameter_counts() {
+    let cfg = CoflConfig::paper();
+    let (varmap, model) = build(&cfg, 0, DType::F32);
+    println!("{}", model.summary());
+    let head = model.head_param_count() as f64;
+    let fusion = model.fusion_param_count() as f64;
+    assert!((head / 15.36e6 - 1.0).abs() < 0.01, "head {head}");
+    assert!((fusion / 39.0e6 - 1.0).abs() < 0.01, "fusion {fusion}");
+    // Exact values of the documented layer choices.
+    assert_eq!(model.head_param_count(), 15_359_619);
+    assert_eq!(model.fusion_param_count(), 38_991_360);
+    // The paper's ablation rows: L̃ = 1 → 8.27 M, L̃ = 3 → 22.45 M; L = 2 / 6 change the encoder
+    // by ∓18.90 M.
+    let per_decoder_layer = 4 * 768 * 768 + 4 * 768 + 2 * 768 * 3072 + 3072 + 768 + 4 * 768;
+    assert_eq!(
+        ((15_359_619 - per_decoder_layer) as f64 / 1e4).round() / 100.0,
+        8.27
+    );
+    assert_eq!(
+        ((15_359_619 + per_decoder_layer) as f64 / 1e4).round() / 100.0,
+        22.45
+    );
+    // The counts agree with the variables the builder created.
+    let data = varmap.data().lock().unwrap();
+    let count = |prefix: &str| -> usize {
+        data.iter()
+            .filter(|(k, _)| k.starts_with(prefix) && !k.ends_with("fourier.b"))
+            .map(|(_, v)| v.elem_count())
+            .sum()
+    };
+    assert_eq!(count("decoder."), model.head_param_count());
+    assert_eq!(count("fusion."), model.fusion_param_count());
+}
+
+fn grad_check_config() -> CoflConfig {
+    CoflConfig {
+        hidden_size: 16,
+        num_fusion_layers: 2,
+        num_decoder_layers: 2,
+        num_attention_heads: 2,
+        intermediate_size: 32,
+        vision_hidden_size: 12,
+        text_hidden_size: 10,
+        num_fourier_features: 8,
+        fourier_scale: 2.0,
+        magnitude_hidden_sizes: vec![8],
+        direction_hidden_sizes: vec![8, 6],
+        hidden_act: Activation::Gelu,
+        head_act: Activation::GeluErf,
+        ..CoflConfig::tiny()
+    }
+}
+
+/// Central finite differences of `loss` against autograd for a few entries of named variables.
+fn check_gradients(varmap: &VarMap, names: &[&str], loss: &dyn Fn() -> Tensor) -> f64 {
+    let l = loss();
+    let grads = l.backward().unwrap();
+    let vars: Vec<(String, Var)> = {
+        let data = varmap.data().lock().unwrap();
+        names
+            .iter()
+            .map(|n| {
+                let v = data
+                    .get(*n)
+                    .unwrap_or_else(|| panic!("no variable {n}"))
+                    .clone();
+                (n.to_string(), v)
+            })
+            .collect()
+    };
+    let h = 1e-5;
+    let mut worst: f64 = 0.0;
+    for (name, var) in vars {
+        let g = grads
+            .get(var.as_tensor())
+            .unwrap_or_else(|| panic!("no gradient for {name}"))
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
+        let orig = var
+            .as_tensor()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
+        let shape = var.as_tensor().shape().clone();
+        let n = orig.len();
+        for &i in &[0, n / 3, n / 2, n - 1] {
+            let eval = |delta: f64| {
+                let mut p = orig.clone();
+                p[i] += delta;
+                var.set(&Tensor::from_vec(p, shape.clone(), &CPU).unwrap())
+                    .unwrap();
+                scalar(&loss())
+            };
+            let fd = (eval(h) - eval(-h)) / (2.0 * h);
+            var.set(&Tensor::from_vec(orig.clone(), shape.clone(), &CPU).unwrap())
+                .unwrap();
+            let err = (fd - g[i]).abs() / (fd.abs() + g[i].abs()).max(1e-6);
+            println!(
+                "{name}[{i}]: autograd {:+.9e} fd {fd:+.9e} rel {err:.2e}",
+                g[i]
+            );
+            worst = worst.max(err);
+        }
+    }
+    worst
+}
+
+#[test]
+fn gradients_match_finite_differences_f64() {
+    let cfg = grad_check_config();
+    let (varmap, model) = build(&cfg, 3, DType::F64);
+    let x = inputs(&cfg, 2, 6, 4, DType::F64);
+    let pts = points(2, 9, 8, DType::F64);
+    let target = pseudo_random(&[2, 9, 2], 9, DType::F64);
+    let loss = || {
+        let out = model
+            .forward(&x.vision, &x.text, &x.pooled, Some(&x.mask), &pts)
+            .unwrap();
+        model.loss(&out.velocity, &target).unwrap().total
+    };
+    let names = [
+        "fusion.vision_proj.linear.weight",
+        "fusion.text_proj.norm.weight",
+        "fusion.layers.0.self_attn.q_proj.weight",
+        "fusion.layers.0.cross_attn.k_proj.bias",
+        "fusion.layers.1.ffn.fc1.weight",
+        "fusion.layers.1.norm3.bias",
+        "decoder.query_proj.linear.weight",
+        "decoder.layers.0.cross_attn.v_proj.weight",
+        "decoder.layers.1.ffn.fc2.bias",
+        "decoder.magnitude_head.layers.1.weight",
+        "decoder.direction_head.layers.0.weight",
+    ];
+    let worst = check_gradients(&varmap, &names, &loss);
+    println!("worst relative error (CoflModel, f64): {worst:.2e}");
+    assert!(worst < 1e-5, "{worst}");
+}
+
+#[test]
+fn tiny_encoder_gradients_match_finite_differences_f64() {
+    let cfg = CoflConfig {
+        vision_hidden_size: 8,
+        text_hidden_size: 8,
+        ..grad_check_config()
+    };
+    let enc = TinyEncoderConfig {
+        cnn_channels: vec![4],
+        grid_size: 2,
+        vocab_size: 11,
+        max_text_len: 5,
+        num_text_layers: 1,
+        num_text_heads: 2,
+        text_intermediate_size: 16,
+        ..TinyEncoderConfig::tiny()
+    };
+    let varmap = VarMap::new();
+    let tiny = TinyCofl::new(&cfg, &enc, seeded_var_builder(&varmap, 4, DType::F64, &CPU)).unwrap();
+    let img = pseudo_random(&[2, 3, 24, 24], 1, DType::F64); // 24 → 6 → 3 → pooled to 2
+    let ids = Tensor::new(&[[1u32, 5, 9, 0], [3, 4, 10, 0]], &CPU).unwrap();
+    let mask = text_mask(&[3, 2], 4, DType::F64);
+    let pts = points(2, 5, 3, DType::F64);
+    let target = pseudo_random(&[2, 5, 2], 2, DType::F64);
+    let loss = || {
+        let out = tiny.forward(&img, &ids, Some(&mask), &pts).unwrap();
+        tiny.model().loss(&out.velocity, &target).unwrap().total
+    };
+    let names = [
+        "image_encoder.convs.0.weight",
+        "image_encoder.convs.1.bias",
+        "image_encoder.pos_embed",
+        "text_encoder.token_embed",
+        "text_encoder.layers.0.self_attn.k_proj.weight",
+        "text_encoder.layers.0.ffn.fc1.weight",
+    ];
+    let worst = check_gradients(&varmap, &names, &loss);
+    println!("worst relative error (tiny encoders, f64): {worst:.2e}");
+    assert!(worst < 1e-5, "{worst}");
+}
+
+#[test]
+fn loss_definitions() {
+    let pred = Tensor::new(&[[[1.0f64, 0.0], [3.0, 4.0]]], &CPU).unwrap();
+    let target = Tensor::new(&[[[0.0f64, 2.0], [3.0, 4.0]]], &CPU).unwrap();
+    let l = flow_loss(&pred, &target, 0.5, 1e-6).unwrap();
+    // Query 0: cos = 0, (1 − 2)² = 1. Query 1: cos = 25/(25 + ε), 0.
+    let dir = (1.0 + (1.0 - 25.0 / (25.0 + 1e-6))) / 2.0;
+    assert!((scalar(&l.direction) - dir).abs() < 1e-12);
+    assert!((scalar(&l.magnitude) - 0.5).abs() < 1e-12);
+    assert!((scalar(&l.total) - (dir + 0.25)).abs() < 1e-12);
+    assert!(flow_loss(&pred, &target.narrow(1, 0, 1).unwrap(), 1.0, 1e-6).is_err());
+}
+
+#[test]
+fn context_field_matches_decoder_and_feeds_grids() {
+    let cfg = CoflConfig::tiny();
+    let (_vm, model) = build(&cfg, 11, DType::F32);
+    let x = inputs(&cfg, 1, 16, 5, DType::F32);
+    let c = model
+        .context(&x.vision, &x.text, &x.pooled, Some(&x.mask))
+        .unwrap();
+    let pts: Vec<[f64; 2]> = (0..23)
+        .map(|i| [(i as f64 * 0.37).fract(), (i as f64 * 0.61).fract()])
+        .collect();
+    let flat: Vec<f32> = pts
+        .iter()
+        .flat_map(|p| [p[0] as f32, p[1] as f32])
+        .collect();
+    let direct = model
+        .decode(
+            &Tensor::from_vec(flat, (1, pts.len(), 2), &CPU).unwrap(),
+            &c,
+        )
+        .unwrap()
+        .velocity
+        .squeeze(0)
+        .unwrap()
+        .to_vec2::<f32>()
+        .unwrap();
+    let mut field: ContextField = model.context_field(&c).unwrap().with_chunk_size(5);
+    let mut out = vec![[0.0; 2]; pts.len()];
+    field.query(&pts, &mut out).unwrap();
+    for (o, d) in out.iter().zip(&direct) {
+        assert!((o[0] - f64::from(d[0])).abs() < 1e-5 && (o[1] - f64::from(d[1])).abs() < 1e-5);
+    }
+    // (Nv, d) contexts are accepted; batched ones are not; mismatched buffers are an error.
+    assert!(model.context_field(&c.squeeze(0).unwrap()).is_ok());
+    assert!(
+        model
+            .context_field(&Tensor::cat(&[&c, &c], 0).unwrap())
+            .is_err()
+    );
+    assert!(field.query(&pts, &mut out[..3]).is_err());
+
+    // The dense and lazy grids sample the decoder at their nodes.
+    let g = 6;
+    let nodes: Vec<[f64; 2]> = (0..g)
+        .flat_map(|i| (0..g).map(move |j| grid_node_point(i, j, g)))
+        .collect();
+    let mut at_nodes = vec![[0.0; 2]; nodes.len()];
+    field.query(&nodes, &mut at_nodes).unwrap();
+    let mut dense = DenseGrid::new(&mut field, g).unwrap();
+    let mut got = vec![[0.0; 2]; nodes.len()];
+    dense.query(&nodes, &mut got).unwrap();
+    let mut lazy = LazyGrid::new(model.context_field(&c).unwrap(), g).unwrap();
+    let mut got_lazy = vec![[0.0; 2]; nodes.len()];
+    lazy.query(&nodes, &mut got_lazy).unwrap();
+    for ((a, b), l) in at_nodes.iter().zip(&got).zip(&got_lazy) {
+        for k in 0..2 {
+            assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} {b:?}");
+            assert!((a[k] - l[k]).abs() < 1e-5, "{a:?} {l:?}");
+        }
+    }
+}
+
+#[test]
+fn fixed_seed_is_deterministic_and_checkpoints_round_trip() {
+    let cfg = CoflConfig::tiny();
+    let x = inputs(&cfg, 2, 16, 5, DType::F32);
+    let pts = points(2, 13, 2, DType::F32);
+    let run = |seed| {
+        let (vm, model) = build(&cfg, seed, DType::F32);
+        let v = model
+            .forward(&x.vision, &x.text, &x.pooled, Some(&x.mask), &pts)
+            .unwrap()
+            .velocity;
+        (vm, v)
+    };
+    let (vm_a, a) = run(42);
+    let (_, b) = run(42);
+    let (_, other) = run(43);
+    assert_eq!(max_abs_diff(&a, &b), 0.0);
+    assert!(max_abs_diff(&a, &other) > 1e-3);
+
+    // Save, then load into a model built from another seed: same outputs, Fourier matrix included.
+    let path = std::env::temp_dir().join(format!(
+        "cofl-model-test-{}.safetensors",
+        std::process::id()
+    ));
+    vm_a.save(&path).unwrap();
+    let (mut vm_c, model_c) = build(&cfg, 7, DType::F32);
+    vm_c.load(&path).unwrap();
+    let c = model_c
+        .forward(&x.vision, &x.text, &x.pooled, Some(&x.mask), &pts)
+        .unwrap()
+        .velocity;
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(max_abs_diff(&a, &c), 0.0);
+
+    // The config round-trips through JSON and missing keys take the paper defaults.
+    let json = serde_json::to_string(&cfg).unwrap();
+    assert_eq!(serde_json::from_str::<CoflConfig>(&json).unwrap(), cfg);
+    let partial: CoflConfig = serde_json::from_str(r#"{"hidden_size": 512}"#).unwrap();
+    assert_eq!(partial.hidden_size, 512);
+    assert_eq!(partial.num_fusion_layers, 4);
+    assert!(
+        CoflConfig {
+            num_attention_heads: 5,
+            ..CoflConfig::tiny()
+        }
+        .validate()
+        .is_err()
+    );
+}
+
+#[test]
+fn tiny_model_overfits_one_batch() {
+    let cfg = CoflConfig::tiny();
+    let enc = TinyEncoderConfig::tiny();
+    let varmap = VarMap::new();
+    let tiny = TinyCofl::new(&cfg, &enc, seeded_var_builder(&varmap, 0, DType::F32, &CPU)).unwrap();
+    let (b, q) = (2, 128);
+    let img = pseudo_random(&[b, 3, 128, 128], 21, DType::F32);
+    let ids = Tensor::new(&[[7u32, 8, 9, 10, 11, 0], [12, 13, 14, 0, 0, 0]], &CPU).unwrap();
+    let mask = text_mask(&[5, 3], 6, DType::F32);
+    let pts = points(b, q, 22, DType::F32);
+    // v*(x) = goal_b − x: a different goal per sample.
+    let goals = Tensor::new(&[[[0.8f32, 0.3]], [[0.2, 0.7]]], &CPU).unwrap();
+    let target = goals.broadcast_sub(&pts).unwrap();
+    let params = ParamsAdamW {
+        lr: 3e-3,
+        weight_decay: 1e-5,
+        ..Default::default()
+    };
+    let mut opt = AdamW::new(varmap.all_vars(), params).unwrap();
+    let start = Instant::now();
+    let mut first = None;
+    let mut last = f64::NAN;
+    let steps = 150;
+    for step in 0..steps {
+        let out = tiny.forward(&img, &ids, Some(&mask), &pts).unwrap();
+        let loss = tiny.model().loss(&out.velocity, &target).unwrap();
+        let l = scalar(&loss.total);
+        if step % 25 == 0 || step + 1 == steps {
+            println!(
+                "step {step:3}: loss {l:.5} (dir {:.5}, mag {:.5})",
+                scalar(&loss.direction),
+                scalar(&loss.magnitude)
+            );
+        }
+        first.get_or_insert(l);
+        last = l;
+        opt.backward_step(&loss.total).unwrap();
+    }
+    let first = first.unwrap();
+    println!(
+        "over-fit: {first:.4} → {last:.4} ({:.1}×) in {steps} steps, {:.1} s",
+        first / last,
+        start.elapsed().as_secs_f64()
+    );
+    assert!(last * 10.0 <= first, "{first} → {last}");
+}
