@@ -1,6 +1,7 @@
 //! The CoFL network in Candle: SigLIP 2 towers loading Hugging Face weights, the fusion stack, the
 //! query decoder with magnitude and direction heads, the loss, training and checkpoints.
 
-pub mod siglip;
 pub mod cofl;
+pub mod siglip;
+pub mod tokenizer;
 pub mod train;
