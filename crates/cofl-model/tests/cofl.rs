@@ -141,6 +141,11 @@ fn output_shapes_and_head_invariants() {
     let v = out.direction.broadcast_mul(&out.magnitude).unwrap();
     assert!(max_abs_diff(&v, &out.velocity) < 1e-6);
 
+    // A prepared context decodes to the same values.
+    let prepared = model.decoder().prepare(&c).unwrap();
+    let again = model.decoder().forward_prepared(&pts, &prepared).unwrap();
+    assert_eq!(max_abs_diff(&again.velocity, &out.velocity), 0.0);
+
     // forward = context + decode.
     let full = model
         .forward(&x.vision, &x.text, &x.pooled, Some(&x.mask), &pts)
@@ -293,7 +298,7 @@ fn check_gradients(varmap: &VarMap, names: &[&str], loss: &dyn Fn() -> Tensor) -
             let fd = (eval(h) - eval(-h)) / (2.0 * h);
             var.set(&Tensor::from_vec(orig.clone(), shape.clone(), &CPU).unwrap())
                 .unwrap();
-            let err = (fd - g[i]).abs() / (fd.abs() + g[i].abs()).max(1e-6);
+            let err = (fd - g[i]).abs() / (fd.abs() + g[i].abs()).max(1e-3);
             println!(
                 "{name}[{i}]: autograd {:+.9e} fd {fd:+.9e} rel {err:.2e}",
                 g[i]

@@ -168,20 +168,39 @@ impl Attention {
             .contiguous()
     }
 
+    /// Projected keys and values of kv: (B, Nk, d) → two (B, h, Nk, d/h) tensors, reusable across
+    /// query batches.
+    pub(crate) fn keys_values(&self, kv: &Tensor) -> Result<(Tensor, Tensor)> {
+        Ok((
+            self.split_heads(&self.k_proj.forward(kv)?)?,
+            self.split_heads(&self.v_proj.forward(kv)?)?,
+        ))
+    }
+
     /// x: (B, Nq, d) queries, kv: (B, Nk, d) keys/values, bias: optional additive (B, 1, 1, Nk)
     /// → (B, Nq, d)
     pub(crate) fn forward(&self, x: &Tensor, kv: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        let (k, v) = self.keys_values(kv)?;
+        self.attend(x, &k, &v, bias)
+    }
+
+    /// Attention of x: (B, Nq, d) to projected keys/values from [`Self::keys_values`] → (B, Nq, d)
+    pub(crate) fn attend(
+        &self,
+        x: &Tensor,
+        k: &Tensor,
+        v: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
         let (b, nq, d) = x.dims3()?;
         let q = self.split_heads(&self.q_proj.forward(x)?)?;
-        let k = self.split_heads(&self.k_proj.forward(kv)?)?;
-        let v = self.split_heads(&self.v_proj.forward(kv)?)?;
         let scale = 1.0 / (self.head_dim as f64).sqrt();
         let mut scores = (q.matmul(&k.t()?)? * scale)?; // (B, h, Nq, Nk)
         if let Some(bias) = bias {
             scores = scores.broadcast_add(bias)?;
         }
         let attn = candle_nn::ops::softmax(&scores, D::Minus1)?;
-        let out = attn.matmul(&v)?.transpose(1, 2)?.reshape((b, nq, d))?;
+        let out = attn.matmul(v)?.transpose(1, 2)?.reshape((b, nq, d))?;
         self.out_proj.forward(&out)
     }
 }

@@ -328,12 +328,27 @@ impl QueryLayer {
             + self.norm2.param_count()
     }
 
-    /// q: (B, Q, d), context: (B, Nv, d) → (B, Q, d)
-    fn forward(&self, q: &Tensor, context: &Tensor) -> Result<Tensor> {
+    /// q: (B, Q, d), k, v: this layer's projected context (B, h, Nv, d/h) → (B, Q, d)
+    fn forward(&self, q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
         let q = self
             .norm1
-            .forward(&(q + self.cross_attn.forward(q, context, None)?)?)?;
+            .forward(&(q + self.cross_attn.attend(q, k, v, None)?)?)?;
         self.norm2.forward(&(&q + self.ffn.forward(&q)?)?)
+    }
+}
+
+/// A context C with the keys and values of every decoder layer projected once, so that many
+/// query batches against the same context skip those projections.
+#[derive(Debug, Clone)]
+pub struct PreparedContext {
+    context: Tensor,
+    keys_values: Vec<(Tensor, Tensor)>,
+}
+
+impl PreparedContext {
+    /// The context C: (B, Nv, d).
+    pub fn context(&self) -> &Tensor {
+        &self.context
     }
 }
 
@@ -359,6 +374,7 @@ pub struct QueryDecoder {
     magnitude_head: Mlp,
     direction_head: Mlp,
     eps: f64,
+    hidden_size: usize,
 }
 
 impl QueryDecoder {
@@ -403,6 +419,7 @@ impl QueryDecoder {
                 vb.pp("direction_head"),
             )?,
             eps: cfg.eps,
+            hidden_size: d,
         })
     }
 
@@ -437,17 +454,43 @@ impl QueryDecoder {
         Tensor::cat(&[&proj.cos()?, &proj.sin()?], D::Minus1)
     }
 
+    /// Projects the keys and values of every decoder layer. context: (B, Nv, d).
+    pub fn prepare(&self, context: &Tensor) -> Result<PreparedContext> {
+        let (_, _, d) = context.dims3()?;
+        let expected = self.hidden_size;
+        if d != expected {
+            candle_core::bail!("context width {d}, expected {expected}");
+        }
+        Ok(PreparedContext {
+            context: context.clone(),
+            keys_values: self
+                .layers
+                .iter()
+                .map(|l| l.cross_attn.keys_values(context))
+                .collect::<Result<Vec<_>>>()?,
+        })
+    }
+
     /// points: (B, Q, 2) normalized query coordinates, context: (B, Nv, d) → [`FlowOutput`] at
     /// the Q points.
     pub fn forward(&self, points: &Tensor, context: &Tensor) -> Result<FlowOutput> {
+        self.forward_prepared(points, &self.prepare(context)?)
+    }
+
+    /// [`Self::forward`] against a [`PreparedContext`] (same values, fewer operations).
+    pub fn forward_prepared(
+        &self,
+        points: &Tensor,
+        prepared: &PreparedContext,
+    ) -> Result<FlowOutput> {
         let (b, _, _) = points.dims3()?;
-        let (bc, _, _) = context.dims3()?;
+        let (bc, _, _) = prepared.context.dims3()?;
         if b != bc {
             candle_core::bail!("batch sizes differ: points {b}, context {bc}");
         }
         let mut h = self.query_proj.forward(&self.fourier_features(points)?)?;
-        for layer in &self.layers {
-            h = layer.forward(&h, context)?;
+        for (layer, (k, v)) in self.layers.iter().zip(&prepared.keys_values) {
+            h = layer.forward(&h, k, v)?;
         }
         let magnitude = softplus(&self.magnitude_head.forward(&h)?)?;
         let raw = self.direction_head.forward(&h)?;
@@ -623,7 +666,7 @@ impl CoflModel {
 #[derive(Debug, Clone)]
 pub struct ContextField {
     decoder: QueryDecoder,
-    context: Tensor,
+    prepared: PreparedContext,
     chunk_size: usize,
 }
 
@@ -641,9 +684,10 @@ impl ContextField {
                 context.shape()
             ),
         };
+        let prepared = decoder.prepare(&context)?;
         Ok(Self {
             decoder,
-            context,
+            prepared,
             chunk_size: Self::DEFAULT_CHUNK_SIZE,
         })
     }
@@ -661,17 +705,20 @@ impl ContextField {
 
     /// The context C: (1, Nv, d).
     pub fn context(&self) -> &Tensor {
-        &self.context
+        &self.prepared.context
     }
 
-    /// Velocities at `points` (normalized coordinates) as a (N, 2) tensor row per point.
+    /// Velocities at `points` (normalized coordinates), one row per point.
     fn velocities(&self, points: &[[f64; 2]], device: &Device) -> Result<Vec<[f64; 2]>> {
         let mut out = Vec::with_capacity(points.len());
         for chunk in points.chunks(self.chunk_size) {
             let flat: Vec<f64> = chunk.iter().flat_map(|p| [p[0], p[1]]).collect();
             let pts = Tensor::from_vec(flat, (1, chunk.len(), 2), device)?
-                .to_dtype(self.context.dtype())?;
-            let v = self.decoder.forward(&pts, &self.context)?.velocity;
+                .to_dtype(self.prepared.context.dtype())?;
+            let v = self
+                .decoder
+                .forward_prepared(&pts, &self.prepared)?
+                .velocity;
             let v = v.to_dtype(DType::F64)?.squeeze(0)?.to_vec2::<f64>()?;
             out.extend(v.into_iter().map(|r| [r[0], r[1]]));
         }
@@ -692,7 +739,7 @@ impl FlowField for ContextField {
             return Ok(());
         }
         let v = self
-            .velocities(points, self.context.device())
+            .velocities(points, self.prepared.context.device())
             .map_err(|e| RolloutError::Field(Box::new(e)))?;
         out.copy_from_slice(&v);
         Ok(())
