@@ -1,0 +1,324 @@
+#![allow(clippy::unwrap_used)]
+//! SigLIP towers: parity with Hugging Face transformers on the `siglip-tiny` fixture,
+//! preprocessing, position-embedding interpolation, the hub-cache lookup and `run_siglip`.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use cofl_model::siglip::{
+    PosInterpolation, SiglipConfig, SiglipError, SiglipModel, hub, interpolate_pos_embedding,
+    interpolate_pos_embedding_with, load_image, run_siglip,
+};
+
+fn fixture_dir() -> Option<PathBuf> {
+    let candidates = [
+        std::env::var_os("COFL_SIGLIP_FIXTURE").map(PathBuf::from),
+        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/siglip-tiny")),
+        Some(PathBuf::from("/work/shared/fixtures/siglip-tiny")),
+    ];
+    let found = candidates.into_iter().flatten().find(|d| {
+        d.join("model.safetensors").is_file() && d.join("expected.safetensors").is_file()
+    });
+    if found.is_none() {
+        eprintln!(
+            "skipping: the siglip-tiny fixture (shared/fixtures/siglip-tiny) is not available; \
+             set COFL_SIGLIP_FIXTURE to its directory to run this test"
+        );
+    }
+    found
+}
+
+fn load(path: &Path) -> HashMap<String, Tensor> {
+    candle_core::safetensors::load(path, &Device::Cpu).unwrap()
+}
+
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    assert_eq!(a.dims(), b.dims(), "shape mismatch");
+    (a.to_dtype(DType::F32).unwrap() - b.to_dtype(DType::F32).unwrap())
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
+fn temp_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("cofl-siglip-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+const TOL: f32 = 1e-4;
+
+#[test]
+fn parity_with_transformers() {
+    let Some(dir) = fixture_dir() else { return };
+    let model = SiglipModel::from_dir(&dir, &Device::Cpu).unwrap();
+    assert_eq!(model.config(), &SiglipConfig::tiny());
+    let inputs = load(&dir.join("inputs.safetensors"));
+    let expected = load(&dir.join("expected.safetensors"));
+
+    let vision = model.forward_vision(&inputs["pixel_values"]).unwrap();
+    let text = model.forward_text(&inputs["input_ids"]).unwrap();
+    let pooled = vision.pooler_output.as_ref().unwrap();
+    let diffs = [
+        (
+            "vision_last_hidden_state",
+            max_abs_diff(
+                &vision.last_hidden_state,
+                &expected["vision_last_hidden_state"],
+            ),
+        ),
+        (
+            "vision_pooler_output",
+            max_abs_diff(pooled, &expected["vision_pooler_output"]),
+        ),
+        (
+            "text_last_hidden_state",
+            max_abs_diff(&text.last_hidden_state, &expected["text_last_hidden_state"]),
+        ),
+        (
+            "text_pooler_output",
+            max_abs_diff(&text.pooler_output, &expected["text_pooler_output"]),
+        ),
+        (
+            "logits_per_image",
+            max_abs_diff(
+                &model
+                    .logits_per_image(&inputs["pixel_values"], &inputs["input_ids"])
+                    .unwrap(),
+                &expected["logits_per_image"],
+            ),
+        ),
+    ];
+    for (name, diff) in diffs {
+        eprintln!("{name}: max abs diff {diff:.3e}");
+        assert!(diff <= TOL, "{name}: max abs diff {diff} > {TOL}");
+    }
+}
+
+#[test]
+fn image_preprocessing_matches_siglip_image_processor() {
+    let Some(dir) = fixture_dir() else { return };
+    let model = SiglipModel::from_dir(&dir, &Device::Cpu).unwrap();
+    let expected = load(&dir.join("expected.safetensors"));
+    let size = model.config().vision_config.image_size;
+    let ours = load_image(&dir.join("image.png"), size, &Device::Cpu).unwrap();
+    let reference = &expected["image_png_pixel_values"];
+    // Normalised values are (x - 0.5) / 0.5, so a difference d there is d / 2 in [0, 1].
+    let diff = max_abs_diff(&ours, reference) / 2.0;
+    eprintln!(
+        "image.png preprocessing: max abs diff {:.2}/255",
+        diff * 255.0
+    );
+    assert!(
+        diff <= 2.0 / 255.0 + 1e-6,
+        "preprocessing differs by {} / 255",
+        diff * 255.0
+    );
+
+    // The tower on Hugging Face's pixels reproduces its hidden states exactly.
+    let hf = model.forward_vision(reference).unwrap();
+    let exact = max_abs_diff(
+        &hf.last_hidden_state,
+        &expected["image_png_vision_last_hidden_state"],
+    );
+    eprintln!("image_png_vision_last_hidden_state: max abs diff {exact:.3e}");
+    assert!(exact <= TOL);
+    // Our preprocessing is bit-exact with Pillow, so the hidden states match as well.
+    let own = model.forward_vision(&ours).unwrap();
+    let close = max_abs_diff(
+        &own.last_hidden_state,
+        &expected["image_png_vision_last_hidden_state"],
+    );
+    eprintln!("own preprocessing → vision_last_hidden_state: max abs diff {close:.3e}");
+    assert!(close <= TOL, "{close}");
+}
+
+#[test]
+fn run_siglip_writes_the_expected_tensors() {
+    let Some(dir) = fixture_dir() else { return };
+    let tmp = temp_dir("run");
+    let out = tmp.join("out.safetensors");
+    let report = run_siglip(&dir, &dir.join("inputs.safetensors"), &out).unwrap();
+    assert_eq!(report.len(), 4);
+    let got = load(&out);
+    let expected = load(&dir.join("expected.safetensors"));
+    for name in [
+        "vision_last_hidden_state",
+        "vision_pooler_output",
+        "text_last_hidden_state",
+        "text_pooler_output",
+    ] {
+        assert_eq!(got[name].dtype(), DType::F32);
+        let diff = max_abs_diff(&got[name], &expected[name]);
+        assert!(diff <= TOL, "{name}: {diff}");
+    }
+    // No temporary file is left beside the output.
+    let leftovers: Vec<_> = std::fs::read_dir(&tmp)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .filter(|n| n != "out.safetensors")
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+
+    // Errors are one line and name the file.
+    let missing = tmp.join("missing.safetensors");
+    let err = run_siglip(&dir, &missing, &out).unwrap_err().to_string();
+    assert!(
+        err.contains("missing.safetensors") && !err.contains('\n'),
+        "{err}"
+    );
+    let err = run_siglip(&tmp, &dir.join("inputs.safetensors"), &out)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("config.json") && !err.contains('\n'), "{err}");
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
+#[test]
+fn vision_tower_runs_at_other_image_sizes() {
+    let Some(dir) = fixture_dir() else { return };
+    let model = SiglipModel::from_dir(&dir, &Device::Cpu).unwrap();
+    let px = Tensor::randn(0f32, 1f32, (2, 3, 48, 40), &Device::Cpu).unwrap();
+    let out = model.forward_vision(&px).unwrap();
+    assert_eq!(out.last_hidden_state.dims(), &[2, 6 * 5, 32]);
+    assert_eq!(out.pooler_output.unwrap().dims(), &[2, 32]);
+}
+
+#[test]
+fn pos_embedding_interpolation_is_identity_at_native_size() {
+    let w = Tensor::randn(0f32, 1f32, (16, 8), &Device::Cpu).unwrap();
+    let same = interpolate_pos_embedding(&w, 4, 4).unwrap();
+    assert_eq!(max_abs_diff(&same, &w), 0.0);
+}
+
+fn values(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+}
+
+fn assert_close(got: &[f32], want: &[f32]) {
+    assert_eq!(got.len(), want.len());
+    for (g, e) in got.iter().zip(want) {
+        assert!((g - e).abs() < 1e-5, "{got:?} vs {want:?}");
+    }
+}
+
+#[test]
+fn pos_embedding_interpolation_matches_torch_bicubic() {
+    // F.interpolate(size=4, mode="bicubic", align_corners=False) of the 1-D ramp [0, 1]
+    // (cubic convolution, A = -0.75, replicated borders) gives
+    // [-0.10546875, 0.2265625, 0.7734375, 1.10546875]; the 2-D grid [[0, 1], [2, 3]] is
+    // separable: value(r, c) = 2 * u[r] + u[c].
+    let u = [-0.105_468_75_f64, 0.226_562_5, 0.773_437_5, 1.105_468_75].map(|v| v as f32);
+    let w = Tensor::new(&[[0f32], [1.], [2.], [3.]], &Device::Cpu).unwrap();
+    let up = interpolate_pos_embedding(&w, 4, 4).unwrap();
+    let want: Vec<f32> = u
+        .iter()
+        .flat_map(|r| u.iter().map(move |c| 2.0 * r + c))
+        .collect();
+    assert_close(&values(&up), &want);
+    // A constant grid stays constant at any size (the weights sum to one).
+    let ones = Tensor::ones((9, 3), DType::F32, &Device::Cpu).unwrap();
+    let resized = interpolate_pos_embedding(&ones, 5, 2).unwrap();
+    assert_eq!(resized.dims(), &[10, 3]);
+    assert_close(&values(&resized), &[1.0; 30]);
+}
+
+#[test]
+fn pos_embedding_interpolation_bilinear_mode() {
+    // torch bilinear, align_corners=False: [0, 1] → [0, .25, .75, 1].
+    let ramp = [0f32, 0.25, 0.75, 1.0];
+    let w = Tensor::new(&[[0f32], [1.], [2.], [3.]], &Device::Cpu).unwrap();
+    let up = interpolate_pos_embedding_with(&w, 4, 4, PosInterpolation::Bilinear).unwrap();
+    let want: Vec<f32> = ramp
+        .iter()
+        .flat_map(|r| ramp.iter().map(move |c| 2.0 * r + c))
+        .collect();
+    assert_close(&values(&up), &want);
+    // Down-sampling 4×4 → 2×2 picks the midpoints of the 2×2 blocks.
+    let w = Tensor::arange(0f32, 16., &Device::Cpu)
+        .unwrap()
+        .reshape((16, 1))
+        .unwrap();
+    let down = interpolate_pos_embedding_with(&w, 2, 2, PosInterpolation::Bilinear).unwrap();
+    assert_close(&values(&down), &[2.5, 4.5, 10.5, 12.5]);
+    // Identity at the native size in both modes.
+    for mode in [PosInterpolation::Bilinear, PosInterpolation::Bicubic] {
+        let same = interpolate_pos_embedding_with(&w, 4, 4, mode).unwrap();
+        assert_eq!(values(&same), values(&w));
+    }
+}
+
+#[test]
+fn config_reads_hugging_face_json_with_defaults() {
+    let cfg = SiglipConfig::from_json_str(
+        r#"{"model_type": "siglip", "text_config": {"vocab_size": 256000, "projection_size": null,
+            "unknown": [1, 2]}, "vision_config": {"patch_size": 14, "image_size": 384}}"#,
+    )
+    .unwrap();
+    assert_eq!(cfg.text_config.vocab_size, 256000);
+    assert_eq!(cfg.text_config.projection_dim(), 768);
+    assert_eq!(cfg.text_config.max_position_embeddings, 64);
+    assert_eq!(cfg.vision_config.hidden_size, 768);
+    assert!(cfg.vision_config.vision_use_head);
+    assert_eq!(cfg.vision_config.num_patches(), 27 * 27);
+    let base = SiglipConfig::siglip2_base_patch16_224();
+    assert_eq!(base.vision_config.num_patches(), 196);
+    assert_eq!(base.text_config.projection_dim(), 768);
+    let json = serde_json::to_string(&base).unwrap();
+    assert_eq!(SiglipConfig::from_json_str(&json).unwrap(), base);
+}
+
+#[test]
+fn random_model_builds_from_a_varmap() {
+    let cfg = SiglipConfig::tiny();
+    let varmap = candle_nn::VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let model = SiglipModel::new(&cfg, vb).unwrap();
+    let ids = Tensor::new(&[[2u32, 7, 9, 1]], &Device::Cpu).unwrap();
+    let out = model.forward_text(&ids).unwrap();
+    assert_eq!(out.last_hidden_state.dims(), &[1, 4, 32]);
+    assert_eq!(out.pooler_output.dims(), &[1, 32]);
+}
+
+#[test]
+fn hub_cache_lookup_and_the_not_cached_error() {
+    let cache = temp_dir("hub");
+    let repo = "google/siglip2-base-patch16-224";
+    let commit = "0123456789abcdef0123456789abcdef01234567";
+    let err = hub::find_cached_snapshot_in(&cache, repo, commit).unwrap_err();
+    assert!(matches!(err, SiglipError::NotCached { .. }));
+    let msg = err.to_string();
+    assert!(
+        !msg.contains('\n') && msg.contains(repo) && msg.contains("--model"),
+        "{msg}"
+    );
+
+    let snap = cache
+        .join("models--google--siglip2-base-patch16-224")
+        .join("snapshots")
+        .join(commit);
+    std::fs::create_dir_all(&snap).unwrap();
+    std::fs::write(snap.join("config.json"), "{}").unwrap();
+    std::fs::write(snap.join("model.safetensors"), "").unwrap();
+    assert_eq!(
+        hub::find_cached_snapshot_in(&cache, repo, commit).unwrap(),
+        snap
+    );
+    let refs = cache.join("models--google--siglip2-base-patch16-224/refs");
+    std::fs::create_dir_all(&refs).unwrap();
+    std::fs::write(refs.join("main"), format!("{commit}\n")).unwrap();
+    assert_eq!(
+        hub::find_cached_snapshot_in(&cache, repo, "main").unwrap(),
+        snap
+    );
+    let _ = std::fs::remove_dir_all(&cache);
+}
