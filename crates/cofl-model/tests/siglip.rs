@@ -322,3 +322,106 @@ fn hub_cache_lookup_and_the_not_cached_error() {
     );
     let _ = std::fs::remove_dir_all(&cache);
 }
+
+#[test]
+fn run_siglip_handles_other_shapes() {
+    // A random checkpoint of another shape: wider vision tower with 3 heads, 40×40 images with
+    // 10-pixel patches, a text tower with its own width and a narrower projection.
+    let mut cfg = SiglipConfig::tiny();
+    cfg.vision_config.hidden_size = 48;
+    cfg.vision_config.num_attention_heads = 3;
+    cfg.vision_config.num_hidden_layers = 3;
+    cfg.vision_config.intermediate_size = 80;
+    cfg.vision_config.image_size = 40;
+    cfg.vision_config.patch_size = 10;
+    cfg.text_config.hidden_size = 24;
+    cfg.text_config.num_attention_heads = 2;
+    cfg.text_config.intermediate_size = 40;
+    cfg.text_config.vocab_size = 100;
+    cfg.text_config.max_position_embeddings = 8;
+    cfg.text_config.projection_size = Some(48);
+    let dir = temp_dir("shape");
+    let varmap = candle_nn::VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let reference = SiglipModel::new(&cfg, vb).unwrap();
+    varmap.save(dir.join("model.safetensors")).unwrap();
+    std::fs::write(
+        dir.join("config.json"),
+        serde_json::to_string_pretty(&cfg).unwrap(),
+    )
+    .unwrap();
+
+    let px = Tensor::randn(0f32, 1f32, (2, 3, 40, 40), &Device::Cpu).unwrap();
+    let ids = Tensor::new(
+        &[[2i64, 5, 7, 1, 0, 0, 0, 0], [2, 9, 1, 0, 0, 0, 0, 0]],
+        &Device::Cpu,
+    )
+    .unwrap();
+    let inputs = dir.join("inputs.safetensors");
+    candle_core::safetensors::save(
+        &HashMap::from([("pixel_values", px.clone()), ("input_ids", ids.clone())]),
+        &inputs,
+    )
+    .unwrap();
+    let out = dir.join("out.safetensors");
+    let report = run_siglip(&dir, &inputs, &out).unwrap();
+    let shapes: HashMap<_, _> = report.into_iter().collect();
+    assert_eq!(shapes["vision_last_hidden_state"], vec![2, 16, 48]);
+    assert_eq!(shapes["vision_pooler_output"], vec![2, 48]);
+    assert_eq!(shapes["text_last_hidden_state"], vec![2, 8, 24]);
+    assert_eq!(shapes["text_pooler_output"], vec![2, 48]);
+
+    let got = load(&out);
+    let v = reference.forward_vision(&px).unwrap();
+    let t = reference.forward_text(&ids).unwrap();
+    assert!(max_abs_diff(&got["vision_last_hidden_state"], &v.last_hidden_state) <= TOL);
+    assert!(max_abs_diff(&got["vision_pooler_output"], &v.pooler_output.unwrap()) <= TOL);
+    assert!(max_abs_diff(&got["text_last_hidden_state"], &t.last_hidden_state) <= TOL);
+    assert!(max_abs_diff(&got["text_pooler_output"], &t.pooler_output) <= TOL);
+
+    // Out-of-vocabulary ids are a one-line error naming the inputs file.
+    let bad = Tensor::new(&[[2i64, 500]], &Device::Cpu).unwrap();
+    candle_core::safetensors::save(&HashMap::from([("input_ids", bad)]), &inputs).unwrap();
+    let err = run_siglip(&dir, &inputs, &out).unwrap_err().to_string();
+    assert!(err.contains("inputs.safetensors") && err.contains("500") && !err.contains('\n'));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tokenizer_pads_and_truncates_to_the_max_length() {
+    use tokenizers::models::wordlevel::WordLevel;
+    use tokenizers::pre_tokenizers::whitespace::Whitespace;
+
+    let vocab: HashMap<String, u32> = ["<pad>", "<unk>", "go", "to", "the", "red", "door"]
+        .iter()
+        .enumerate()
+        .map(|(i, w)| (w.to_string(), i as u32))
+        .collect();
+    let model = WordLevel::builder()
+        .vocab(vocab.into_iter().collect())
+        .unk_token("<unk>".into())
+        .build()
+        .unwrap();
+    let mut tokenizer = tokenizers::Tokenizer::new(model);
+    tokenizer.with_pre_tokenizer(Some(Whitespace {}));
+    let dir = temp_dir("tok");
+    let path = dir.join("tokenizer.json");
+    tokenizer.save(&path, false).unwrap();
+
+    let tok = cofl_model::siglip::SiglipTokenizer::from_file(&path, 4, 0).unwrap();
+    assert_eq!(tok.encode("go to").unwrap(), vec![2, 3, 0, 0]);
+    assert_eq!(tok.encode("go to the red door").unwrap(), vec![2, 3, 4, 5]);
+    assert_eq!(tok.encode("go blue").unwrap(), vec![2, 1, 0, 0]);
+    let batch = tok
+        .encode_batch(&["door", "red door"], &Device::Cpu)
+        .unwrap();
+    assert_eq!(
+        batch.to_vec2::<u32>().unwrap(),
+        vec![vec![6, 0, 0, 0], vec![5, 6, 0, 0]]
+    );
+    let err = cofl_model::siglip::SiglipTokenizer::from_file(&dir.join("nope.json"), 4, 0)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("nope.json") && !err.contains('\n'), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
