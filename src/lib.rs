@@ -10,6 +10,7 @@ pub use cofl_annotate as annotate;
 pub use cofl_data as data;
 pub use cofl_geom as geom;
 pub use cofl_metrics as metrics;
+pub use cofl_model as model;
 pub use cofl_rollout as rollout;
 
 pub mod annotate_job;
@@ -20,3 +21,4 @@ pub mod metrics_job;
 pub mod render;
 pub mod render_job;
 pub mod rollout_job;
+pub mod train_job;

@@ -45,6 +45,42 @@ enum Command {
     /// statistics, preview sheets.
     #[command(subcommand)]
     Data(DataCommand),
+    /// Train CoFL on a dataset (resumable; JSONL log, curves.png, best checkpoint in RUN/best).
+    Train(TrainArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum PresetArg {
+    Tiny,
+    Paper,
+}
+
+#[derive(Debug, Args)]
+struct TrainArgs {
+    /// Dataset directory (cofl data synth / import).
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// Model preset.
+    #[arg(long, value_enum, default_value_t = PresetArg::Tiny)]
+    preset: PresetArg,
+    /// Training configuration (TOML, fields of TrainConfig); flags override it.
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    /// Run directory (resumed when it holds a run with the same configuration).
+    #[arg(long, value_name = "RUN")]
+    out: PathBuf,
+    /// Epochs.
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Examples per step.
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -533,6 +569,47 @@ fn data(cmd: DataCommand) -> Result<()> {
     Ok(())
 }
 
+fn train(a: TrainArgs) -> Result<()> {
+    use cofl::train_job::{TrainConfig, run_train};
+    if matches!(a.preset, PresetArg::Paper) {
+        anyhow::bail!(
+            "--preset paper needs the SigLIP 2 feature pipeline, which is not wired into training yet; use --preset tiny"
+        );
+    }
+    let mut cfg: TrainConfig = match &a.config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| anyhow::anyhow!("{}: cannot read ({e})", p.display()))?;
+            toml::from_str(&text)
+                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?
+        }
+        None => TrainConfig::default(),
+    };
+    if let Some(e) = a.epochs {
+        cfg.epochs = e;
+    }
+    if let Some(b) = a.batch_size {
+        anyhow::ensure!(b >= 1, "--batch-size must be at least 1");
+        cfg.batch_size = b;
+    }
+    if let Some(s) = a.seed {
+        cfg.seed = s;
+    }
+    let r = run_train(&a.data, &cfg, &a.out, !a.quiet)?;
+    println!(
+        "trained {} parameters to step {} (epoch {}): best validation loss {}, {:.1} samples/s; run in {}",
+        r.parameters,
+        r.state.step,
+        r.state.epoch,
+        r.state
+            .best_val_loss
+            .map_or("n/a".into(), |v| format!("{v:.4}")),
+        r.samples_per_s,
+        r.out.display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -573,6 +650,7 @@ fn main() -> ExitCode {
         Command::Rollout(a) => rollout(a),
         Command::Metrics(a) => metrics(a),
         Command::Data(c) => data(c),
+        Command::Train(a) => train(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

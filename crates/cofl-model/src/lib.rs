@@ -5,3 +5,4 @@ pub mod cofl;
 pub mod siglip;
 pub mod tokenizer;
 pub mod train;
+pub mod trainer;

@@ -1,0 +1,154 @@
+//! A trainer for the tiny preset that takes plain host batches, so callers (the `cofl train`
+//! pipeline) need no Candle types: forward, loss, backward, AdamW step with clipping, validation
+//! loss, and checkpoints (weights + config + tokenizer + optimiser state) that resume exactly.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Result, Tensor};
+use candle_nn::VarMap;
+use serde::{Deserialize, Serialize};
+
+use crate::cofl::{CoflConfig, TinyCofl, TinyEncoderConfig, seeded_var_builder};
+use crate::train::{AdamW, AdamWConfig};
+
+/// One batch in host memory.
+#[derive(Debug, Clone)]
+pub struct HostBatch {
+    /// Batch size `B`.
+    pub batch: usize,
+    /// Image side `S` (images are square).
+    pub size: usize,
+    /// `[B, 3, S, S]` normalised pixels (SigLIP's `(x/255 − 0.5)/0.5`).
+    pub pixels: Vec<f32>,
+    /// `[B, Nt]` token ids.
+    pub ids: Vec<u32>,
+    /// `[B, Nt]` attention mask (1 = token).
+    pub mask: Vec<f32>,
+    /// `Nt`.
+    pub text_len: usize,
+    /// `[B, Q, 2]` query points.
+    pub queries: Vec<f32>,
+    /// `[B, Q, 2]` target vectors.
+    pub targets: Vec<f32>,
+    /// `Q`.
+    pub num_queries: usize,
+}
+
+/// Losses of one batch.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StepStats {
+    /// `L_dir + λ·L_mag`.
+    pub loss: f64,
+    /// `L_dir`.
+    pub loss_dir: f64,
+    /// `L_mag`.
+    pub loss_mag: f64,
+    /// Gradient norm before clipping (0 for validation).
+    pub grad_norm: f64,
+}
+
+/// The tiny model with its variables and optimiser.
+pub struct TinyTrainer {
+    varmap: VarMap,
+    model: TinyCofl,
+    opt: AdamW,
+    device: Device,
+}
+
+impl TinyTrainer {
+    /// A fresh model initialised from `seed`.
+    pub fn new(
+        cfg: &CoflConfig,
+        enc: &TinyEncoderConfig,
+        optim: AdamWConfig,
+        seed: u64,
+    ) -> Result<Self> {
+        let device = Device::Cpu;
+        let varmap = VarMap::new();
+        let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
+        let model = TinyCofl::new(cfg, enc, vb)?;
+        let opt = AdamW::new(&varmap, optim)?;
+        Ok(Self {
+            varmap,
+            model,
+            opt,
+            device,
+        })
+    }
+
+    /// Trainable parameters.
+    pub fn param_count(&self) -> usize {
+        self.model.param_count()
+    }
+
+    /// The model.
+    pub fn model(&self) -> &TinyCofl {
+        &self.model
+    }
+
+    fn tensors(&self, b: &HostBatch) -> Result<[Tensor; 5]> {
+        let d = &self.device;
+        Ok([
+            Tensor::from_slice(&b.pixels, (b.batch, 3, b.size, b.size), d)?,
+            Tensor::from_slice(&b.ids, (b.batch, b.text_len), d)?,
+            Tensor::from_slice(&b.mask, (b.batch, b.text_len), d)?,
+            Tensor::from_slice(&b.queries, (b.batch, b.num_queries, 2), d)?,
+            Tensor::from_slice(&b.targets, (b.batch, b.num_queries, 2), d)?,
+        ])
+    }
+
+    fn losses(&self, b: &HostBatch) -> Result<crate::cofl::FlowLoss> {
+        let [img, ids, mask, q, t] = self.tensors(b)?;
+        let out = self.model.forward(&img, &ids, Some(&mask), &q)?;
+        self.model.model().loss(&out.velocity, &t)
+    }
+
+    /// Forward, backward and one AdamW step at learning rate `lr`, clipping the gradient norm.
+    pub fn train_step(&mut self, b: &HostBatch, lr: f64, clip: f64) -> Result<StepStats> {
+        let l = self.losses(b)?;
+        let grads = l.total.backward()?;
+        let grad_norm = self.opt.step(&grads, lr, Some(clip))?;
+        Ok(StepStats {
+            loss: f64::from(l.total.to_scalar::<f32>()?),
+            loss_dir: f64::from(l.direction.to_scalar::<f32>()?),
+            loss_mag: f64::from(l.magnitude.to_scalar::<f32>()?),
+            grad_norm,
+        })
+    }
+
+    /// Losses without an update.
+    pub fn eval(&self, b: &HostBatch) -> Result<StepStats> {
+        let l = self.losses(b)?;
+        Ok(StepStats {
+            loss: f64::from(l.total.to_scalar::<f32>()?),
+            loss_dir: f64::from(l.direction.to_scalar::<f32>()?),
+            loss_mag: f64::from(l.magnitude.to_scalar::<f32>()?),
+            grad_norm: 0.0,
+        })
+    }
+
+    /// Write `model.safetensors` (and, with `with_optimizer`, `optimizer.safetensors`) into
+    /// `dir`, each through a temporary name.
+    pub fn save(&self, dir: &Path, with_optimizer: bool) -> Result<()> {
+        std::fs::create_dir_all(dir)?;
+        let tmp = dir.join("model.safetensors.partial");
+        self.varmap.save(&tmp)?;
+        std::fs::rename(&tmp, dir.join("model.safetensors"))?;
+        if with_optimizer {
+            let tmp = dir.join("optimizer.safetensors.partial");
+            self.opt.save(&tmp)?;
+            std::fs::rename(&tmp, dir.join("optimizer.safetensors"))?;
+        }
+        Ok(())
+    }
+
+    /// Load what [`TinyTrainer::save`] wrote (the optimiser state only when present).
+    pub fn load(&mut self, dir: &Path) -> Result<()> {
+        self.varmap.load(dir.join("model.safetensors"))?;
+        let opt = dir.join("optimizer.safetensors");
+        if opt.exists() {
+            self.opt.load(&opt)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,374 @@
+//! The `cofl train` job for the tiny preset: the cofl-data loader feeding the cofl-model network,
+//! AdamW with a cosine schedule and warmup, gradient clipping, per-epoch validation, checkpoints
+//! (weights, config, tokenizer, optimiser state) that resume exactly, a JSONL log and a PNG plot
+//! of the curves.
+//!
+//! A run directory holds `config.json`, `tokenizer.json`, `model.safetensors`,
+//! `optimizer.safetensors`, `state.json` (step, epoch, best validation loss), `log.jsonl`,
+//! `curves.png`, and `best/` (the checkpoint with the lowest validation loss).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+use cofl_data::loader::{Dataset, Example, LoaderConfig, Split};
+use cofl_data::sampler::QuerySampler;
+use cofl_model::cofl::{CoflConfig, TinyEncoderConfig};
+use cofl_model::tokenizer::{build_word_tokenizer, encode, instruction_words};
+use cofl_model::train::{AdamWConfig, CosineSchedule};
+use cofl_model::trainer::{HostBatch, TinyTrainer};
+
+use crate::io::{write_atomic, write_png};
+
+/// Everything a training run is made of (saved as the run's `config.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainConfig {
+    /// The CoFL network.
+    pub model: CoflConfig,
+    /// The tiny image and text encoders.
+    pub encoders: TinyEncoderConfig,
+    /// Optimiser.
+    pub optim: AdamWConfig,
+    /// Epochs over the training split.
+    pub epochs: usize,
+    /// Examples per step.
+    pub batch_size: usize,
+    /// `N_s`, queries per example.
+    pub queries: usize,
+    /// Query sampler.
+    pub sampler: QuerySampler,
+    /// Image side given to the model.
+    pub image_size: usize,
+    /// Linear warmup steps.
+    pub warmup_steps: usize,
+    /// Final learning rate as a fraction of the peak.
+    pub min_lr_ratio: f64,
+    /// Global gradient-norm clip.
+    pub clip: f64,
+    /// Seed of the weights, the data order and the queries.
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            model: CoflConfig::tiny(),
+            encoders: TinyEncoderConfig::tiny(),
+            optim: AdamWConfig {
+                lr: 1e-3,
+                ..AdamWConfig::default()
+            },
+            epochs: 5,
+            batch_size: 8,
+            queries: 256,
+            sampler: QuerySampler::Stratified { grid: 16 },
+            image_size: 128,
+            warmup_steps: 50,
+            min_lr_ratio: 0.05,
+            clip: 1.0,
+            seed: 0,
+        }
+    }
+}
+
+/// The resumable part of a run (`state.json`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Optimiser steps done.
+    pub step: usize,
+    /// Epochs completed.
+    pub epoch: usize,
+    /// Lowest validation loss so far.
+    pub best_val_loss: Option<f64>,
+    /// Validation loss per completed epoch.
+    pub val_losses: Vec<f64>,
+}
+
+/// One line of `log.jsonl`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct LogLine {
+    step: usize,
+    epoch: usize,
+    loss: f64,
+    loss_dir: f64,
+    loss_mag: f64,
+    lr: f64,
+    grad_norm: f64,
+    samples_per_s: f64,
+}
+
+/// What a run reports.
+#[derive(Debug, Clone)]
+pub struct TrainReport {
+    /// The run directory.
+    pub out: PathBuf,
+    /// Final state.
+    pub state: TrainState,
+    /// Mean training throughput of this invocation, examples per second.
+    pub samples_per_s: f64,
+    /// Trainable parameters.
+    pub parameters: usize,
+}
+
+fn to_batch(examples: &[Example], tok: &tokenizers::Tokenizer) -> Result<HostBatch> {
+    let b = examples.len();
+    let s = examples[0].image.width() as usize;
+    let mut pixels = Vec::with_capacity(b * 3 * s * s);
+    for e in examples {
+        let raw = e.image.as_raw();
+        for c in 0..3 {
+            pixels.extend((0..s * s).map(|i| (f32::from(raw[3 * i + c]) / 255.0 - 0.5) / 0.5));
+        }
+    }
+    let (mut ids, mut mask) = (Vec::new(), Vec::new());
+    for e in examples {
+        let (i, m) = encode(tok, &e.instruction).map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+        ids.extend(i);
+        mask.extend(m.into_iter().map(|v| v as f32));
+    }
+    let flat = |f: &dyn Fn(&Example) -> &Vec<[f32; 2]>| -> Vec<f32> {
+        examples
+            .iter()
+            .flat_map(|e| f(e).iter().flat_map(|p| *p))
+            .collect()
+    };
+    Ok(HostBatch {
+        batch: b,
+        size: s,
+        pixels,
+        text_len: ids.len() / b,
+        ids,
+        mask,
+        num_queries: examples[0].queries.len(),
+        queries: flat(&|e| &e.queries),
+        targets: flat(&|e| &e.targets),
+    })
+}
+
+fn save_run_files(dir: &Path, cfg: &TrainConfig, tok: &tokenizers::Tokenizer) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    write_atomic(
+        &dir.join("config.json"),
+        serde_json::to_string_pretty(cfg)?.as_bytes(),
+    )?;
+    let tok_json = tok
+        .to_string(true)
+        .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+    write_atomic(&dir.join("tokenizer.json"), tok_json.as_bytes())
+}
+
+/// Train the tiny preset on `data` into the run directory `out`, resuming when `out` holds a run
+/// with the same configuration.
+pub fn run_train(
+    data: &Path,
+    cfg: &TrainConfig,
+    out: &Path,
+    progress: bool,
+) -> Result<TrainReport> {
+    let ds = Arc::new(Dataset::open(data)?);
+    if ds.split(Split::Train).is_empty() {
+        bail!("{}: the train split is empty", data.display());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let vocab = cofl_annotate::vocabulary_for(ds.labels())?;
+    let words = instruction_words(&vocab, 20);
+    let mut cfg = cfg.clone();
+    cfg.encoders.vocab_size = words.len() + 2;
+    let tok = build_word_tokenizer(&words, cfg.encoders.max_text_len)
+        .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+    let mut trainer = TinyTrainer::new(&cfg.model, &cfg.encoders, cfg.optim, cfg.seed)?;
+    let state_path = out.join("state.json");
+    let mut state = TrainState::default();
+    if state_path.exists() {
+        let saved: TrainConfig =
+            serde_json::from_str(&std::fs::read_to_string(out.join("config.json"))?)
+                .with_context(|| format!("{}: unreadable config", out.display()))?;
+        if saved != cfg {
+            bail!(
+                "{}: holds a run with a different configuration; use a new --out",
+                out.display()
+            );
+        }
+        state = serde_json::from_str(&std::fs::read_to_string(&state_path)?)
+            .with_context(|| format!("{}: unreadable", state_path.display()))?;
+        trainer.load(out)?;
+    }
+    let loader_cfg = LoaderConfig {
+        image_size: cfg.image_size,
+        queries: cfg.queries,
+        sampler: cfg.sampler,
+        seed: cfg.seed,
+        shuffle: true,
+        prefetch: cfg.batch_size * 2,
+    };
+    let n_train = ds.split(Split::Train).len();
+    let steps_per_epoch = n_train.div_ceil(cfg.batch_size);
+    let schedule = CosineSchedule {
+        warmup_steps: cfg.warmup_steps,
+        total_steps: steps_per_epoch * cfg.epochs,
+        min_ratio: cfg.min_lr_ratio,
+    };
+    let pb = indicatif::ProgressBar::new((steps_per_epoch * cfg.epochs) as u64);
+    if !progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    pb.set_position(state.step as u64);
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(out.join("log.jsonl"))
+        .with_context(|| format!("{}: cannot open the log", out.display()))?;
+    let (t0, mut seen) = (Instant::now(), 0usize);
+    for epoch in state.epoch..cfg.epochs {
+        let mut it = ds.loader(Split::Train, &loader_cfg, epoch as u64);
+        loop {
+            let chunk: Vec<Example> = it
+                .by_ref()
+                .take(cfg.batch_size)
+                .collect::<cofl_data::Result<_>>()?;
+            if chunk.is_empty() {
+                break;
+            }
+            let t = Instant::now();
+            let batch = to_batch(&chunk, &tok)?;
+            let lr = cfg.optim.lr * schedule.factor(state.step);
+            let st = trainer.train_step(&batch, lr, cfg.clip)?;
+            state.step += 1;
+            seen += chunk.len();
+            let line = LogLine {
+                step: state.step,
+                epoch,
+                loss: st.loss,
+                loss_dir: st.loss_dir,
+                loss_mag: st.loss_mag,
+                lr,
+                grad_norm: st.grad_norm,
+                samples_per_s: chunk.len() as f64 / t.elapsed().as_secs_f64().max(1e-9),
+            };
+            use std::io::Write;
+            writeln!(log, "{}", serde_json::to_string(&line)?)?;
+            pb.set_message(format!("loss {:.4}", line.loss));
+            pb.inc(1);
+        }
+        // Validation (the whole val split, fixed queries).
+        let val_cfg = LoaderConfig {
+            shuffle: false,
+            ..loader_cfg.clone()
+        };
+        let mut vit = ds.loader(Split::Val, &val_cfg, 0);
+        let (mut sum, mut n) = (0.0, 0usize);
+        loop {
+            let chunk: Vec<Example> = vit
+                .by_ref()
+                .take(cfg.batch_size)
+                .collect::<cofl_data::Result<_>>()?;
+            if chunk.is_empty() {
+                break;
+            }
+            let batch = to_batch(&chunk, &tok)?;
+            sum += trainer.eval(&batch)?.loss * chunk.len() as f64;
+            n += chunk.len();
+        }
+        let val = if n > 0 { sum / n as f64 } else { f64::NAN };
+        state.val_losses.push(val);
+        state.epoch = epoch + 1;
+        save_run_files(out, &cfg, &tok)?;
+        trainer.save(out, true)?;
+        if n > 0 && state.best_val_loss.is_none_or(|b| val < b) {
+            state.best_val_loss = Some(val);
+            save_run_files(&out.join("best"), &cfg, &tok)?;
+            trainer.save(&out.join("best"), false)?;
+        }
+        write_atomic(
+            &state_path,
+            serde_json::to_string_pretty(&state)?.as_bytes(),
+        )?;
+        plot_curves(out)?;
+    }
+    pb.finish_and_clear();
+    Ok(TrainReport {
+        out: out.to_path_buf(),
+        state,
+        samples_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+        parameters: trainer.param_count(),
+    })
+}
+
+/// Draw the training loss (per step, grey; running mean, blue) and the validation loss (per
+/// epoch, orange) on a log scale into `out/curves.png`.
+pub fn plot_curves(out: &Path) -> Result<()> {
+    use cofl_geom::math::PixelPoint;
+    use cofl_geom::rasterize::fill_thick_line;
+    let text = std::fs::read_to_string(out.join("log.jsonl")).unwrap_or_default();
+    let train: Vec<f64> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<LogLine>(l).ok())
+        .map(|l| l.loss)
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
+    let state: TrainState = std::fs::read_to_string(out.join("state.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    let (w, h) = (640usize, 360usize);
+    let mut px = ndarray::Array2::from_elem((h, w), [255u8, 255, 255]);
+    if train.len() >= 2 {
+        let all: Vec<f64> = train
+            .iter()
+            .chain(state.val_losses.iter())
+            .copied()
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .collect();
+        let (lo, hi) = all
+            .iter()
+            .fold((f64::INFINITY, 0.0f64), |(a, b), &v| (a.min(v), b.max(v)));
+        let (lo, hi) = (lo.ln(), hi.ln().max(lo.ln() + 1e-6));
+        let y = |v: f64| 10.0 + (h as f64 - 20.0) * (1.0 - (v.ln() - lo) / (hi - lo));
+        let x = |i: f64, n: f64| 10.0 + (w as f64 - 20.0) * i / n.max(1.0);
+        let n = (train.len() - 1) as f64;
+        let mut line = |pts: &[(f64, f64)], color: [u8; 3], width: f64| {
+            for s in pts.windows(2) {
+                let _ = fill_thick_line(
+                    &mut px.view_mut(),
+                    PixelPoint::new(s[0].0, s[0].1),
+                    PixelPoint::new(s[1].0, s[1].1),
+                    width,
+                    color,
+                );
+            }
+        };
+        let raw: Vec<(f64, f64)> = train
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| (x(i as f64, n), y(v)))
+            .collect();
+        line(&raw, [200, 200, 200], 1.0);
+        let k = (train.len() / 20).max(1);
+        let smooth: Vec<(f64, f64)> = (0..train.len())
+            .step_by(k)
+            .map(|i| {
+                let a = i.saturating_sub(k);
+                let m = train[a..=i].iter().sum::<f64>() / (i - a + 1) as f64;
+                (x(i as f64, n), y(m))
+            })
+            .collect();
+        line(&smooth, [31, 119, 180], 2.0);
+        let epochs = state.val_losses.len().max(1) as f64;
+        let val: Vec<(f64, f64)> = state
+            .val_losses
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.is_finite() && **v > 0.0)
+            .map(|(e, &v)| (x((e + 1) as f64 * n / epochs, n), y(v)))
+            .collect();
+        line(&val, [255, 127, 14], 3.0);
+    }
+    let img = image::RgbImage::from_fn(w as u32, h as u32, |xx, yy| {
+        image::Rgb(px[[yy as usize, xx as usize]])
+    });
+    write_png(&out.join("curves.png"), &img)
+}
