@@ -84,8 +84,8 @@ pub struct TrainState {
     pub epoch: usize,
     /// Lowest validation loss so far.
     pub best_val_loss: Option<f64>,
-    /// Validation loss per completed epoch.
-    pub val_losses: Vec<f64>,
+    /// Validation loss per completed epoch (`null` when the val split is empty).
+    pub val_losses: Vec<Option<f64>>,
 }
 
 /// One line of `log.jsonl`.
@@ -162,12 +162,14 @@ fn save_run_files(dir: &Path, cfg: &TrainConfig, tok: &tokenizers::Tokenizer) ->
 }
 
 /// Train the tiny preset on `data` into the run directory `out`, resuming when `out` holds a run
-/// with the same configuration.
+/// with the same configuration. `stop_after` ends this invocation after that many epochs (for job
+/// schedulers with time limits); rerunning continues exactly where it stopped.
 pub fn run_train(
     data: &Path,
     cfg: &TrainConfig,
     out: &Path,
     progress: bool,
+    stop_after: Option<usize>,
 ) -> Result<TrainReport> {
     let ds = Arc::new(Dataset::open(data)?);
     if ds.split(Split::Train).is_empty() {
@@ -223,7 +225,8 @@ pub fn run_train(
         .open(out.join("log.jsonl"))
         .with_context(|| format!("{}: cannot open the log", out.display()))?;
     let (t0, mut seen) = (Instant::now(), 0usize);
-    for epoch in state.epoch..cfg.epochs {
+    let last = stop_after.map_or(cfg.epochs, |k| (state.epoch + k).min(cfg.epochs));
+    for epoch in state.epoch..last {
         let mut it = ds.loader(Split::Train, &loader_cfg, epoch as u64);
         loop {
             let chunk: Vec<Example> = it
@@ -274,7 +277,7 @@ pub fn run_train(
             n += chunk.len();
         }
         let val = if n > 0 { sum / n as f64 } else { f64::NAN };
-        state.val_losses.push(val);
+        state.val_losses.push((n > 0).then_some(val));
         state.epoch = epoch + 1;
         save_run_files(out, &cfg, &tok)?;
         trainer.save(out, true)?;
@@ -319,8 +322,8 @@ pub fn plot_curves(out: &Path) -> Result<()> {
     if train.len() >= 2 {
         let all: Vec<f64> = train
             .iter()
-            .chain(state.val_losses.iter())
             .copied()
+            .chain(state.val_losses.iter().flatten().copied())
             .filter(|v| v.is_finite() && *v > 0.0)
             .collect();
         let (lo, hi) = all
@@ -362,8 +365,8 @@ pub fn plot_curves(out: &Path) -> Result<()> {
             .val_losses
             .iter()
             .enumerate()
-            .filter(|(_, v)| v.is_finite() && **v > 0.0)
-            .map(|(e, &v)| (x((e + 1) as f64 * n / epochs, n), y(v)))
+            .filter_map(|(e, v)| v.filter(|v| v.is_finite() && *v > 0.0).map(|v| (e, v)))
+            .map(|(e, v)| (x((e + 1) as f64 * n / epochs, n), y(v)))
             .collect();
         line(&val, [255, 127, 14], 3.0);
     }

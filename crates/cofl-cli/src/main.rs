@@ -47,6 +47,19 @@ enum Command {
     Data(DataCommand),
     /// Train CoFL on a dataset (resumable; JSONL log, curves.png, best checkpoint in RUN/best).
     Train(TrainArgs),
+    /// Run the SigLIP (2) towers of a Hugging Face checkpoint directory on `pixel_values` and
+    /// `input_ids` from a safetensors file; writes vision/text last hidden states and pooled outputs.
+    Siglip {
+        /// Checkpoint directory: config.json, model.safetensors (tokenizer.json optional).
+        #[arg(long, value_name = "DIR")]
+        model: PathBuf,
+        /// Inputs safetensors with `pixel_values` [B,3,H,W] f32 and `input_ids` [B,T] int.
+        #[arg(long, value_name = "INPUTS.safetensors")]
+        inputs: PathBuf,
+        /// Output safetensors.
+        #[arg(long, value_name = "OUT.safetensors")]
+        out: PathBuf,
+    },
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -78,6 +91,9 @@ struct TrainArgs {
     /// Seed.
     #[arg(long)]
     seed: Option<u64>,
+    /// Stop this invocation after K epochs (rerun the same command to continue exactly).
+    #[arg(long, value_name = "K")]
+    stop_after: Option<usize>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -595,7 +611,7 @@ fn train(a: TrainArgs) -> Result<()> {
     if let Some(s) = a.seed {
         cfg.seed = s;
     }
-    let r = run_train(&a.data, &cfg, &a.out, !a.quiet)?;
+    let r = run_train(&a.data, &cfg, &a.out, !a.quiet, a.stop_after)?;
     println!(
         "trained {} parameters to step {} (epoch {}): best validation loss {}, {:.1} samples/s; run in {}",
         r.parameters,
@@ -651,6 +667,16 @@ fn main() -> ExitCode {
         Command::Metrics(a) => metrics(a),
         Command::Data(c) => data(c),
         Command::Train(a) => train(a),
+        Command::Siglip { model, inputs, out } => {
+            cofl::model::siglip::run_siglip(&model, &inputs, &out)
+                .map(|written| {
+                    for (name, shape) in written {
+                        println!("{name} {shape:?}");
+                    }
+                    println!("wrote {}", out.display());
+                })
+                .map_err(anyhow::Error::from)
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

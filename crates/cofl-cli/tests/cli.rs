@@ -567,3 +567,79 @@ fn data_commands_synthesise_merge_and_describe_a_dataset() {
     );
     assert!(!d.join("x").exists());
 }
+
+#[test]
+fn training_resumes_exactly_and_keeps_the_best_checkpoint() {
+    let d = scratch("train");
+    let cfg = d.join("small.toml");
+    std::fs::write(
+        &cfg,
+        "val_fraction = 0.5\n[render]\nsize = 48\noblique_views = 1\n[samples]\nper_view = 1\nmin_target_pixels = 6\n",
+    )
+    .unwrap();
+    let data = d.join("data");
+    run_ok(
+        cofl()
+            .args([
+                "data", "synth", "--scenes", "4", "--seed", "2", "--quiet", "--config",
+            ])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&data),
+    );
+    let tcfg = d.join("train.toml");
+    std::fs::write(
+        &tcfg,
+        "epochs = 2\nbatch_size = 4\nqueries = 32\nimage_size = 32\nwarmup_steps = 2\n[model]\nhidden_size = 32\nnum_attention_heads = 2\nintermediate_size = 64\nvision_hidden_size = 32\ntext_hidden_size = 32\nnum_fourier_features = 8\n[encoders]\ncnn_channels = [8, 16]\ngrid_size = 4\n",
+    )
+    .unwrap();
+    let train = |out: &Path, extra: &[&str]| {
+        let mut c = cofl();
+        c.args(["train", "--quiet"])
+            .arg("--data")
+            .arg(&data)
+            .arg("--config")
+            .arg(&tcfg)
+            .arg("--out")
+            .arg(out)
+            .args(extra);
+        c
+    };
+    let straight = d.join("straight");
+    let msg = run_ok(&mut train(&straight, &[]));
+    assert!(msg.contains("epoch 2"), "{msg}");
+    let resumed = d.join("resumed");
+    run_ok(&mut train(&resumed, &["--stop-after", "1"]));
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(resumed.join("state.json")).unwrap())
+            .unwrap();
+    assert_eq!(state["epoch"], 1);
+    run_ok(&mut train(&resumed, &[]));
+    assert_eq!(
+        std::fs::read(straight.join("model.safetensors")).unwrap(),
+        std::fs::read(resumed.join("model.safetensors")).unwrap(),
+        "an interrupted and resumed run ends with the same weights"
+    );
+    for f in [
+        "config.json",
+        "tokenizer.json",
+        "optimizer.safetensors",
+        "log.jsonl",
+        "curves.png",
+        "best/model.safetensors",
+    ] {
+        assert!(straight.join(f).exists(), "{f}");
+    }
+    let log = std::fs::read_to_string(straight.join("log.jsonl")).unwrap();
+    let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
+    assert!(first["samples_per_s"].as_f64().unwrap() > 0.0);
+    // A different configuration is refused instead of silently mixing runs.
+    run_err(
+        &mut train(&straight, &["--seed", "9"]),
+        "different configuration",
+    );
+    run_err(
+        &mut train(&d.join("p"), &["--preset", "paper"]),
+        "not wired",
+    );
+}

@@ -84,8 +84,14 @@ impl AdamW {
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
-        let m = vars.iter().map(|(_, v)| v.zeros_like()).collect::<Result<Vec<_>>>()?;
-        let v = vars.iter().map(|(_, v)| v.zeros_like()).collect::<Result<Vec<_>>>()?;
+        let m = vars
+            .iter()
+            .map(|(_, v)| v.zeros_like())
+            .collect::<Result<Vec<_>>>()?;
+        let v = vars
+            .iter()
+            .map(|(_, v)| v.zeros_like())
+            .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             cfg,
             vars,
@@ -105,7 +111,11 @@ impl AdamW {
         let mut sq = 0.0f64;
         for (_, var) in &self.vars {
             if let Some(g) = grads.get(var) {
-                sq += g.to_dtype(DType::F64)?.sqr()?.sum_all()?.to_scalar::<f64>()?;
+                sq += g
+                    .to_dtype(DType::F64)?
+                    .sqr()?
+                    .sum_all()?
+                    .to_scalar::<f64>()?;
             }
         }
         Ok(sq.sqrt())
@@ -146,22 +156,32 @@ impl AdamW {
             map.insert(format!("m.{name}"), self.m[i].clone());
             map.insert(format!("v.{name}"), self.v[i].clone());
         }
-        let dev = self.m.first().map_or(candle_core::Device::Cpu, |t| t.device().clone());
+        let dev = self
+            .m
+            .first()
+            .map_or(candle_core::Device::Cpu, |t| t.device().clone());
         map.insert("step".into(), Tensor::new(&[self.step as u32], &dev)?);
         candle_core::safetensors::save(&map, path)
     }
 
     /// Restore what [`AdamW::save`] wrote (the variables must have the same names and shapes).
     pub fn load(&mut self, path: &Path) -> Result<()> {
-        let dev = self.m.first().map_or(candle_core::Device::Cpu, |t| t.device().clone());
+        let dev = self
+            .m
+            .first()
+            .map_or(candle_core::Device::Cpu, |t| t.device().clone());
         let map = candle_core::safetensors::load(path, &dev)?;
         for (i, (name, var)) in self.vars.iter().enumerate() {
             for (prefix, slot) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
-                let t = map
-                    .get(&format!("{prefix}.{name}"))
-                    .ok_or_else(|| candle_core::Error::Msg(format!("{}: no {prefix}.{name}", path.display())))?;
+                let t = map.get(&format!("{prefix}.{name}")).ok_or_else(|| {
+                    candle_core::Error::Msg(format!("{}: no {prefix}.{name}", path.display()))
+                })?;
                 if t.shape() != var.shape() {
-                    return Err(candle_core::Error::Msg(format!("{}: {prefix}.{name} has shape {:?}", path.display(), t.shape())));
+                    return Err(candle_core::Error::Msg(format!(
+                        "{}: {prefix}.{name} has shape {:?}",
+                        path.display(),
+                        t.shape()
+                    )));
                 }
                 *slot = t.clone();
             }
@@ -184,13 +204,21 @@ mod tests {
         let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
         let w = vb.get_with_hints(3, "w", Init::Const(1.0))?;
         let target = Tensor::new(&[0.5f32, -1.0, 2.0], &Device::Cpu)?;
-        let var = varmap.data().lock().map_err(|_| candle_core::Error::Msg("lock".into()))?["w"].clone();
+        let var = varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("lock".into()))?["w"]
+            .clone();
         Ok((var, (w - target)?.sqr()?.sum_all()?))
     }
 
     #[test]
     fn schedule_warms_up_then_decays() {
-        let s = CosineSchedule { warmup_steps: 10, total_steps: 110, min_ratio: 0.1 };
+        let s = CosineSchedule {
+            warmup_steps: 10,
+            total_steps: 110,
+            min_ratio: 0.1,
+        };
         assert!((s.factor(0) - 0.1).abs() < 1e-12);
         assert!((s.factor(9) - 1.0).abs() < 1e-12);
         assert!((s.factor(10) - 1.0).abs() < 1e-12);
@@ -203,13 +231,21 @@ mod tests {
     fn first_step_matches_the_formula_and_resume_is_exact() -> Result<()> {
         let varmap = VarMap::new();
         let (var, loss) = quadratic(&varmap)?;
-        let cfg = AdamWConfig { lr: 0.1, weight_decay: 0.01, ..AdamWConfig::default() };
+        let cfg = AdamWConfig {
+            lr: 0.1,
+            weight_decay: 0.01,
+            ..AdamWConfig::default()
+        };
         let mut opt = AdamW::new(&varmap, cfg)?;
         let grads = loss.backward()?;
         opt.step(&grads, 0.1, None)?;
         // Step 1: m̂ = g, v̂ = g², so the update is lr·g/(|g| + ε) ≈ lr·sign(g); g = 2(w − t).
         let w = var.as_tensor().to_vec1::<f32>()?;
-        let want = [1.0 * (1.0 - 0.1 * 0.01) - 0.1, 1.0 * (1.0 - 0.001) - 0.1, 1.0 * (1.0 - 0.001) + 0.1];
+        let want = [
+            1.0 * (1.0 - 0.1 * 0.01) - 0.1,
+            1.0 * (1.0 - 0.001) - 0.1,
+            1.0 * (1.0 - 0.001) + 0.1,
+        ];
         for (a, b) in w.iter().zip(want) {
             assert!((f64::from(*a) - b).abs() < 1e-6, "{a} vs {b}");
         }
