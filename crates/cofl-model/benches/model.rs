@@ -1,0 +1,122 @@
+//! Criterion benches of the paper-configuration CoFL network in Candle (f32, CPU, B = 1):
+//! the head (query decoder + magnitude/direction heads) on a 100×100 query grid (Q = 10 000)
+//! against a precomputed context of 196 visual tokens, and the fusion stack on Nv = 196 visual
+//! tokens and Nt = 64 text tokens (+ the pooled global token).
+//!
+//! ```text
+//! cargo bench -p cofl-model --bench model
+//! python3 tools/bench_model_torch.py   # the PyTorch peer, same architecture
+//! ```
+//! The parameter counts and Candle's thread count are printed to stderr before the timings.
+//! Candle's matmuls use `RAYON_NUM_THREADS` threads (default: the number of physical cores).
+
+#![allow(clippy::unwrap_used)] // a bench on fixed, valid input
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::VarMap;
+use cofl_model::cofl::{CoflConfig, CoflModel, seeded_var_builder};
+use criterion::{Criterion, criterion_group, criterion_main};
+
+const NV: usize = 196;
+const NT: usize = 64;
+const GRID: usize = 100;
+
+/// A deterministic pseudo-random f32 tensor in [-1, 1).
+fn pseudo_random(shape: &[usize], seed: u64) -> Tensor {
+    let n: usize = shape.iter().product();
+    let mut s = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let v: Vec<f32> = (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            ((s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) as f32
+        })
+        .collect();
+    Tensor::from_vec(v, shape, &Device::Cpu).unwrap()
+}
+
+/// The node centres of a g×g grid over [0, 1]²: (1, g², 2).
+fn grid_points(g: usize) -> Tensor {
+    let v: Vec<f32> = (0..g * g)
+        .flat_map(|i| {
+            let (r, c) = (i / g, i % g);
+            [(c as f32 + 0.5) / g as f32, (r as f32 + 0.5) / g as f32]
+        })
+        .collect();
+    Tensor::from_vec(v, (1, g * g, 2), &Device::Cpu).unwrap()
+}
+
+fn bench(c: &mut Criterion) {
+    let cfg = CoflConfig::paper();
+    let varmap = VarMap::new();
+    let vb = seeded_var_builder(&varmap, 0, DType::F32, &Device::Cpu);
+    let model = CoflModel::new(&cfg, vb).unwrap();
+    eprintln!("{}", model.summary());
+    eprintln!(
+        "candle threads: {} (RAYON_NUM_THREADS={:?})",
+        candle_core::utils::get_num_threads(),
+        std::env::var("RAYON_NUM_THREADS").ok()
+    );
+
+    let vision = pseudo_random(&[1, NV, cfg.vision_hidden_size], 1);
+    let text = pseudo_random(&[1, NT, cfg.text_hidden_size], 2);
+    let pooled = pseudo_random(&[1, cfg.text_hidden_size], 3);
+    let context = model.context(&vision, &text, &pooled, None).unwrap();
+    let points = grid_points(GRID);
+    let q = GRID * GRID;
+
+    let mut group = c.benchmark_group("cofl_paper");
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(3))
+        .measurement_time(Duration::from_secs(20));
+
+    group.bench_function("fusion/nv196_nt64", |b| {
+        b.iter(|| {
+            model
+                .context(black_box(&vision), &text, &pooled, None)
+                .unwrap()
+        })
+    });
+
+    // The whole head from C: keys/values of C projected in the call (as `decode`).
+    group.bench_function(format!("head/decode/q{q}"), |b| {
+        b.iter(|| model.decode(black_box(&points), &context).unwrap().velocity)
+    });
+
+    // Keys/values projected once per context (as `ContextField`).
+    let decoder = model.decoder();
+    let prepared = decoder.prepare(&context).unwrap();
+    group.bench_function(format!("head/forward_prepared/q{q}"), |b| {
+        b.iter(|| {
+            decoder
+                .forward_prepared(black_box(&points), &prepared)
+                .unwrap()
+                .velocity
+        })
+    });
+
+    for chunk in [1024, 4096] {
+        group.bench_function(format!("head/forward_prepared_chunk{chunk}/q{q}"), |b| {
+            b.iter(|| {
+                let mut start = 0;
+                let mut outs = Vec::new();
+                while start < q {
+                    let n = chunk.min(q - start);
+                    let pts = points.narrow(1, start, n).unwrap();
+                    outs.push(decoder.forward_prepared(&pts, &prepared).unwrap().velocity);
+                    start += n;
+                }
+                Tensor::cat(&outs, 1).unwrap()
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
