@@ -20,6 +20,11 @@ use candle_nn::VarMap;
 use cofl_model::cofl::{CoflConfig, CoflModel, seeded_var_builder};
 use criterion::{Criterion, criterion_group, criterion_main};
 
+// As the `cofl` binary: mimalloc keeps Candle's per-op buffers mapped instead of returning them
+// to the kernel after every op.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const NV: usize = 196;
 const NT: usize = 64;
 const GRID: usize = 100;
