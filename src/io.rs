@@ -93,17 +93,7 @@ impl StagedDir {
         if target.exists() && !target.is_dir() {
             bail!("{}: exists and is not a directory", target.display());
         }
-        let parent = match target.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        fs::create_dir_all(&parent)
-            .with_context(|| format!("{}: cannot create directory", parent.display()))?;
-        let name = target
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "out".into());
-        let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        let staging = staging_path(target)?;
         if staging.exists() {
             fs::remove_dir_all(&staging).ok();
         }
@@ -174,8 +164,9 @@ impl Drop for StagedDir {
     }
 }
 
-/// Write `bytes` to `path` atomically (temporary file in the same directory, then rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+/// The hidden sibling `.<name>.partial-<pid>` of `path` where it is staged before the final
+/// rename; its parent directory is created.
+fn staging_path(path: &Path) -> Result<PathBuf> {
     let parent = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
@@ -185,8 +176,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        .unwrap_or_else(|| "out".into());
+    Ok(parent.join(format!(".{name}.partial-{}", std::process::id())))
+}
+
+/// Write `bytes` to `path` atomically (temporary file in the same directory, then rename).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = staging_path(path)?;
     fs::write(&tmp, bytes).with_context(|| format!("{}: cannot write", path.display()))?;
     fs::rename(&tmp, path).map_err(|e| {
         fs::remove_file(&tmp).ok();

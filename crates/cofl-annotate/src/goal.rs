@@ -413,42 +413,18 @@ mod tests {
         assert_eq!(g.instances.len(), 2);
         assert_eq!(g.chosen, vec![1]);
         assert!(g.sources.indexed_iter().all(|((r, _), &s)| !s || r > 12));
-        let e = compute_goal(
-            &m.view(),
-            &free.view(),
-            &l,
-            &TargetSpec::category("chair").with_instance(2),
-            2.0,
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("2 instance(s)"), "{e}");
-        let e = compute_goal(
-            &m.view(),
-            &free.view(),
-            &l,
-            &TargetSpec::category("bed"),
-            2.0,
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("chair, sofa"), "{e}");
-        let e = compute_goal(
-            &m.view(),
-            &free.view(),
-            &l,
-            &TargetSpec::category("wall"),
-            2.0,
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("not targetable"), "{e}");
-        let e = compute_goal(
-            &m.view(),
-            &free.view(),
-            &l,
-            &TargetSpec::category("spaceship"),
-            2.0,
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("not a category"), "{e}");
+        for (target, want) in [
+            (
+                TargetSpec::category("chair").with_instance(2),
+                "2 instance(s)",
+            ),
+            (TargetSpec::category("bed"), "chair, sofa"),
+            (TargetSpec::category("wall"), "not targetable"),
+            (TargetSpec::category("spaceship"), "not a category"),
+        ] {
+            let e = compute_goal(&m.view(), &free.view(), &l, &target, 2.0).unwrap_err();
+            assert!(e.to_string().contains(want), "{e}");
+        }
     }
 
     #[test]
