@@ -14,9 +14,12 @@ pub use cofl_model as model;
 pub use cofl_rollout as rollout;
 
 pub mod annotate_job;
+pub mod checkpoint;
 pub mod data_job;
+pub mod eval_job;
 pub mod gt_eval;
 pub mod io;
+pub mod methods;
 pub mod metrics_job;
 pub mod render;
 pub mod render_job;

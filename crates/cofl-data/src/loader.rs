@@ -164,6 +164,11 @@ impl Dataset {
         self.samples.iter().filter(|s| in_split(&s.scene)).collect()
     }
 
+    /// The annotation parameters the generator used (defaults for imported sets).
+    pub fn annotate_params(&self) -> &AnnotateParams {
+        &self.annotate
+    }
+
     /// Read a sample's semantic map.
     pub fn semantic(&self, rec: &SampleRecord) -> Result<Array2<u16>> {
         read_semantic(&self.root.join(&rec.semantic))

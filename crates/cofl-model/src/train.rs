@@ -135,7 +135,9 @@ impl AdamW {
         let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
         for (i, (_, var)) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var) else { continue };
-            let g = (g * scale)?;
+            // Detached: gradients carry the op graph of their step, and moments built from them
+            // would chain every step's graph to the next (unbounded memory).
+            let g = (g * scale)?.detach();
             let m = ((&self.m[i] * b1)? + (&g * (1.0 - b1))?)?;
             let v = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
             let m_hat = (&m / c1)?;
@@ -143,8 +145,8 @@ impl AdamW {
             let decayed = (var.as_tensor() * (1.0 - lr * self.cfg.weight_decay))?;
             let update = (m_hat / (v_hat.sqrt()? + self.cfg.eps)?)?;
             var.set(&(decayed - (update * lr)?)?)?;
-            self.m[i] = m;
-            self.v[i] = v;
+            self.m[i] = m.detach();
+            self.v[i] = v.detach();
         }
         Ok(norm)
     }

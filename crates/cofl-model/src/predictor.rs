@@ -1,0 +1,260 @@
+//! Inference with host types only: a trained tiny model, or the paper configuration (SigLIP 2
+//! towers + CoFL head), turns one (image, instruction) into a [`ContextField`] that answers any
+//! number of batched point queries — the `FlowField` that cofl-rollout integrates.
+//!
+//! Callers outside this crate never see a Candle type: images are `[3, S, S]` normalised pixels
+//! (`(x/255 − 0.5)/0.5`), instructions are token ids and a mask.
+
+use std::path::Path;
+
+use candle_core::{DType, Device, Result, Tensor};
+use candle_nn::VarMap;
+
+use crate::cofl::{CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConfig};
+use crate::cofl::seeded_var_builder;
+use crate::siglip::{SiglipConfig, SiglipModel};
+
+/// One (image, instruction) in host memory.
+#[derive(Debug, Clone, Copy)]
+pub struct HostInput<'a> {
+    /// Image side `S` (square).
+    pub size: usize,
+    /// `[3, S, S]` normalised pixels.
+    pub pixels: &'a [f32],
+    /// `[Nt]` token ids.
+    pub ids: &'a [u32],
+    /// `[Nt]` attention mask (1 = token); empty for "all tokens".
+    pub mask: &'a [f32],
+}
+
+impl HostInput<'_> {
+    fn tensors(&self, dev: &Device) -> Result<(Tensor, Tensor, Option<Tensor>)> {
+        if self.pixels.len() != 3 * self.size * self.size {
+            candle_core::bail!(
+                "{} pixels for a 3x{}x{} image",
+                self.pixels.len(),
+                self.size,
+                self.size
+            );
+        }
+        let img = Tensor::from_slice(self.pixels, (1, 3, self.size, self.size), dev)?;
+        let ids = Tensor::from_slice(self.ids, (1, self.ids.len()), dev)?;
+        let mask = if self.mask.is_empty() {
+            None
+        } else {
+            Some(Tensor::from_slice(self.mask, (1, self.mask.len()), dev)?)
+        };
+        Ok((img, ids, mask))
+    }
+}
+
+/// A model that maps one (image, instruction) to a flow field.
+pub trait Predictor {
+    /// The context for `input`, as a field over `[0, 1]²`.
+    fn field(&self, input: &HostInput<'_>) -> Result<ContextField>;
+    /// Image side the model expects.
+    fn image_size(&self) -> usize;
+    /// Parameters of the CoFL head (fusion stack + query decoder + heads), the paper's Table I
+    /// "head parameters" column.
+    fn head_param_count(&self) -> usize;
+    /// All parameters, encoders included.
+    fn param_count(&self) -> usize;
+}
+
+/// A trained tiny model (CNN image encoder, small text encoder, CoFL head).
+pub struct TinyPredictor {
+    _varmap: VarMap,
+    model: TinyCofl,
+    image_size: usize,
+    device: Device,
+}
+
+impl TinyPredictor {
+    /// Loads `weights` (a `model.safetensors` written by the tiny trainer) for the given
+    /// configuration; every tensor of the model must be present with its shape.
+    pub fn load(
+        weights: &Path,
+        cfg: &CoflConfig,
+        enc: &TinyEncoderConfig,
+        image_size: usize,
+    ) -> Result<Self> {
+        let mut p = Self::random(cfg, enc, image_size, 0)?;
+        p._varmap.load(weights)?;
+        Ok(p)
+    }
+
+    /// Freshly initialised weights from `seed` (for latency measurements and tests).
+    pub fn random(
+        cfg: &CoflConfig,
+        enc: &TinyEncoderConfig,
+        image_size: usize,
+        seed: u64,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        let device = Device::Cpu;
+        let varmap = VarMap::new();
+        let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
+        let model = TinyCofl::new(cfg, enc, vb)?;
+        Ok(Self {
+            _varmap: varmap,
+            model,
+            image_size,
+            device,
+        })
+    }
+
+    /// The network.
+    pub fn model(&self) -> &TinyCofl {
+        &self.model
+    }
+}
+
+impl Predictor for TinyPredictor {
+    fn field(&self, input: &HostInput<'_>) -> Result<ContextField> {
+        let (img, ids, mask) = input.tensors(&self.device)?;
+        let c = self.model.context(&img, &ids, mask.as_ref())?;
+        self.model.model().context_field(&c)
+    }
+
+    fn image_size(&self) -> usize {
+        self.image_size
+    }
+
+    fn head_param_count(&self) -> usize {
+        self.model.model().fusion_param_count() + self.model.model().head_param_count()
+    }
+
+    fn param_count(&self) -> usize {
+        self.model.param_count()
+    }
+}
+
+/// The paper's configuration: SigLIP 2 towers (frozen encoders) and the CoFL head
+/// ([`CoflConfig::paper`], d = 768).
+pub struct PaperPredictor {
+    _varmap: VarMap,
+    siglip: SiglipModel,
+    head: CoflModel,
+    device: Device,
+}
+
+impl PaperPredictor {
+    /// SigLIP 2 base/16 at 224 and the paper head, all with freshly initialised weights from
+    /// `seed`: the right shapes and cost for latency measurements without a download.
+    pub fn random(seed: u64) -> Result<Self> {
+        Self::random_with(&SiglipConfig::siglip2_base_patch16_224(), &CoflConfig::paper(), seed)
+    }
+
+    /// [`Self::random`] for any tower and head configuration (the head's vision and text widths
+    /// must match the towers').
+    pub fn random_with(siglip: &SiglipConfig, head: &CoflConfig, seed: u64) -> Result<Self> {
+        head.validate()?;
+        let device = Device::Cpu;
+        let varmap = VarMap::new();
+        let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
+        let siglip = SiglipModel::new(siglip, vb.pp("siglip"))?;
+        let head = CoflModel::new(head, vb.pp("head"))?;
+        Ok(Self {
+            _varmap: varmap,
+            siglip,
+            head,
+            device,
+        })
+    }
+
+    /// Pretrained towers from a loaded [`SiglipModel`] and a freshly initialised head.
+    pub fn with_towers(siglip: SiglipModel, head: &CoflConfig, seed: u64) -> Result<Self> {
+        head.validate()?;
+        let device = Device::Cpu;
+        let varmap = VarMap::new();
+        let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
+        let head = CoflModel::new(head, vb.pp("head"))?;
+        Ok(Self {
+            _varmap: varmap,
+            siglip,
+            head,
+            device,
+        })
+    }
+
+    /// Text length the towers expect (instructions are padded to it).
+    pub fn text_len(&self) -> usize {
+        self.siglip.config().text_config.max_position_embeddings
+    }
+}
+
+impl Predictor for PaperPredictor {
+    fn field(&self, input: &HostInput<'_>) -> Result<ContextField> {
+        let (img, ids, _) = input.tensors(&self.device)?;
+        let v = self.siglip.forward_vision(&img)?;
+        let t = self.siglip.forward_text(&ids)?;
+        // SigLIP 2 pads to a fixed length and attends to every position (no mask).
+        let c = self
+            .head
+            .context(&v.last_hidden_state, &t.last_hidden_state, &t.pooler_output, None)?;
+        self.head.context_field(&c)
+    }
+
+    fn image_size(&self) -> usize {
+        self.siglip.config().vision_config.image_size
+    }
+
+    fn head_param_count(&self) -> usize {
+        self.head.fusion_param_count() + self.head.head_param_count()
+    }
+
+    fn param_count(&self) -> usize {
+        self._varmap.all_vars().iter().map(|v| v.elem_count()).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cofl_rollout::FlowField;
+
+    #[test]
+    fn tiny_predictor_round_trips_weights_and_answers_queries() -> Result<()> {
+        let (cfg, enc) = (CoflConfig::tiny(), TinyEncoderConfig::tiny());
+        let a = TinyPredictor::random(&cfg, &enc, 64, 3)?;
+        let dir = std::env::temp_dir().join(format!("cofl-predictor-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        let w = dir.join("model.safetensors");
+        a._varmap.save(&w)?;
+        let b = TinyPredictor::load(&w, &cfg, &enc, 64)?;
+        let pixels: Vec<f32> = (0..3 * 64 * 64).map(|i| ((i % 17) as f32 / 8.0) - 1.0).collect();
+        let ids = [3u32, 5, 7, 1];
+        let input = HostInput {
+            size: 64,
+            pixels: &pixels,
+            ids: &ids,
+            mask: &[1.0, 1.0, 1.0, 1.0],
+        };
+        let pts = [[0.1, 0.2], [0.5, 0.5], [0.9, 0.7]];
+        let (mut va, mut vb) = ([[0.0; 2]; 3], [[0.0; 2]; 3]);
+        a.field(&input)?.query(&pts, &mut va).unwrap();
+        b.field(&input)?.query(&pts, &mut vb).unwrap();
+        assert_eq!(va, vb);
+        assert!(va.iter().flatten().all(|v| v.is_finite()));
+        assert!(a.head_param_count() < a.param_count());
+        let c = TinyPredictor::random(&cfg, &enc, 64, 4)?;
+        let mut vc = [[0.0; 2]; 3];
+        c.field(&input)?.query(&pts, &mut vc).unwrap();
+        assert_ne!(va, vc, "a different seed gives different weights");
+        std::fs::remove_dir_all(&dir).ok();
+        Ok(())
+    }
+
+    #[test]
+    fn bad_pixel_count_is_an_error() -> Result<()> {
+        let p = TinyPredictor::random(&CoflConfig::tiny(), &TinyEncoderConfig::tiny(), 64, 0)?;
+        let input = HostInput {
+            size: 64,
+            pixels: &[0.0; 10],
+            ids: &[1],
+            mask: &[],
+        };
+        assert!(p.field(&input).is_err());
+        Ok(())
+    }
+}

@@ -1,0 +1,147 @@
+//! A trained checkpoint directory (`config.json`, `tokenizer.json`, `model.safetensors`, as
+//! `cofl train` writes into its run directory and its `best/`, and as shipped in
+//! `models/cofl-tiny/`) loaded for inference: one (image, instruction) → a flow field.
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+use anyhow::{Context, Result, bail};
+use image::RgbImage;
+use image::imageops::FilterType;
+
+use cofl_model::cofl::ContextField;
+use cofl_model::predictor::{HostInput, Predictor, TinyPredictor};
+use cofl_model::tokenizer::encode;
+
+use crate::train_job::TrainConfig;
+
+/// The checkpoint shipped with the repository (relative to the workspace root).
+pub const SHIPPED_CHECKPOINT: &str = "models/cofl-tiny";
+
+/// The shipped checkpoint's directory: `models/cofl-tiny` under the current directory when it
+/// exists there, else under this crate's source tree (for `cargo run` from anywhere in it).
+pub fn shipped_checkpoint_dir() -> PathBuf {
+    let local = PathBuf::from(SHIPPED_CHECKPOINT);
+    if local.join("model.safetensors").is_file() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_CHECKPOINT)
+}
+
+/// A loaded checkpoint.
+pub struct Checkpoint {
+    dir: PathBuf,
+    config: TrainConfig,
+    tokenizer: tokenizers::Tokenizer,
+    predictor: TinyPredictor,
+}
+
+impl std::fmt::Debug for Checkpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Checkpoint")
+            .field("dir", &self.dir)
+            .field("parameters", &self.predictor.param_count())
+            .finish()
+    }
+}
+
+/// Normalised `[3, S, S]` pixels of `img` resized to `size²` exactly as the training loader
+/// does (bilinear), then `(x/255 − 0.5)/0.5`.
+pub fn model_pixels(img: &RgbImage, size: usize) -> Vec<f32> {
+    let resized;
+    let img = if img.width() as usize == size && img.height() as usize == size {
+        img
+    } else {
+        resized = image::imageops::resize(img, size as u32, size as u32, FilterType::Triangle);
+        &resized
+    };
+    let raw = img.as_raw();
+    let mut px = Vec::with_capacity(3 * size * size);
+    for c in 0..3 {
+        px.extend((0..size * size).map(|i| (f32::from(raw[3 * i + c]) / 255.0 - 0.5) / 0.5));
+    }
+    px
+}
+
+impl Checkpoint {
+    /// Load `dir`. Errors name the directory and the missing or malformed file.
+    pub fn open(dir: &Path) -> Result<Self> {
+        if !dir.is_dir() {
+            bail!("{}: not a directory (expected a cofl checkpoint)", dir.display());
+        }
+        let read = |name: &str| -> Result<String> {
+            let p = dir.join(name);
+            std::fs::read_to_string(&p).with_context(|| {
+                format!("{}: cannot read (not a cofl checkpoint directory?)", p.display())
+            })
+        };
+        let cfg_path = dir.join("config.json");
+        let config: TrainConfig = serde_json::from_str(&read("config.json")?)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
+        let tok_path = dir.join("tokenizer.json");
+        let tokenizer = tokenizers::Tokenizer::from_str(&read("tokenizer.json")?)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", tok_path.display()))?;
+        let weights = dir.join("model.safetensors");
+        if !weights.is_file() {
+            bail!("{}: missing", weights.display());
+        }
+        let predictor =
+            TinyPredictor::load(&weights, &config.model, &config.encoders, config.image_size)
+                .map_err(|e| {
+                    anyhow::anyhow!(
+                        "{}: does not match {}: {e}",
+                        weights.display(),
+                        cfg_path.display()
+                    )
+                })?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            config,
+            tokenizer,
+            predictor,
+        })
+    }
+
+    /// The directory it was loaded from.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The training configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    /// The predictor.
+    pub fn predictor(&self) -> &TinyPredictor {
+        &self.predictor
+    }
+
+    /// Head parameters (fusion stack + query decoder), Table I's column.
+    pub fn head_param_count(&self) -> usize {
+        self.predictor.head_param_count()
+    }
+
+    /// All parameters.
+    pub fn param_count(&self) -> usize {
+        self.predictor.param_count()
+    }
+
+    /// The flow field of (`image`, `instruction`): encoders and fusion run once here; the field
+    /// then answers batched point queries.
+    pub fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
+        let size = self.config.image_size;
+        let pixels = model_pixels(image, size);
+        let (ids, mask) =
+            encode(&self.tokenizer, instruction).map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+        let mask: Vec<f32> = mask.into_iter().map(|m| m as f32).collect();
+        self.predictor
+            .field(&HostInput {
+                size,
+                pixels: &pixels,
+                ids: &ids,
+                mask: &mask,
+            })
+            .map_err(|e| anyhow::anyhow!("{}: model forward failed: {e}", self.dir.display()))
+    }
+}

@@ -1,0 +1,330 @@
+//! `cofl eval`: every method on every episode of a dataset split, scored with the paper's metrics
+//! and aggregated in the layout of Table I (Markdown + JSON), plus a gallery like Fig. 7.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use image::RgbImage;
+use ndarray::Array3;
+use serde_json::json;
+
+use cofl_data::loader::{Dataset, Split};
+use cofl_geom::bilinear::VectorSampler;
+use cofl_metrics::{DEFAULT_K, EpisodeRecord, Table, episode_metrics};
+
+use crate::checkpoint::Checkpoint;
+use crate::io::{write_atomic, write_png};
+use crate::methods::{Episode, Method, MethodOutput, MethodSettings, method_by_name};
+use crate::render::{FlowStyle, Overlay, render};
+
+/// What to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalJob {
+    /// Dataset directory.
+    pub data: PathBuf,
+    /// Split.
+    pub split: Split,
+    /// Checkpoint directory (needed by `cofl`).
+    pub checkpoint: Option<PathBuf>,
+    /// Method names, in table order.
+    pub methods: Vec<String>,
+    /// Grid, rollout and planner settings.
+    pub settings: MethodSettings,
+    /// Evaluate at most this many episodes, evenly spaced over the split (all when `None`).
+    pub limit: Option<usize>,
+    /// Write the JSON summary here.
+    pub json: Option<PathBuf>,
+    /// Write `table.md` and `gallery.png` into this directory.
+    pub out: Option<PathBuf>,
+    /// Episodes (rows) in the gallery.
+    pub gallery_rows: usize,
+}
+
+/// Mean metrics of one method over all evaluated episodes.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct MethodSummary {
+    /// Mean FGE.
+    pub fge: f64,
+    /// Collision rate.
+    pub cr: f64,
+    /// Mean curvature.
+    pub curv: f64,
+    /// Mean PLR over the episodes where it is defined.
+    pub plr: Option<f64>,
+    /// Mean angular error (degrees), for methods with a field.
+    pub ae: Option<f64>,
+    /// Mean magnitude error, for methods with a field.
+    pub me: Option<f64>,
+    /// Mean latency per episode (ms).
+    pub latency_ms: Option<f64>,
+    /// Episodes.
+    pub episodes: usize,
+    /// Fraction of episodes with FGE ≤ 0.1.
+    pub success_01: f64,
+    /// Median FGE.
+    pub fge_median: f64,
+}
+
+/// The result of an evaluation.
+#[derive(Debug, Clone)]
+pub struct EvalReport {
+    /// Table I layout.
+    pub table: Table,
+    /// Per-method means, in method order.
+    pub summaries: Vec<(String, MethodSummary)>,
+    /// The `--json` document.
+    pub json: serde_json::Value,
+    /// Every episode's record.
+    pub records: Vec<EpisodeRecord>,
+    /// Where the gallery was written.
+    pub gallery: Option<PathBuf>,
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    (n > 0).then(|| s / n as f64)
+}
+
+/// Means per method name (the JSON summary).
+pub fn summarize(records: &[EpisodeRecord], name: &str) -> MethodSummary {
+    let rs: Vec<&EpisodeRecord> = records.iter().filter(|r| r.method == name).collect();
+    let mut fges: Vec<f64> = rs.iter().map(|r| r.metrics.fge).collect();
+    fges.sort_by(f64::total_cmp);
+    MethodSummary {
+        fge: mean(rs.iter().map(|r| r.metrics.fge)).unwrap_or(f64::NAN),
+        cr: mean(rs.iter().map(|r| f64::from(r.metrics.cr))).unwrap_or(f64::NAN),
+        curv: mean(rs.iter().map(|r| r.metrics.curv)).unwrap_or(f64::NAN),
+        plr: mean(rs.iter().filter_map(|r| r.metrics.plr)),
+        ae: mean(rs.iter().filter_map(|r| r.metrics.ae)),
+        me: mean(rs.iter().filter_map(|r| r.metrics.me)),
+        latency_ms: mean(rs.iter().filter_map(|r| r.latency_ms)),
+        episodes: rs.len(),
+        success_01: mean(rs.iter().map(|r| f64::from(u8::from(r.metrics.fge <= 0.1))))
+            .unwrap_or(f64::NAN),
+        fge_median: fges.get(fges.len() / 2).copied().unwrap_or(f64::NAN),
+    }
+}
+
+/// Indices of `limit` episodes spread evenly over `n` (all when `limit ≥ n`).
+fn spread(n: usize, limit: Option<usize>) -> Vec<usize> {
+    match limit {
+        Some(k) if k < n => (0..k).map(|i| i * n / k).collect(),
+        _ => (0..n).collect(),
+    }
+}
+
+/// Run the evaluation. `progress` draws a progress bar.
+pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
+    if job.methods.is_empty() {
+        bail!("no methods to evaluate");
+    }
+    let ds = Dataset::open(&job.data)?;
+    let checkpoint = job
+        .checkpoint
+        .as_deref()
+        .map(Checkpoint::open)
+        .transpose()?;
+    let mut methods: Vec<Box<dyn Method + '_>> = job
+        .methods
+        .iter()
+        .map(|m| method_by_name(m, checkpoint.as_ref(), job.settings, ds.labels()))
+        .collect::<Result<_>>()?;
+    let recs = ds.split(job.split);
+    if recs.is_empty() {
+        bail!("{}: the {:?} split is empty", job.data.display(), job.split);
+    }
+    let chosen = spread(recs.len(), job.limit);
+    let gallery_at: Vec<usize> = spread(chosen.len(), Some(job.gallery_rows.max(1)));
+    let dataset_name = format!("Synthetic ({})", split_name(job.split));
+    let pb = indicatif::ProgressBar::new(chosen.len() as u64);
+    if !progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let g = job.settings.grid;
+    let mut records = Vec::new();
+    let mut gallery_rows: Vec<Vec<RgbImage>> = Vec::new();
+    for (k, &i) in chosen.iter().enumerate() {
+        let rec = recs[i];
+        let ep = Episode::from_record(&ds, rec)?;
+        let reference_grid = ep.reference_grid(g)?;
+        let mut outputs: Vec<MethodOutput> = Vec::with_capacity(methods.len());
+        for m in methods.iter_mut() {
+            let out = m
+                .run(&ep)
+                .with_context(|| format!("{}: method {}", rec.id, m.name()))?;
+            let fields = out
+                .field
+                .as_ref()
+                .map(|f| (f.view(), reference_grid.view()));
+            let metrics =
+                episode_metrics(&out.trajectory, &ep.reference, ep.obstacles.view(), fields, DEFAULT_K)
+                    .with_context(|| format!("{}: scoring {}", rec.id, m.name()))?;
+            records.push(EpisodeRecord {
+                dataset: dataset_name.clone(),
+                section: ep.section.clone(),
+                method: m.name().to_string(),
+                metrics,
+                latency_ms: Some(out.latency_ms),
+            });
+            outputs.push(out);
+        }
+        if job.out.is_some() && gallery_at.contains(&k) {
+            gallery_rows.push(gallery_row(&ep, &outputs)?);
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    // Table rows use display names.
+    let display: BTreeMap<String, String> = methods
+        .iter()
+        .map(|m| (m.name().to_string(), m.display_name().to_string()))
+        .collect();
+    let shown: Vec<EpisodeRecord> = records
+        .iter()
+        .map(|r| EpisodeRecord {
+            method: display[&r.method].clone(),
+            ..r.clone()
+        })
+        .collect();
+    let head_params: BTreeMap<String, f64> = methods
+        .iter()
+        .filter_map(|m| {
+            m.head_params()
+                .map(|p| (m.display_name().to_string(), p as f64 / 1e6))
+        })
+        .collect();
+    let table = Table::from_records(&shown, &head_params);
+    let summaries: Vec<(String, MethodSummary)> = methods
+        .iter()
+        .map(|m| (m.name().to_string(), summarize(&records, m.name())))
+        .collect();
+    let mut methods_json = serde_json::Map::new();
+    for (name, s) in &summaries {
+        methods_json.insert(name.clone(), serde_json::to_value(s)?);
+    }
+    let doc = json!({
+        "dataset": job.data.display().to_string(),
+        "split": split_name(job.split),
+        "checkpoint": job.checkpoint.as_ref().map(|p| p.display().to_string()),
+        "grid": g,
+        "steps": job.settings.rollout.steps,
+        "methods": methods_json,
+        "head_params": methods.iter().map(|m| (m.name().to_string(), m.head_params())).collect::<BTreeMap<_, _>>(),
+        "table": serde_json::from_str::<serde_json::Value>(&table.to_json()?)?,
+    });
+    if let Some(p) = &job.json {
+        write_atomic(p, serde_json::to_string_pretty(&doc)?.as_bytes())?;
+    }
+    let mut gallery = None;
+    if let Some(dir) = &job.out {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+        write_atomic(&dir.join("table.md"), table.to_markdown().as_bytes())?;
+        if !gallery_rows.is_empty() {
+            let p = dir.join("gallery.png");
+            write_png(&p, &compose(&gallery_rows, 4))?;
+            gallery = Some(p);
+        }
+    }
+    Ok(EvalReport {
+        table,
+        summaries,
+        json: doc,
+        records,
+        gallery,
+    })
+}
+
+/// `val`, `train` or `all`.
+pub fn split_name(s: Split) -> &'static str {
+    match s {
+        Split::Train => "train",
+        Split::Val => "val",
+        Split::All => "all",
+    }
+}
+
+/// Side of a gallery tile.
+pub const TILE: u32 = 224;
+
+/// The flow of a `[g, g, 2]` node grid at every pixel of an `h × w` raster.
+pub fn upsample_grid(grid: &Array3<f32>, h: usize, w: usize) -> Result<Array3<f32>> {
+    let s = VectorSampler::new(grid.view())?;
+    Ok(Array3::from_shape_fn((h, w, 2), |(r, c, k)| {
+        // Node (i, j) sits at ((j)/g, (i)/g); the sampler reads the raster with the same rule.
+        s.sample_f64([(c as f64 + 0.5) / w as f64, (r as f64 + 0.5) / h as f64])[k] as f32
+    }))
+}
+
+fn to_f32(t: &[[f64; 2]]) -> Vec<[f32; 2]> {
+    t.iter().map(|p| [p[0] as f32, p[1] as f32]).collect()
+}
+
+/// One gallery row: ground truth (its field and τ*), then each method's trajectory (orange)
+/// beside τ* (white), with the method's field when it has one.
+pub fn gallery_row(ep: &Episode, outputs: &[MethodOutput]) -> Result<Vec<RgbImage>> {
+    let (h, w) = ep.obstacles.dim();
+    let bg = if ep.image.width() as usize == w && ep.image.height() as usize == h {
+        ep.image.clone()
+    } else {
+        image::imageops::resize(&ep.image, w as u32, h as u32, image::imageops::FilterType::Triangle)
+    };
+    let reference = to_f32(&ep.reference);
+    let tile = |flow: Option<Array3<f32>>, trajs: Vec<Vec<[f32; 2]>>| {
+        let img = render(
+            &bg,
+            &Overlay {
+                flow,
+                trajectories: trajs,
+                style: FlowStyle::Arrows,
+                scale: 1,
+                step: (w.max(h) / 14).max(4),
+                ..Overlay::default()
+            },
+        );
+        image::imageops::resize(&img, TILE, TILE, image::imageops::FilterType::Triangle)
+    };
+    let mut row = vec![tile(Some(ep.annotation.flow.clone()), vec![reference.clone()])];
+    for out in outputs {
+        let flow = out
+            .field
+            .as_ref()
+            .map(|f| upsample_grid(f, h, w))
+            .transpose()?;
+        row.push(tile(flow, vec![reference.clone(), to_f32(&out.trajectory)]));
+    }
+    Ok(row)
+}
+
+/// Tiles in rows, `gap` white pixels apart.
+pub fn compose(rows: &[Vec<RgbImage>], gap: u32) -> RgbImage {
+    let cols = rows.iter().map(Vec::len).max().unwrap_or(0) as u32;
+    let (tw, th) = rows
+        .first()
+        .and_then(|r| r.first())
+        .map_or((TILE, TILE), |t| (t.width(), t.height()));
+    let mut out = RgbImage::from_pixel(
+        cols * (tw + gap) + gap,
+        rows.len() as u32 * (th + gap) + gap,
+        image::Rgb([255, 255, 255]),
+    );
+    for (r, row) in rows.iter().enumerate() {
+        for (c, t) in row.iter().enumerate() {
+            image::imageops::replace(
+                &mut out,
+                t,
+                i64::from(gap + c as u32 * (tw + gap)),
+                i64::from(gap + r as u32 * (th + gap)),
+            );
+        }
+    }
+    out
+}
+
+/// Check that `path` can take an output file (its parent exists or can be made).
+pub fn check_output_parent(path: &Path) -> Result<()> {
+    if let Some(p) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(p).with_context(|| format!("{}: cannot create", p.display()))?;
+    }
+    Ok(())
+}
