@@ -67,12 +67,18 @@ impl Checkpoint {
     /// Load `dir`. Errors name the directory and the missing or malformed file.
     pub fn open(dir: &Path) -> Result<Self> {
         if !dir.is_dir() {
-            bail!("{}: not a directory (expected a cofl checkpoint)", dir.display());
+            bail!(
+                "{}: not a directory (expected a cofl checkpoint)",
+                dir.display()
+            );
         }
         let read = |name: &str| -> Result<String> {
             let p = dir.join(name);
             std::fs::read_to_string(&p).with_context(|| {
-                format!("{}: cannot read (not a cofl checkpoint directory?)", p.display())
+                format!(
+                    "{}: cannot read (not a cofl checkpoint directory?)",
+                    p.display()
+                )
             })
         };
         let cfg_path = dir.join("config.json");
@@ -112,6 +118,11 @@ impl Checkpoint {
         &self.config
     }
 
+    /// The tokenizer.
+    pub fn tokenizer(&self) -> &tokenizers::Tokenizer {
+        &self.tokenizer
+    }
+
     /// The predictor.
     pub fn predictor(&self) -> &TinyPredictor {
         &self.predictor
@@ -143,5 +154,46 @@ impl Checkpoint {
                 mask: &mask,
             })
             .map_err(|e| anyhow::anyhow!("{}: model forward failed: {e}", self.dir.display()))
+    }
+}
+
+/// The example BEV image shipped in `assets/` with an instruction and a start.
+#[derive(Debug, Clone)]
+pub struct ShippedExample {
+    /// `assets/example_bev.png`.
+    pub image: PathBuf,
+    /// Its semantic map, `assets/example_sem.png`.
+    pub semantic: PathBuf,
+    /// The instruction.
+    pub instruction: String,
+    /// The start, normalized.
+    pub start: [f64; 2],
+}
+
+/// The shipped example (`assets/example.json`), found like [`shipped_checkpoint_dir`].
+pub fn shipped_example() -> ShippedExample {
+    let local = PathBuf::from("assets");
+    let dir = if local.join("example.json").is_file() {
+        local
+    } else {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
+    };
+    #[derive(serde::Deserialize)]
+    struct Meta {
+        instruction: String,
+        start: [f64; 2],
+    }
+    let meta: Option<Meta> = std::fs::read_to_string(dir.join("example.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let (instruction, start) = meta.map_or_else(
+        || ("go to the sofa".to_string(), [0.5, 0.5]),
+        |m| (m.instruction, m.start),
+    );
+    ShippedExample {
+        image: dir.join("example_bev.png"),
+        semantic: dir.join("example_sem.png"),
+        instruction,
+        start,
     }
 }

@@ -157,9 +157,14 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
                 .field
                 .as_ref()
                 .map(|f| (f.view(), reference_grid.view()));
-            let metrics =
-                episode_metrics(&out.trajectory, &ep.reference, ep.obstacles.view(), fields, DEFAULT_K)
-                    .with_context(|| format!("{}: scoring {}", rec.id, m.name()))?;
+            let metrics = episode_metrics(
+                &out.trajectory,
+                &ep.reference,
+                ep.obstacles.view(),
+                fields,
+                DEFAULT_K,
+            )
+            .with_context(|| format!("{}: scoring {}", rec.id, m.name()))?;
             records.push(EpisodeRecord {
                 dataset: dataset_name.clone(),
                 section: ep.section.clone(),
@@ -218,7 +223,8 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     }
     let mut gallery = None;
     if let Some(dir) = &job.out {
-        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
         write_atomic(&dir.join("table.md"), table.to_markdown().as_bytes())?;
         if !gallery_rows.is_empty() {
             let p = dir.join("gallery.png");
@@ -267,7 +273,12 @@ pub fn gallery_row(ep: &Episode, outputs: &[MethodOutput]) -> Result<Vec<RgbImag
     let bg = if ep.image.width() as usize == w && ep.image.height() as usize == h {
         ep.image.clone()
     } else {
-        image::imageops::resize(&ep.image, w as u32, h as u32, image::imageops::FilterType::Triangle)
+        image::imageops::resize(
+            &ep.image,
+            w as u32,
+            h as u32,
+            image::imageops::FilterType::Triangle,
+        )
     };
     let reference = to_f32(&ep.reference);
     let tile = |flow: Option<Array3<f32>>, trajs: Vec<Vec<[f32; 2]>>| {
@@ -284,7 +295,10 @@ pub fn gallery_row(ep: &Episode, outputs: &[MethodOutput]) -> Result<Vec<RgbImag
         );
         image::imageops::resize(&img, TILE, TILE, image::imageops::FilterType::Triangle)
     };
-    let mut row = vec![tile(Some(ep.annotation.flow.clone()), vec![reference.clone()])];
+    let mut row = vec![tile(
+        Some(ep.annotation.flow.clone()),
+        vec![reference.clone()],
+    )];
     for out in outputs {
         let flow = out
             .field

@@ -14,13 +14,16 @@ pub use cofl_model as model;
 pub use cofl_rollout as rollout;
 
 pub mod annotate_job;
+pub mod bench_job;
 pub mod checkpoint;
 pub mod data_job;
+pub mod demo_job;
 pub mod eval_job;
 pub mod gt_eval;
 pub mod io;
 pub mod methods;
 pub mod metrics_job;
+pub mod navigate_job;
 pub mod render;
 pub mod render_job;
 pub mod rollout_job;

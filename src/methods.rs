@@ -22,7 +22,9 @@ use cofl_geom::astar::{AstarParams, astar_grid, inflate_obstacles};
 use cofl_geom::bilinear::VectorSampler;
 use cofl_geom::connected_components::{Connectivity, instances_of};
 use cofl_geom::polyline::resample_by_arc_length;
-use cofl_rollout::{DenseGrid, FlowField, LazyGrid, RasterField, RolloutParams, grid_node_point, rollout};
+use cofl_rollout::{
+    DenseGrid, FlowField, LazyGrid, RasterField, RolloutParams, grid_node_point, rollout,
+};
 
 use crate::checkpoint::Checkpoint;
 
@@ -54,7 +56,12 @@ impl Episode {
     /// target.
     pub fn from_record(ds: &Dataset, rec: &SampleRecord) -> Result<Self> {
         let semantic = ds.semantic(rec)?;
-        let annotation = annotate(&semantic.view(), ds.labels(), &rec.target, ds.annotate_params())?;
+        let annotation = annotate(
+            &semantic.view(),
+            ds.labels(),
+            &rec.target,
+            ds.annotate_params(),
+        )?;
         let obstacles = annotation.free.mapv(|f| !f);
         Ok(Self {
             id: rec.id.clone(),
@@ -205,8 +212,12 @@ impl Method for CoflMethod<'_> {
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
         let base = self.checkpoint.field(&ep.image, &ep.instruction)?;
-        let (traj, nodes, mut base) =
-            lazy_rollout(base, &[ep.start], self.settings.grid, &self.settings.rollout)?;
+        let (traj, nodes, mut base) = lazy_rollout(
+            base,
+            &[ep.start],
+            self.settings.grid,
+            &self.settings.rollout,
+        )?;
         let latency_ms = t.elapsed().as_secs_f64() * 1e3;
         let dense = DenseGrid::new(&mut base, self.settings.grid)?;
         Ok(MethodOutput {
@@ -294,7 +305,10 @@ impl OraclePlanner {
             if e.role != Role::Obstacle {
                 continue;
             }
-            if matches!(e.name.as_str(), "void" | "wall" | "ceiling" | "column" | "beam") {
+            if matches!(
+                e.name.as_str(),
+                "void" | "wall" | "ceiling" | "column" | "beam"
+            ) {
                 structure.push(e.index as u16);
             } else {
                 objects.push(e.index as u16);
@@ -323,7 +337,9 @@ impl OraclePlanner {
                 (((i as f64 + 0.5) / g as f64) * h as f64) as usize,
                 (((j as f64 + 0.5) / g as f64) * w as f64) as usize,
             );
-            *s = self.structure.contains(&semantic[[r.min(h - 1), c.min(w - 1)]]);
+            *s = self
+                .structure
+                .contains(&semantic[[r.min(h - 1), c.min(w - 1)]]);
         }
         let radius_cells = self.settings.planner_margin_px / w.max(h) as f64 * g as f64;
         let structure_free = inflate_obstacles(&structure.view(), radius_cells)?;

@@ -24,13 +24,13 @@ pub struct RolloutJob {
     pub out: PathBuf,
 }
 
-/// Run the job; returns the number of trajectories written.
-pub fn run_rollout(job: &RolloutJob) -> Result<usize> {
-    let field = read_npy::<f32, Ix3>(&job.field, "a flow field (float32 [H, W, 2])")?;
-    let mut raster = RasterField::new(field.view())
-        .map_err(|e| anyhow::anyhow!("{}: {e}", job.field.display()))?;
-    let starts: Vec<[f64; 2]> = match (&job.start, &job.starts) {
-        (Some(s), None) => vec![*s],
+/// The starts of a command: exactly one of a single start and a `.npy` file of f32/f64 `[N, 2]`.
+pub fn read_starts(
+    start: Option<[f64; 2]>,
+    starts: Option<&std::path::Path>,
+) -> Result<Vec<[f64; 2]>> {
+    match (start, starts) {
+        (Some(s), None) => Ok(vec![s]),
         (None, Some(p)) => {
             let a: Array2<f64> = match read_npy::<f64, Ix2>(p, "starts") {
                 Ok(a) => a,
@@ -45,10 +45,18 @@ pub fn run_rollout(job: &RolloutJob) -> Result<usize> {
                     a.shape()
                 );
             }
-            a.rows().into_iter().map(|r| [r[0], r[1]]).collect()
+            Ok(a.rows().into_iter().map(|r| [r[0], r[1]]).collect())
         }
         _ => bail!("give exactly one of --start X,Y and --starts STARTS.npy"),
-    };
+    }
+}
+
+/// Run the job; returns the number of trajectories written.
+pub fn run_rollout(job: &RolloutJob) -> Result<usize> {
+    let field = read_npy::<f32, Ix3>(&job.field, "a flow field (float32 [H, W, 2])")?;
+    let mut raster = RasterField::new(field.view())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", job.field.display()))?;
+    let starts = read_starts(job.start, job.starts.as_deref())?;
     let trajs =
         rollout(&mut raster, &starts, &job.params).map_err(|e| match (&e, &job.starts) {
             (RolloutError::StartOutOfRange { .. }, Some(p)) => {

@@ -47,6 +47,15 @@ enum Command {
     Data(DataCommand),
     /// Train CoFL on a dataset (resumable; JSONL log, curves.png, best checkpoint in RUN/best).
     Train(TrainArgs),
+    /// Evaluate methods on a dataset split: the paper's Table I (Markdown, JSON) and a gallery.
+    Eval(EvalArgs),
+    /// Trajectories of a checkpoint from one or many starts on one BEV image and instruction.
+    Navigate(NavigateArgs),
+    /// Latency sweep over query-grid sizes (dense vs lazy; tiny and paper configurations).
+    Bench(BenchArgs),
+    /// Synthesise unseen scenes, evaluate the shipped model on them, print the table, write a
+    /// gallery (no downloads; --train trains from scratch first).
+    Demo(DemoArgs),
     /// Run the SigLIP (2) towers of a Hugging Face checkpoint directory on `pixel_values` and
     /// `input_ids` from a safetensors file; writes vision/text last hidden states and pooled outputs.
     Siglip {
@@ -60,6 +69,144 @@ enum Command {
         #[arg(long, value_name = "OUT.safetensors")]
         out: PathBuf,
     },
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// Dataset directory.
+    #[arg(long, value_name = "DIR")]
+    data: PathBuf,
+    /// Split.
+    #[arg(long, default_value = "val", value_parser = ["val", "train", "all"])]
+    split: String,
+    /// Checkpoint directory (config.json, tokenizer.json, model.safetensors), e.g. models/cofl-tiny
+    /// or a training run directory (RUN/best holds its best-validation weights).
+    #[arg(long, value_name = "RUN")]
+    checkpoint: Option<PathBuf>,
+    /// Methods, comma-separated: cofl, gt, naive, planner (default: all; cofl only with
+    /// --checkpoint).
+    #[arg(long, value_delimiter = ',')]
+    methods: Option<Vec<String>>,
+    /// Query grid side g̃ (also the grid of AE and ME).
+    #[arg(long, default_value_t = 100)]
+    grid: usize,
+    #[command(flatten)]
+    rule: RuleArgs,
+    /// Evaluate at most N episodes, evenly spread over the split.
+    #[arg(long, value_name = "N")]
+    limit: Option<usize>,
+    /// Write the summary JSON here.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Write table.md and gallery.png into this directory.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Episodes (rows) in the gallery.
+    #[arg(long, default_value_t = 6)]
+    gallery: usize,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Debug, Args)]
+struct NavigateArgs {
+    /// Checkpoint directory.
+    #[arg(long, value_name = "RUN")]
+    checkpoint: PathBuf,
+    /// BEV image (PNG or JPEG).
+    #[arg(long, value_name = "BEV.png")]
+    image: PathBuf,
+    /// Instruction, e.g. "go to the left side of the sofa".
+    #[arg(long)]
+    instruction: String,
+    /// Start, normalized X,Y in [0, 1] (x right, y down).
+    #[arg(
+        long,
+        value_name = "X,Y",
+        allow_hyphen_values = true,
+        required_unless_present = "starts"
+    )]
+    start: Option<String>,
+    /// Or many starts at once: .npy [N, 2] (float32 or float64).
+    #[arg(long, value_name = "STARTS.npy", conflicts_with = "start")]
+    starts: Option<PathBuf>,
+    /// Query grid side g̃.
+    #[arg(long, default_value_t = 100)]
+    grid: usize,
+    /// Decode the whole grid first (the paper's dense grid) instead of lazily.
+    #[arg(long)]
+    dense: bool,
+    #[command(flatten)]
+    rule: RuleArgs,
+    /// Timed repetitions; the latency printed is their median.
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
+    /// Draw the image, the predicted field and the trajectories into this PNG.
+    #[arg(long, value_name = "OUT.png")]
+    render: Option<PathBuf>,
+    /// Also write the JSON to this file.
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct BenchArgs {
+    /// Tiny checkpoint to time (default: the shipped models/cofl-tiny).
+    #[arg(long, value_name = "RUN")]
+    checkpoint: Option<PathBuf>,
+    /// Skip the tiny checkpoint.
+    #[arg(long)]
+    no_tiny: bool,
+    /// Skip the paper configuration (SigLIP 2 base/16 + d=768 head, random weights).
+    #[arg(long)]
+    no_paper: bool,
+    /// BEV image (default: the shipped example).
+    #[arg(long, value_name = "BEV.png")]
+    image: Option<PathBuf>,
+    /// Instruction.
+    #[arg(long)]
+    instruction: Option<String>,
+    /// Start X,Y.
+    #[arg(long, value_name = "X,Y", allow_hyphen_values = true)]
+    start: Option<String>,
+    /// Grid sizes (default: the paper's 50,75,...,200).
+    #[arg(long, value_delimiter = ',')]
+    grids: Option<Vec<usize>>,
+    #[command(flatten)]
+    rule: RuleArgs,
+    /// Timed repetitions per point (the paper configuration uses a fifth of them).
+    #[arg(long, default_value_t = 10)]
+    repeat: usize,
+    /// Output directory for bench.json and bench.png.
+    #[arg(long, value_name = "DIR", default_value = "cofl-bench")]
+    out: PathBuf,
+    /// Append the Markdown table to this file (e.g. BENCHMARKS.md).
+    #[arg(long, value_name = "FILE")]
+    append: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct DemoArgs {
+    /// Output directory.
+    #[arg(long, value_name = "DIR", default_value = "cofl-demo")]
+    out: PathBuf,
+    /// Train a tiny model from scratch on freshly synthesised scenes instead of loading the
+    /// shipped checkpoint.
+    #[arg(long)]
+    train: bool,
+    /// Unseen evaluation scenes to synthesise.
+    #[arg(long, default_value_t = 8)]
+    scenes: usize,
+    /// Episodes to evaluate.
+    #[arg(long, default_value_t = 240)]
+    episodes: usize,
+    /// Checkpoint to evaluate instead of the shipped one.
+    #[arg(long, value_name = "RUN", conflicts_with = "train")]
+    checkpoint: Option<PathBuf>,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -157,12 +304,12 @@ struct SynthArgs {
     /// Output dataset directory.
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
-    /// Number of scenes.
+    /// Number of scenes (required unless the --config file sets `scenes`).
     #[arg(long, value_name = "N")]
-    scenes: usize,
-    /// Master seed.
-    #[arg(long, value_name = "S", default_value_t = 0)]
-    seed: u64,
+    scenes: Option<usize>,
+    /// Master seed (default: the --config file's `seed`, else 0).
+    #[arg(long, value_name = "S")]
+    seed: Option<u64>,
     /// Image side in pixels.
     #[arg(long, value_name = "PX")]
     size: Option<u32>,
@@ -215,6 +362,49 @@ enum ModeArg {
     UnitSpeed,
 }
 
+/// Euler integration settings shared by rollout, eval, navigate and bench.
+#[derive(Debug, Args)]
+struct RuleArgs {
+    /// Euler steps T (Δt = 1/T).
+    #[arg(long, value_name = "T", default_value_t = cofl::rollout::DEFAULT_STEPS)]
+    steps: usize,
+    /// α of the stabilized rule v/((1−t)+β·t^α).
+    #[arg(long, value_name = "A", allow_hyphen_values = true)]
+    alpha: Option<f64>,
+    /// β of the stabilized rule.
+    #[arg(long, value_name = "B", allow_hyphen_values = true)]
+    beta: Option<f64>,
+    /// Time rescaling rule.
+    #[arg(long, value_enum, default_value_t = ModeArg::Stabilized)]
+    mode: ModeArg,
+}
+
+impl RuleArgs {
+    fn params(&self) -> Result<cofl::rollout::RolloutParams> {
+        use cofl::rollout::{DEFAULT_ALPHA, DEFAULT_BETA, RolloutParams, TimeRule};
+        anyhow::ensure!(self.steps >= 1, "--steps must be at least 1");
+        let rule = match self.mode {
+            ModeArg::Stabilized => TimeRule::Stabilized {
+                alpha: self.alpha.unwrap_or(DEFAULT_ALPHA),
+                beta: self.beta.unwrap_or(DEFAULT_BETA),
+            },
+            other => {
+                if self.alpha.is_some() || self.beta.is_some() {
+                    anyhow::bail!("--alpha and --beta apply only to --mode stabilized");
+                }
+                match other {
+                    ModeArg::InverseTime => TimeRule::InverseTime,
+                    _ => TimeRule::UnitSpeed,
+                }
+            }
+        };
+        Ok(RolloutParams {
+            steps: self.steps,
+            rule,
+        })
+    }
+}
+
 #[derive(Debug, Args)]
 struct RolloutArgs {
     /// Flow field .npy: float32 [H, W, 2] (component 0 = x, 1 = y, normalized units).
@@ -231,18 +421,8 @@ struct RolloutArgs {
     /// Or many starts at once: .npy [N, 2] (float32 or float64); the output is then [N, T+1, 2].
     #[arg(long, value_name = "STARTS.npy", conflicts_with = "start")]
     starts: Option<PathBuf>,
-    /// Euler steps T (Δt = 1/T).
-    #[arg(long, value_name = "T", default_value_t = cofl::rollout::DEFAULT_STEPS)]
-    steps: usize,
-    /// α of the stabilized rule v/((1−t)+β·t^α).
-    #[arg(long, value_name = "A", allow_hyphen_values = true)]
-    alpha: Option<f64>,
-    /// β of the stabilized rule.
-    #[arg(long, value_name = "B", allow_hyphen_values = true)]
-    beta: Option<f64>,
-    /// Time rescaling rule.
-    #[arg(long, value_enum, default_value_t = ModeArg::Stabilized)]
-    mode: ModeArg,
+    #[command(flatten)]
+    rule: RuleArgs,
     /// Output .npy (float32).
     #[arg(long, value_name = "TRAJ.npy")]
     out: PathBuf,
@@ -446,30 +626,11 @@ fn render(a: RenderArgs) -> Result<()> {
 }
 
 fn rollout(a: RolloutArgs) -> Result<()> {
-    use cofl::rollout::{DEFAULT_ALPHA, DEFAULT_BETA, RolloutParams, TimeRule};
-    let rule = match a.mode {
-        ModeArg::Stabilized => TimeRule::Stabilized {
-            alpha: a.alpha.unwrap_or(DEFAULT_ALPHA),
-            beta: a.beta.unwrap_or(DEFAULT_BETA),
-        },
-        other => {
-            if a.alpha.is_some() || a.beta.is_some() {
-                anyhow::bail!("--alpha and --beta apply only to --mode stabilized");
-            }
-            match other {
-                ModeArg::InverseTime => TimeRule::InverseTime,
-                _ => TimeRule::UnitSpeed,
-            }
-        }
-    };
     let job = RolloutJob {
         field: a.field,
         start: a.start.as_deref().map(parse_point).transpose()?,
         starts: a.starts,
-        params: RolloutParams {
-            steps: a.steps,
-            rule,
-        },
+        params: a.rule.params()?,
         out: a.out,
     };
     let n = run_rollout(&job)?;
@@ -510,8 +671,15 @@ fn data(cmd: DataCommand) -> Result<()> {
                 }
                 None => SynthConfig::default(),
             };
-            cfg.scenes = a.scenes;
-            cfg.seed = a.seed;
+            if let Some(n) = a.scenes {
+                cfg.scenes = n;
+            } else if a.config.is_none() {
+                anyhow::bail!("--scenes N is required (or a --config file that sets scenes)");
+            }
+            if let Some(s) = a.seed {
+                cfg.seed = s;
+            }
+            anyhow::ensure!(cfg.scenes >= 1, "--scenes must be at least 1");
             if let Some(s) = a.size {
                 cfg.render.size = s;
             }
@@ -626,6 +794,160 @@ fn train(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
+fn eval(a: EvalArgs) -> Result<()> {
+    use cofl::eval_job::{EvalJob, run_eval};
+    use cofl::methods::{METHOD_NAMES, MethodSettings};
+    let methods = match a.methods {
+        Some(m) => m,
+        None => METHOD_NAMES
+            .iter()
+            .filter(|n| **n != "cofl" || a.checkpoint.is_some())
+            .map(|s| s.to_string())
+            .collect(),
+    };
+    anyhow::ensure!(a.grid >= 2, "--grid must be at least 2");
+    let job = EvalJob {
+        data: a.data,
+        split: a.split.parse()?,
+        checkpoint: a.checkpoint,
+        methods,
+        settings: MethodSettings {
+            grid: a.grid,
+            rollout: a.rule.params()?,
+            ..MethodSettings::default()
+        },
+        limit: a.limit,
+        json: a.json,
+        out: a.out,
+        gallery_rows: a.gallery,
+    };
+    let r = run_eval(&job, !a.quiet)?;
+    print!("{}", r.table.to_markdown());
+    for (name, s) in &r.summaries {
+        println!(
+            "{name}: {} episodes, FGE {:.4} (median {:.4}, {:.0}% within 0.1), CR {:.3}, AE {}, latency {} ms",
+            s.episodes,
+            s.fge,
+            s.fge_median,
+            100.0 * s.success_01,
+            s.cr,
+            s.ae.map_or("--".into(), |v| format!("{v:.2}°")),
+            s.latency_ms.map_or("--".into(), |v| format!("{v:.2}"))
+        );
+    }
+    if let Some(p) = &job.json {
+        println!("wrote {}", p.display());
+    }
+    if let Some(p) = &r.gallery {
+        println!(
+            "wrote {} (rows: episodes; columns: ground truth, then {})",
+            p.display(),
+            job.methods.join(", ")
+        );
+    }
+    Ok(())
+}
+
+fn navigate(a: NavigateArgs) -> Result<()> {
+    use cofl::navigate_job::{NavigateJob, run_navigate};
+    use cofl::rollout_job::read_starts;
+    let starts = read_starts(
+        a.start.as_deref().map(parse_point).transpose()?,
+        a.starts.as_deref(),
+    )?;
+    let job = NavigateJob {
+        checkpoint: a.checkpoint,
+        image: a.image,
+        instruction: a.instruction,
+        starts,
+        grid: a.grid,
+        rollout: a.rule.params()?,
+        dense: a.dense,
+        repeat: a.repeat,
+        render: a.render,
+        json: a.json,
+    };
+    let r = run_navigate(&job)?;
+    println!("{}", serde_json::to_string(&r)?);
+    Ok(())
+}
+
+fn bench(a: BenchArgs) -> Result<()> {
+    use cofl::bench_job::{BenchJob, PAPER_GRIDS, run_bench};
+    use cofl::checkpoint::shipped_checkpoint_dir;
+    let ex = cofl::checkpoint::shipped_example();
+    let job = BenchJob {
+        checkpoint: if a.no_tiny {
+            None
+        } else {
+            Some(a.checkpoint.unwrap_or_else(shipped_checkpoint_dir))
+        },
+        paper: !a.no_paper,
+        image: a.image.unwrap_or(ex.image),
+        instruction: a.instruction.unwrap_or(ex.instruction),
+        start: a
+            .start
+            .as_deref()
+            .map(parse_point)
+            .transpose()?
+            .unwrap_or(ex.start),
+        grids: a.grids.unwrap_or_else(|| PAPER_GRIDS.to_vec()),
+        rollout: a.rule.params()?,
+        repeat: a.repeat,
+        out: a.out,
+        append: a.append,
+    };
+    let r = run_bench(&job)?;
+    print!("{}", r.markdown);
+    println!(
+        "wrote {} and {} (lines: tiny dense dark blue, tiny lazy light blue, paper dense red, paper lazy pink; log latency against g̃)",
+        job.out.join("bench.json").display(),
+        job.out.join("bench.png").display()
+    );
+    if let Some(p) = &job.append {
+        println!("appended to {}", p.display());
+    }
+    Ok(())
+}
+
+fn demo(a: DemoArgs) -> Result<()> {
+    use cofl::demo_job::{DemoJob, run_demo};
+    let job = DemoJob {
+        out: a.out,
+        train: a.train,
+        scenes: a.scenes,
+        episodes: a.episodes,
+        checkpoint: a.checkpoint,
+        progress: !a.quiet,
+        ..DemoJob::default()
+    };
+    let r = run_demo(&job)?;
+    print!("{}", r.eval.table.to_markdown());
+    for (name, s) in &r.eval.summaries {
+        println!(
+            "{name}: FGE {:.3}, CR {:.3}, {:.0}% of episodes within 0.1 of the goal",
+            s.fge,
+            s.cr,
+            100.0 * s.success_01
+        );
+    }
+    println!(
+        "checkpoint {}; synthesis {:.0} s, training {:.0} s, evaluation {:.0} s",
+        r.checkpoint.display(),
+        r.seconds[0],
+        r.seconds[1],
+        r.seconds[2]
+    );
+    if let Some(p) = &r.eval.gallery {
+        println!(
+            "wrote {} (rows: episodes; columns: ground truth, CoFL, ground-truth rollout, straight line, oracle planner; white = reference, orange = method)",
+            p.display()
+        );
+    }
+    println!("wrote {}", job.out.join("table.md").display());
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -667,6 +989,10 @@ fn main() -> ExitCode {
         Command::Metrics(a) => metrics(a),
         Command::Data(c) => data(c),
         Command::Train(a) => train(a),
+        Command::Eval(a) => eval(a),
+        Command::Navigate(a) => navigate(a),
+        Command::Bench(a) => bench(a),
+        Command::Demo(a) => demo(a),
         Command::Siglip { model, inputs, out } => {
             cofl::model::siglip::run_siglip(&model, &inputs, &out)
                 .map(|written| {

@@ -10,8 +10,8 @@ use std::path::Path;
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarMap;
 
-use crate::cofl::{CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConfig};
 use crate::cofl::seeded_var_builder;
+use crate::cofl::{CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConfig};
 use crate::siglip::{SiglipConfig, SiglipModel};
 
 /// One (image, instruction) in host memory.
@@ -142,7 +142,11 @@ impl PaperPredictor {
     /// SigLIP 2 base/16 at 224 and the paper head, all with freshly initialised weights from
     /// `seed`: the right shapes and cost for latency measurements without a download.
     pub fn random(seed: u64) -> Result<Self> {
-        Self::random_with(&SiglipConfig::siglip2_base_patch16_224(), &CoflConfig::paper(), seed)
+        Self::random_with(
+            &SiglipConfig::siglip2_base_patch16_224(),
+            &CoflConfig::paper(),
+            seed,
+        )
     }
 
     /// [`Self::random`] for any tower and head configuration (the head's vision and text widths
@@ -189,9 +193,12 @@ impl Predictor for PaperPredictor {
         let v = self.siglip.forward_vision(&img)?;
         let t = self.siglip.forward_text(&ids)?;
         // SigLIP 2 pads to a fixed length and attends to every position (no mask).
-        let c = self
-            .head
-            .context(&v.last_hidden_state, &t.last_hidden_state, &t.pooler_output, None)?;
+        let c = self.head.context(
+            &v.last_hidden_state,
+            &t.last_hidden_state,
+            &t.pooler_output,
+            None,
+        )?;
         self.head.context_field(&c)
     }
 
@@ -222,7 +229,9 @@ mod tests {
         let w = dir.join("model.safetensors");
         a._varmap.save(&w)?;
         let b = TinyPredictor::load(&w, &cfg, &enc, 64)?;
-        let pixels: Vec<f32> = (0..3 * 64 * 64).map(|i| ((i % 17) as f32 / 8.0) - 1.0).collect();
+        let pixels: Vec<f32> = (0..3 * 64 * 64)
+            .map(|i| ((i % 17) as f32 / 8.0) - 1.0)
+            .collect();
         let ids = [3u32, 5, 7, 1];
         let input = HostInput {
             size: 64,
@@ -255,6 +264,44 @@ mod tests {
             mask: &[],
         };
         assert!(p.field(&input).is_err());
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod batch_independence {
+    use super::*;
+    use cofl_rollout::FlowField;
+
+    /// Queries are independent: a point's velocity does not depend on which other points share
+    /// its batch (no query self-attention), up to floating-point summation order.
+    #[test]
+    fn velocities_do_not_depend_on_the_batch() -> Result<()> {
+        let p = TinyPredictor::random(&CoflConfig::tiny(), &TinyEncoderConfig::tiny(), 64, 5)?;
+        let pixels: Vec<f32> = (0..3 * 64 * 64)
+            .map(|i| ((i % 23) as f32 / 11.0) - 1.0)
+            .collect();
+        let input = HostInput {
+            size: 64,
+            pixels: &pixels,
+            ids: &[4, 9, 2],
+            mask: &[],
+        };
+        let pts: Vec<[f64; 2]> = (0..300)
+            .map(|i| [(i % 17) as f64 / 16.0, (i % 13) as f64 / 12.0])
+            .collect();
+        let mut f = p.field(&input)?;
+        let mut all = vec![[0.0; 2]; pts.len()];
+        f.query(&pts, &mut all).unwrap();
+        let mut worst = 0.0f64;
+        for (i, q) in pts.iter().enumerate().step_by(7) {
+            let mut one = [[0.0; 2]];
+            f.query(std::slice::from_ref(q), &mut one).unwrap();
+            for c in 0..2 {
+                worst = worst.max((one[0][c] - all[i][c]).abs());
+            }
+        }
+        assert!(worst < 1e-5, "batch-dependent velocities: {worst}");
         Ok(())
     }
 }

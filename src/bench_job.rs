@@ -1,0 +1,315 @@
+//! `cofl bench`: latency of (I, ℓ, x0) → τ over query-grid sizes (the paper's Fig. 5 sweep), with
+//! the dense grid (every node decoded first) against the lazy grid (only the nodes the rollout
+//! touches), for the tiny checkpoint and the paper configuration (SigLIP 2 base/16 towers + the
+//! d = 768 head, freshly initialised: same shapes and cost, no download).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use serde::Serialize;
+
+use cofl_geom::math::PixelPoint;
+use cofl_geom::rasterize::{fill_disc, fill_thick_line};
+use cofl_model::predictor::{HostInput, PaperPredictor, Predictor};
+use cofl_rollout::{DenseGrid, LazyGrid, RolloutParams, rollout};
+
+use crate::checkpoint::{Checkpoint, model_pixels};
+use crate::io::{read_rgb, write_atomic, write_png};
+
+/// The paper's grid sizes.
+pub const PAPER_GRIDS: [usize; 7] = [50, 75, 100, 125, 150, 175, 200];
+
+/// What to measure.
+#[derive(Debug, Clone)]
+pub struct BenchJob {
+    /// Tiny checkpoint (`None`: skip the tiny configuration).
+    pub checkpoint: Option<PathBuf>,
+    /// Also the paper configuration.
+    pub paper: bool,
+    /// BEV image.
+    pub image: PathBuf,
+    /// Instruction.
+    pub instruction: String,
+    /// Start.
+    pub start: [f64; 2],
+    /// Grid sizes.
+    pub grids: Vec<usize>,
+    /// Rollout (T = 100 in the paper).
+    pub rollout: RolloutParams,
+    /// Timed repetitions per point for the tiny model (median reported); the paper
+    /// configuration uses `max(1, repeat / 5)`.
+    pub repeat: usize,
+    /// Write `bench.json` and `bench.png` here.
+    pub out: PathBuf,
+    /// Append a Markdown section to this file.
+    pub append: Option<PathBuf>,
+}
+
+/// One measured point.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchRow {
+    /// `tiny` or `paper`.
+    pub config: String,
+    /// `dense` or `lazy`.
+    pub query_grid: String,
+    /// `g̃`.
+    pub grid: usize,
+    /// Median total latency (ms): context + decoding + rollout.
+    pub total_ms: f64,
+    /// Median context latency (ms): encoders + fusion.
+    pub context_ms: f64,
+    /// Nodes decoded.
+    pub nodes: usize,
+    /// Decoder batches.
+    pub batches: usize,
+}
+
+/// The result.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchReport {
+    /// Every point.
+    pub rows: Vec<BenchRow>,
+    /// Machine description.
+    pub machine: String,
+    /// The Markdown table.
+    pub markdown: String,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// A short description of this machine (CPU model, threads).
+pub fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    format!("{cpu}, {threads} threads")
+}
+
+fn measure(
+    config: &str,
+    predictor: &dyn Predictor,
+    input: &HostInput<'_>,
+    job: &BenchJob,
+    repeat: usize,
+    rows: &mut Vec<BenchRow>,
+) -> Result<()> {
+    for &g in &job.grids {
+        for dense in [true, false] {
+            let (mut tot, mut ctx) = (Vec::new(), Vec::new());
+            let (mut nodes, mut batches) = (0, 0);
+            // One untimed warm-up, then the timed repetitions.
+            for rep in 0..=repeat.max(1) {
+                let t0 = Instant::now();
+                let mut base = predictor.field(input)?;
+                let t1 = Instant::now();
+                if dense {
+                    let mut grid = DenseGrid::new(&mut base, g)?;
+                    rollout(&mut grid, &[job.start], &job.rollout)?;
+                    (nodes, batches) = (grid.evaluated_nodes(), 1);
+                } else {
+                    let mut grid = LazyGrid::new(base, g)?;
+                    rollout(&mut grid, &[job.start], &job.rollout)?;
+                    (nodes, batches) = (grid.evaluated_nodes(), grid.batches());
+                }
+                let t2 = Instant::now();
+                if rep > 0 {
+                    tot.push((t2 - t0).as_secs_f64() * 1e3);
+                    ctx.push((t1 - t0).as_secs_f64() * 1e3);
+                }
+            }
+            rows.push(BenchRow {
+                config: config.into(),
+                query_grid: if dense { "dense" } else { "lazy" }.into(),
+                grid: g,
+                total_ms: median(tot),
+                context_ms: median(ctx),
+                nodes,
+                batches,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Run the sweep.
+pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
+    if job.grids.is_empty() || job.grids.iter().any(|&g| g < 2) {
+        bail!("--grids needs sizes of at least 2");
+    }
+    if job.checkpoint.is_none() && !job.paper {
+        bail!("nothing to measure: give --checkpoint and/or --paper");
+    }
+    let image = read_rgb(&job.image)?;
+    let mut rows = Vec::new();
+    if let Some(dir) = &job.checkpoint {
+        let ckpt = Checkpoint::open(dir)?;
+        let size = ckpt.config().image_size;
+        let pixels = model_pixels(&image, size);
+        let (ids, mask) = cofl_model::tokenizer::encode(ckpt.tokenizer(), &job.instruction)
+            .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+        let mask: Vec<f32> = mask.into_iter().map(|m| m as f32).collect();
+        let input = HostInput {
+            size,
+            pixels: &pixels,
+            ids: &ids,
+            mask: &mask,
+        };
+        measure("tiny", ckpt.predictor(), &input, job, job.repeat, &mut rows)?;
+    }
+    if job.paper {
+        let p = PaperPredictor::random(0)
+            .map_err(|e| anyhow::anyhow!("building the paper configuration: {e}"))?;
+        let size = p.image_size();
+        let pixels = model_pixels(&image, size);
+        // Token ids of a padded instruction (the weights are random, so any ids of the right
+        // length cost the same).
+        let ids: Vec<u32> = (0..p.text_len() as u32).map(|i| 1 + i % 97).collect();
+        let input = HostInput {
+            size,
+            pixels: &pixels,
+            ids: &ids,
+            mask: &[],
+        };
+        measure("paper", &p, &input, job, (job.repeat / 5).max(1), &mut rows)?;
+    }
+    let markdown = to_markdown(&rows, job);
+    std::fs::create_dir_all(&job.out)
+        .with_context(|| format!("{}: cannot create", job.out.display()))?;
+    let report = BenchReport {
+        rows,
+        machine: machine(),
+        markdown,
+    };
+    write_atomic(
+        &job.out.join("bench.json"),
+        serde_json::to_string_pretty(&report)?.as_bytes(),
+    )?;
+    write_png(&job.out.join("bench.png"), &plot(&report.rows))?;
+    if let Some(p) = &job.append {
+        use std::io::Write;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(p)
+            .with_context(|| format!("{}: cannot open for appending", p.display()))?;
+        f.write_all(report.markdown.as_bytes())
+            .with_context(|| format!("{}: cannot append", p.display()))?;
+    }
+    Ok(report)
+}
+
+fn to_markdown(rows: &[BenchRow], job: &BenchJob) -> String {
+    use std::fmt::Write as _;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "\n## `cofl bench` — latency of (I, ℓ, x0) → τ, T = {}, one start\n",
+        job.rollout.steps
+    );
+    let _ = writeln!(
+        s,
+        "Machine: {}. Command: `cofl bench{}{}`. Median of the repetitions; total = encoders + fusion + query decoding + Euler rollout.\n",
+        machine(),
+        job.checkpoint
+            .as_ref()
+            .map_or(String::new(), |c| format!(" --checkpoint {}", c.display())),
+        if job.paper { " --paper" } else { "" }
+    );
+    let _ = writeln!(
+        s,
+        "| config | g̃ | dense total (ms) | dense nodes | lazy total (ms) | lazy nodes | lazy batches | context (ms) |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    for d in rows.iter().filter(|r| r.query_grid == "dense") {
+        if let Some(l) = rows
+            .iter()
+            .find(|r| r.query_grid == "lazy" && r.config == d.config && r.grid == d.grid)
+        {
+            let _ = writeln!(
+                s,
+                "| {} | {} | {:.2} | {} | {:.2} | {} | {} | {:.2} |",
+                d.config, d.grid, d.total_ms, d.nodes, l.total_ms, l.nodes, l.batches, l.context_ms
+            );
+        }
+    }
+    s
+}
+
+/// Colours of the plot's lines: tiny dense, tiny lazy, paper dense, paper lazy.
+pub const PLOT_COLORS: [[u8; 3]; 4] = [
+    [31, 119, 180],
+    [174, 199, 232],
+    [214, 39, 40],
+    [255, 152, 150],
+];
+
+/// Latency (log scale) against grid size: one line per (config, query grid), colours
+/// [`PLOT_COLORS`]; grey horizontal rules at 1, 10, 100, 1000 ms.
+pub fn plot(rows: &[BenchRow]) -> image::RgbImage {
+    let (w, h) = (640usize, 400usize);
+    let mut px = ndarray::Array2::from_elem((h, w), [255u8, 255, 255]);
+    let vals: Vec<f64> = rows.iter().map(|r| r.total_ms.max(1e-3)).collect();
+    let lo = vals.iter().copied().fold(f64::INFINITY, f64::min).ln() - 0.2;
+    let hi = vals.iter().copied().fold(0.0f64, f64::max).ln() + 0.2;
+    let gmin = rows.iter().map(|r| r.grid).min().unwrap_or(0) as f64;
+    let gmax = rows.iter().map(|r| r.grid).max().unwrap_or(1) as f64;
+    let x = |g: f64| 30.0 + (w as f64 - 60.0) * (g - gmin) / (gmax - gmin).max(1.0);
+    let y =
+        |v: f64| 20.0 + (h as f64 - 40.0) * (1.0 - (v.max(1e-3).ln() - lo) / (hi - lo).max(1e-9));
+    for decade in [1.0f64, 10.0, 100.0, 1000.0, 10000.0] {
+        if decade.ln() > lo && decade.ln() < hi {
+            let yy = y(decade);
+            let _ = fill_thick_line(
+                &mut px.view_mut(),
+                PixelPoint::new(10.0, yy),
+                PixelPoint::new(w as f64 - 10.0, yy),
+                1.0,
+                [210, 210, 210],
+            );
+        }
+    }
+    let series = [
+        ("tiny", "dense"),
+        ("tiny", "lazy"),
+        ("paper", "dense"),
+        ("paper", "lazy"),
+    ];
+    for (k, (c, q)) in series.iter().enumerate() {
+        let pts: Vec<(f64, f64)> = rows
+            .iter()
+            .filter(|r| r.config == *c && r.query_grid == *q)
+            .map(|r| (x(r.grid as f64), y(r.total_ms)))
+            .collect();
+        for s in pts.windows(2) {
+            let _ = fill_thick_line(
+                &mut px.view_mut(),
+                PixelPoint::new(s[0].0, s[0].1),
+                PixelPoint::new(s[1].0, s[1].1),
+                3.0,
+                PLOT_COLORS[k],
+            );
+        }
+        for p in &pts {
+            let _ = fill_disc(
+                &mut px.view_mut(),
+                PixelPoint::new(p.0, p.1),
+                4.0,
+                PLOT_COLORS[k],
+            );
+        }
+    }
+    image::RgbImage::from_fn(w as u32, h as u32, |xx, yy| {
+        image::Rgb(px[[yy as usize, xx as usize]])
+    })
+}

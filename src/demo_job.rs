@@ -1,0 +1,142 @@
+//! `cofl demo`: on a fresh machine, without downloads — synthesise a few scenes the shipped model
+//! never saw, load the shipped tiny checkpoint (or, with `--train`, train one from scratch on a
+//! freshly synthesised training set), evaluate every method, print the table and write the
+//! gallery.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Result;
+
+use cofl_data::dataset::{Shard, SynthConfig};
+use cofl_data::loader::Split;
+
+use crate::checkpoint::shipped_checkpoint_dir;
+use crate::data_job::run_synth;
+use crate::eval_job::{EvalJob, EvalReport, run_eval};
+use crate::methods::{METHOD_NAMES, MethodSettings};
+use crate::train_job::{TrainConfig, run_train};
+
+/// Seed of the demo's evaluation scenes (never used for training data).
+pub const DEMO_SEED: u64 = 4_242_001;
+/// Seed of the `--train` training scenes.
+pub const DEMO_TRAIN_SEED: u64 = 4_242_002;
+
+/// Settings of the demo.
+#[derive(Debug, Clone)]
+pub struct DemoJob {
+    /// Output directory (data, run, table, gallery).
+    pub out: PathBuf,
+    /// Train from scratch instead of loading the shipped checkpoint.
+    pub train: bool,
+    /// Evaluation scenes.
+    pub scenes: usize,
+    /// Episodes evaluated.
+    pub episodes: usize,
+    /// Training scenes for `--train`.
+    pub train_scenes: usize,
+    /// Training epochs for `--train`.
+    pub train_epochs: usize,
+    /// Checkpoint to evaluate when not training (default: the shipped one).
+    pub checkpoint: Option<PathBuf>,
+    /// Progress bars.
+    pub progress: bool,
+}
+
+impl Default for DemoJob {
+    fn default() -> Self {
+        Self {
+            out: PathBuf::from("cofl-demo"),
+            train: false,
+            scenes: 8,
+            episodes: 240,
+            train_scenes: 40,
+            train_epochs: 1,
+            checkpoint: None,
+            progress: true,
+        }
+    }
+}
+
+/// What the demo did.
+pub struct DemoReport {
+    /// The evaluation.
+    pub eval: EvalReport,
+    /// The checkpoint evaluated.
+    pub checkpoint: PathBuf,
+    /// Seconds per stage: synthesis, training (0 without `--train`), evaluation.
+    pub seconds: [f64; 3],
+}
+
+fn synth_into(dir: &Path, scenes: usize, seed: u64, progress: bool) -> Result<()> {
+    let cfg = SynthConfig {
+        scenes,
+        seed,
+        val_fraction: 0.0,
+        ..SynthConfig::default()
+    };
+    run_synth(dir, &cfg, Shard::ALL, progress)?;
+    Ok(())
+}
+
+/// Run the demo.
+pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
+    std::fs::create_dir_all(&job.out)?;
+    let t0 = Instant::now();
+    let data = job.out.join("unseen-scenes");
+    synth_into(&data, job.scenes, DEMO_SEED, job.progress)?;
+    let t1 = Instant::now();
+    let checkpoint = if job.train {
+        let train_data = job.out.join("train-scenes");
+        let cfg = SynthConfig {
+            scenes: job.train_scenes,
+            seed: DEMO_TRAIN_SEED,
+            val_fraction: 0.1,
+            ..SynthConfig::default()
+        };
+        run_synth(&train_data, &cfg, Shard::ALL, job.progress)?;
+        let shipped: TrainConfig = {
+            let p = shipped_checkpoint_dir().join("config.json");
+            std::fs::read_to_string(&p)
+                .ok()
+                .and_then(|t| serde_json::from_str(&t).ok())
+                .unwrap_or_default()
+        };
+        let tc = TrainConfig {
+            epochs: job.train_epochs,
+            ..shipped
+        };
+        let run = job.out.join("run");
+        run_train(&train_data, &tc, &run, job.progress, None)?;
+        run
+    } else {
+        job.checkpoint
+            .clone()
+            .unwrap_or_else(shipped_checkpoint_dir)
+    };
+    let t2 = Instant::now();
+    let eval = run_eval(
+        &EvalJob {
+            data: data.clone(),
+            split: Split::All,
+            checkpoint: Some(checkpoint.clone()),
+            methods: METHOD_NAMES.iter().map(|s| s.to_string()).collect(),
+            settings: MethodSettings::default(),
+            limit: Some(job.episodes),
+            json: Some(job.out.join("eval.json")),
+            out: Some(job.out.clone()),
+            gallery_rows: 6,
+        },
+        job.progress,
+    )?;
+    let t3 = Instant::now();
+    Ok(DemoReport {
+        eval,
+        checkpoint,
+        seconds: [
+            (t1 - t0).as_secs_f64(),
+            (t2 - t1).as_secs_f64(),
+            (t3 - t2).as_secs_f64(),
+        ],
+    })
+}
