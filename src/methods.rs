@@ -18,9 +18,10 @@ use ndarray::{Array2, Array3};
 use cofl_annotate::{Annotation, LabelMap, Role, annotate};
 use cofl_data::dataset::SampleRecord;
 use cofl_data::loader::Dataset;
-use cofl_geom::astar::{AstarParams, astar_grid, inflate_obstacles};
+use cofl_geom::astar::{AstarParams, astar_grid, inflate_obstacles, nearest_traversable};
 use cofl_geom::bilinear::VectorSampler;
 use cofl_geom::connected_components::{Connectivity, instances_of};
+use cofl_geom::math::Cell;
 use cofl_geom::polyline::resample_by_arc_length;
 use cofl_rollout::{
     DenseGrid, FlowField, LazyGrid, RasterField, RolloutParams, grid_node_point, rollout,
@@ -387,20 +388,22 @@ impl Method for OraclePlanner {
             )
         };
         let n = self.settings.rollout.steps.max(1) + 1;
-        let path = astar_grid(
-            &occ.view(),
-            to_cell(ep.start),
-            to_cell(ep.goal()),
-            &AstarParams::default(),
-        );
-        let points: Vec<[f64; 2]> = match path {
-            Ok(Some(p)) => p
-                .cells
-                .iter()
-                .map(|&(r, c)| [(c as f64 + 0.5) / g as f64, (r as f64 + 0.5) / g as f64])
-                .collect(),
-            // No path (or no free cell at all): the planner stays at the start.
-            Ok(None) | Err(_) => vec![ep.start],
+        let free = occ.mapv(|o| !o);
+        // Snap the start to the nearest free cell and the goal to the nearest cell reachable
+        // from it (a goal snapped into a pocket the start cannot reach would leave no path).
+        let points: Vec<[f64; 2]> = match nearest_traversable(&free.view(), to_cell(ep.start)) {
+            None => vec![ep.start],
+            Some(start) => {
+                let goal = nearest_reachable(&free, start, to_cell(ep.goal()));
+                match astar_grid(&occ.view(), start, goal, &AstarParams::default()) {
+                    Ok(Some(p)) => p
+                        .cells
+                        .iter()
+                        .map(|&(r, c)| [(c as f64 + 0.5) / g as f64, (r as f64 + 0.5) / g as f64])
+                        .collect(),
+                    Ok(None) | Err(_) => vec![ep.start],
+                }
+            }
         };
         let trajectory = resample_by_arc_length(&points, n)?;
         Ok(MethodOutput {
@@ -409,5 +412,59 @@ impl Method for OraclePlanner {
             latency_ms: t.elapsed().as_secs_f64() * 1e3,
             evaluated_nodes: None,
         })
+    }
+}
+
+/// The cell reachable from `start` through 4-connected free cells (the set A* with 8 neighbours
+/// and no corner cutting reaches) nearest to `target` (Euclidean; ties: first in raster order).
+pub fn nearest_reachable(free: &Array2<bool>, start: Cell, target: Cell) -> Cell {
+    let (h, w) = free.dim();
+    let mut seen = Array2::from_elem((h, w), false);
+    let mut queue = std::collections::VecDeque::from([start]);
+    seen[start] = true;
+    let d2 = |c: Cell| {
+        let (dr, dc) = (c.0 as f64 - target.0 as f64, c.1 as f64 - target.1 as f64);
+        dr * dr + dc * dc
+    };
+    let mut best = (d2(start), start);
+    while let Some(c) = queue.pop_front() {
+        let d = d2(c);
+        if d < best.0 || (d == best.0 && c < best.1) {
+            best = (d, c);
+        }
+        let (r, cc) = c;
+        let nbrs = [
+            (r.wrapping_sub(1), cc),
+            (r + 1, cc),
+            (r, cc.wrapping_sub(1)),
+            (r, cc + 1),
+        ];
+        for n in nbrs {
+            if n.0 < h && n.1 < w && free[n] && !seen[n] {
+                seen[n] = true;
+                queue.push_back(n);
+            }
+        }
+    }
+    best.1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_reachable_stays_in_the_start_component() {
+        // A wall splits the grid; the target lies beyond it.
+        let mut free = Array2::from_elem((5, 7), true);
+        for r in 0..5 {
+            free[[r, 3]] = false;
+        }
+        assert_eq!(nearest_reachable(&free, (2, 0), (2, 6)), (2, 2));
+        // Reachable target: itself.
+        assert_eq!(nearest_reachable(&free, (0, 0), (4, 1)), (4, 1));
+        // Open a door: the target becomes reachable.
+        free[[4, 3]] = true;
+        assert_eq!(nearest_reachable(&free, (2, 0), (2, 6)), (2, 6));
     }
 }

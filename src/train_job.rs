@@ -189,7 +189,13 @@ pub fn run_train(
         let saved: TrainConfig =
             serde_json::from_str(&std::fs::read_to_string(out.join("config.json"))?)
                 .with_context(|| format!("{}: unreadable config", out.display()))?;
-        if saved != cfg {
+        // The epoch count may change between invocations (extend or shorten a run; the cosine
+        // schedule is stretched to the new length); nothing else may.
+        let comparable = TrainConfig {
+            epochs: saved.epochs,
+            ..cfg.clone()
+        };
+        if saved != comparable {
             bail!(
                 "{}: holds a run with a different configuration; use a new --out",
                 out.display()

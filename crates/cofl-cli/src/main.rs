@@ -948,7 +948,20 @@ fn demo(a: DemoArgs) -> Result<()> {
     Ok(())
 }
 
+/// Like other Unix tools, stop quietly when the reader of stdout goes away (`cofl … | head`)
+/// instead of failing on the next print.
+#[cfg(unix)]
+#[allow(unsafe_code)]
+fn default_sigpipe() {
+    // SAFETY: restores the default disposition of SIGPIPE at start-up, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    #[cfg(unix)]
+    default_sigpipe();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

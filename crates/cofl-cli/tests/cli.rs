@@ -643,3 +643,177 @@ fn training_resumes_exactly_and_keeps_the_best_checkpoint() {
         "not wired",
     );
 }
+
+/// The shipped checkpoint and example image (committed in the repository).
+fn shipped(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(path)
+}
+
+#[test]
+fn eval_navigate_bench_reject_bad_input_in_one_line() {
+    let d = scratch("eval_bad");
+    let missing = d.join("no-such-dir");
+    run_err(
+        cofl().args(["eval", "--quiet", "--data"]).arg(&missing),
+        "no-such-dir",
+    );
+    // A dataset to point at.
+    let data = d.join("data");
+    run_ok(
+        cofl()
+            .args([
+                "data", "synth", "--scenes", "1", "--seed", "5", "--quiet", "--size", "48",
+            ])
+            .arg("--out")
+            .arg(&data),
+    );
+    run_err(
+        cofl()
+            .args([
+                "eval",
+                "--quiet",
+                "--split",
+                "all",
+                "--methods",
+                "gt,teleport",
+                "--data",
+            ])
+            .arg(&data),
+        "unknown method \"teleport\"",
+    );
+    run_err(
+        cofl()
+            .args([
+                "eval",
+                "--quiet",
+                "--split",
+                "all",
+                "--methods",
+                "cofl",
+                "--data",
+            ])
+            .arg(&data),
+        "needs --checkpoint",
+    );
+    // A directory that is not a checkpoint: the error names the missing file.
+    run_err(
+        cofl()
+            .args(["eval", "--quiet", "--split", "all", "--data"])
+            .arg(&data)
+            .arg("--checkpoint")
+            .arg(&data),
+        "config.json",
+    );
+    run_err(
+        cofl()
+            .args(["eval", "--quiet", "--split", "all", "--grid", "1", "--data"])
+            .arg(&data),
+        "--grid",
+    );
+    // Navigate: a missing image, a start outside [0, 1]², a missing checkpoint.
+    let ckpt = shipped("models/cofl-tiny");
+    let image = shipped("assets/example_bev.png");
+    run_err(
+        cofl()
+            .args([
+                "navigate",
+                "--instruction",
+                "go to the sofa",
+                "--start",
+                "0.5,0.5",
+            ])
+            .arg("--checkpoint")
+            .arg(&ckpt)
+            .arg("--image")
+            .arg(d.join("nope.png")),
+        "nope.png",
+    );
+    run_err(
+        cofl()
+            .args([
+                "navigate",
+                "--instruction",
+                "go to the sofa",
+                "--start",
+                "1.5,0.5",
+            ])
+            .arg("--checkpoint")
+            .arg(&ckpt)
+            .arg("--image")
+            .arg(&image),
+        "start",
+    );
+    run_err(
+        cofl()
+            .args([
+                "navigate",
+                "--instruction",
+                "go to the sofa",
+                "--start",
+                "0.5,0.5",
+            ])
+            .arg("--checkpoint")
+            .arg(&missing)
+            .arg("--image")
+            .arg(&image),
+        "no-such-dir",
+    );
+    let garbage = d.join("garbage.png");
+    std::fs::write(&garbage, b"not a png").unwrap();
+    run_err(
+        cofl()
+            .args([
+                "navigate",
+                "--instruction",
+                "go to the sofa",
+                "--start",
+                "0.5,0.5",
+            ])
+            .arg("--checkpoint")
+            .arg(&ckpt)
+            .arg("--image")
+            .arg(&garbage),
+        "garbage.png",
+    );
+    run_err(
+        cofl().args(["bench", "--no-tiny", "--no-paper"]),
+        "nothing to measure",
+    );
+}
+
+#[test]
+fn eval_without_a_model_scores_the_reference_methods() {
+    let d = scratch("eval_ok");
+    let data = d.join("data");
+    run_ok(
+        cofl()
+            .args(["data", "synth", "--scenes", "2", "--seed", "6", "--quiet"])
+            .arg("--out")
+            .arg(&data),
+    );
+    let json = d.join("eval.json");
+    let out = run_ok(
+        cofl()
+            .args([
+                "eval", "--quiet", "--split", "all", "--limit", "12", "--data",
+            ])
+            .arg(&data)
+            .arg("--json")
+            .arg(&json)
+            .arg("--out")
+            .arg(d.join("eval")),
+    );
+    assert!(out.contains("Oracle-perception planner"), "{out}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for m in ["gt", "naive", "planner"] {
+        assert_eq!(doc["methods"][m]["episodes"], 12, "{m}");
+        assert!(doc["methods"][m]["ae"].is_null());
+    }
+    assert!(doc["methods"].get("cofl").is_none());
+    // The annotated field rolled out is the upper bound on these full-size views.
+    assert!(doc["methods"]["gt"]["fge"].as_f64().unwrap() < 0.1);
+    assert!(d.join("eval/gallery.png").is_file() && d.join("eval/table.md").is_file());
+}

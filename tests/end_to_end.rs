@@ -1,0 +1,164 @@
+//! End to end through the library's jobs (the code behind `cofl data synth`, `cofl train`,
+//! `cofl eval` and `cofl navigate`): synthesise a tiny dataset, train a tiny model for a few
+//! steps, evaluate every method, and navigate the shipped model on the shipped example image.
+#![allow(clippy::unwrap_used)]
+
+use std::path::PathBuf;
+
+use cofl::checkpoint::{shipped_checkpoint_dir, shipped_example};
+use cofl::data::dataset::{Shard, SynthConfig};
+use cofl::data::loader::Split;
+use cofl::data_job::run_synth;
+use cofl::eval_job::{EvalJob, run_eval};
+use cofl::methods::{METHOD_NAMES, MethodSettings};
+use cofl::navigate_job::{NavigateJob, run_navigate};
+use cofl::rollout::RolloutParams;
+use cofl::train_job::{TrainConfig, run_train};
+
+fn scratch(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("e2e")
+        .join(name);
+    if d.exists() {
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn tiny_train_config() -> TrainConfig {
+    let mut cfg: TrainConfig = toml::from_str(
+        "epochs = 1\nbatch_size = 4\nqueries = 32\nimage_size = 32\nwarmup_steps = 2\n[model]\nhidden_size = 32\nnum_attention_heads = 2\nintermediate_size = 64\nvision_hidden_size = 32\ntext_hidden_size = 32\nnum_fourier_features = 8\n[encoders]\ncnn_channels = [8, 16]\ngrid_size = 4\n",
+    )
+    .unwrap();
+    cfg.seed = 3;
+    cfg
+}
+
+#[test]
+fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
+    let d = scratch("train_eval");
+    let mut synth: SynthConfig = toml::from_str(
+        "val_fraction = 0.5\n[render]\nsize = 48\noblique_views = 1\n[samples]\nper_view = 1\nmin_target_pixels = 6\n",
+    )
+    .unwrap();
+    synth.scenes = 4;
+    synth.seed = 11;
+    let data = d.join("data");
+    run_synth(&data, &synth, Shard::ALL, false).unwrap();
+    let run = d.join("run");
+    let report = run_train(&data, &tiny_train_config(), &run, false, None).unwrap();
+    assert!(report.state.step > 0);
+    assert!(report.samples_per_s > 0.0);
+    for f in [
+        "config.json",
+        "tokenizer.json",
+        "model.safetensors",
+        "log.jsonl",
+        "curves.png",
+    ] {
+        assert!(run.join(f).is_file(), "{f}");
+    }
+    let out = d.join("eval");
+    let json = d.join("eval.json");
+    let job = EvalJob {
+        data: data.clone(),
+        split: Split::Val,
+        checkpoint: Some(run.clone()),
+        methods: METHOD_NAMES.iter().map(|s| s.to_string()).collect(),
+        settings: MethodSettings {
+            grid: 24,
+            rollout: RolloutParams::default(),
+            ..MethodSettings::default()
+        },
+        limit: Some(8),
+        json: Some(json.clone()),
+        out: Some(out.clone()),
+        gallery_rows: 3,
+    };
+    let r = run_eval(&job, false).unwrap();
+    assert!(out.join("table.md").is_file());
+    assert!(out.join("gallery.png").is_file());
+    let gallery = image::open(out.join("gallery.png")).unwrap();
+    // Three rows; ground truth plus four methods per row.
+    assert!(gallery.width() > 5 * 224 && gallery.height() > 3 * 224);
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for name in METHOD_NAMES {
+        let m = &doc["methods"][name];
+        for key in ["fge", "cr", "curv", "latency_ms"] {
+            let v = m[key].as_f64().unwrap_or(f64::NAN);
+            assert!(v.is_finite() && v >= 0.0, "{name}.{key} = {}", m[key]);
+        }
+        assert!(m["episodes"].as_u64().unwrap() > 0, "{name}");
+        // Only methods with a field have AE and ME.
+        assert_eq!(m["ae"].is_null(), name != "cofl", "{name}.ae");
+        assert_eq!(m["me"].is_null(), name != "cofl", "{name}.me");
+    }
+    let md = r.table.to_markdown();
+    assert!(md.contains("CoFL (ours)") && md.contains("Oracle-perception planner"));
+    // The naive line ends on the true goal by construction.
+    assert!(doc["methods"]["naive"]["fge"].as_f64().unwrap() < 1e-9);
+}
+
+#[test]
+fn the_shipped_model_navigates_the_shipped_example() {
+    let ckpt = shipped_checkpoint_dir();
+    let ex = shipped_example();
+    let d = scratch("navigate");
+    let picture = d.join("nav.png");
+    let mut job = NavigateJob {
+        checkpoint: ckpt.clone(),
+        image: ex.image.clone(),
+        instruction: ex.instruction.clone(),
+        starts: vec![ex.start, [0.2, 0.8]],
+        grid: 100,
+        rollout: RolloutParams::default(),
+        dense: false,
+        repeat: 1,
+        render: Some(picture.clone()),
+        json: None,
+    };
+    let lazy = run_navigate(&job).unwrap();
+    assert_eq!(lazy.trajectories.len(), 2);
+    assert!(lazy.trajectories.iter().all(|t| t.len() == 101));
+    assert!(
+        lazy.trajectories
+            .iter()
+            .flatten()
+            .all(|p| p.iter().all(|v| (0.0..=1.0).contains(v)))
+    );
+    assert!(lazy.evaluated_nodes > 0 && lazy.evaluated_nodes < 100 * 100);
+    assert!(lazy.latency.total_ms > 0.0);
+    assert!(picture.is_file());
+    // The dense grid gives the same trajectories (up to the summation order of batched
+    // decoding) while evaluating every node.
+    job.dense = true;
+    job.render = None;
+    let dense = run_navigate(&job).unwrap();
+    assert_eq!(dense.evaluated_nodes, 100 * 100);
+    for (a, b) in lazy.trajectories.iter().zip(&dense.trajectories) {
+        let worst = a
+            .iter()
+            .zip(b)
+            .map(|(p, q)| (p[0] - q[0]).abs().max((p[1] - q[1]).abs()))
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-3, "lazy vs dense differ by {worst}");
+    }
+    // The shipped model reaches the goal of the example (its reference trajectory's end).
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(ex.image.with_file_name("example.json")).unwrap(),
+    )
+    .unwrap();
+    let goal = meta["reference_trajectory"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .clone();
+    let end = lazy.trajectories[0].last().unwrap();
+    let err = ((end[0] - goal[0].as_f64().unwrap()).powi(2)
+        + (end[1] - goal[1].as_f64().unwrap()).powi(2))
+    .sqrt();
+    assert!(err < 0.1, "final goal error on the example: {err}");
+}
