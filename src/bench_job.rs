@@ -11,6 +11,7 @@ use serde::Serialize;
 
 use cofl_geom::math::PixelPoint;
 use cofl_geom::rasterize::{fill_disc, fill_thick_line};
+use cofl_model::cofl::ContextField;
 use cofl_model::predictor::{HostInput, PaperPredictor, Predictor};
 use cofl_rollout::{DenseGrid, LazyGrid, RolloutParams, rollout};
 
@@ -98,8 +99,7 @@ pub fn machine() -> String {
 
 fn measure(
     config: &str,
-    predictor: &dyn Predictor,
-    input: &HostInput<'_>,
+    field: &dyn Fn() -> Result<ContextField>,
     job: &BenchJob,
     repeat: usize,
     rows: &mut Vec<BenchRow>,
@@ -111,7 +111,7 @@ fn measure(
             // One untimed warm-up, then the timed repetitions.
             for rep in 0..=repeat.max(1) {
                 let t0 = Instant::now();
-                let mut base = predictor.field(input)?;
+                let mut base = field()?;
                 let t1 = Instant::now();
                 if dense {
                     let mut grid = DenseGrid::new(&mut base, g)?;
@@ -154,18 +154,14 @@ pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
     let mut rows = Vec::new();
     if let Some(dir) = &job.checkpoint {
         let ckpt = Checkpoint::open(dir)?;
-        let size = ckpt.config().image_size;
-        let pixels = model_pixels(&image, size);
-        let (ids, mask) = cofl_model::tokenizer::encode(ckpt.tokenizer(), &job.instruction)
-            .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
-        let mask: Vec<f32> = mask.into_iter().map(|m| m as f32).collect();
-        let input = HostInput {
-            size,
-            pixels: &pixels,
-            ids: &ids,
-            mask: &mask,
-        };
-        measure("tiny", ckpt.predictor(), &input, job, job.repeat, &mut rows)?;
+        let name = ckpt.preset();
+        measure(
+            name,
+            &|| ckpt.field(&image, &job.instruction),
+            job,
+            job.repeat,
+            &mut rows,
+        )?;
     }
     if job.paper {
         let p = PaperPredictor::random(0)
@@ -181,7 +177,11 @@ pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
             ids: &ids,
             mask: &[],
         };
-        measure("paper", &p, &input, job, (job.repeat / 5).max(1), &mut rows)?;
+        let field = || {
+            p.field(&input)
+                .map_err(|e| anyhow::anyhow!("paper configuration: {e}"))
+        };
+        measure("paper", &field, job, (job.repeat / 5).max(1), &mut rows)?;
     }
     let markdown = to_markdown(&rows, job);
     std::fs::create_dir_all(&job.out)

@@ -10,9 +10,10 @@ use image::RgbImage;
 use image::imageops::FilterType;
 
 use cofl_model::cofl::ContextField;
-use cofl_model::predictor::{HostInput, Predictor, TinyPredictor};
+use cofl_model::predictor::{HostInput, PaperPredictor, Predictor, TinyPredictor};
 use cofl_model::tokenizer::encode;
 
+use crate::paper_train::PaperTrainConfig;
 use crate::train_job::TrainConfig;
 
 /// The checkpoint shipped with the repository (relative to the workspace root).
@@ -31,16 +32,27 @@ pub fn shipped_checkpoint_dir() -> PathBuf {
 /// A loaded checkpoint.
 pub struct Checkpoint {
     dir: PathBuf,
-    config: TrainConfig,
-    tokenizer: tokenizers::Tokenizer,
-    predictor: TinyPredictor,
+    model: Loaded,
+}
+
+enum Loaded {
+    Tiny {
+        config: Box<TrainConfig>,
+        tokenizer: Box<tokenizers::Tokenizer>,
+        predictor: TinyPredictor,
+    },
+    Paper {
+        config: Box<PaperTrainConfig>,
+        predictor: Box<PaperPredictor>,
+    },
 }
 
 impl std::fmt::Debug for Checkpoint {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Checkpoint")
             .field("dir", &self.dir)
-            .field("parameters", &self.predictor.param_count())
+            .field("preset", &self.preset())
+            .field("parameters", &self.param_count())
             .finish()
     }
 }
@@ -64,7 +76,8 @@ pub fn model_pixels(img: &RgbImage, size: usize) -> Vec<f32> {
 }
 
 impl Checkpoint {
-    /// Load `dir`. Errors name the directory and the missing or malformed file.
+    /// Load `dir` (a tiny or a paper-preset checkpoint). Errors name the directory and the
+    /// missing or malformed file.
     pub fn open(dir: &Path) -> Result<Self> {
         if !dir.is_dir() {
             bail!(
@@ -82,29 +95,54 @@ impl Checkpoint {
             })
         };
         let cfg_path = dir.join("config.json");
-        let config: TrainConfig = serde_json::from_str(&read("config.json")?)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
-        let tok_path = dir.join("tokenizer.json");
-        let tokenizer = tokenizers::Tokenizer::from_str(&read("tokenizer.json")?)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", tok_path.display()))?;
+        let cfg_text = read("config.json")?;
         let weights = dir.join("model.safetensors");
         if !weights.is_file() {
             bail!("{}: missing", weights.display());
         }
-        let predictor =
-            TinyPredictor::load(&weights, &config.model, &config.encoders, config.image_size)
+        let mismatch = |e: String| {
+            anyhow::anyhow!(
+                "{}: does not match {}: {e}",
+                weights.display(),
+                cfg_path.display()
+            )
+        };
+        let value: serde_json::Value = serde_json::from_str(&cfg_text)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
+        let model = if value.get("preset").and_then(|v| v.as_str()) == Some("paper") {
+            let config: PaperTrainConfig = serde_json::from_value(value)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
+            let predictor = PaperPredictor::from_dirs(&config.siglip, &config.model, &weights)
                 .map_err(|e| {
                     anyhow::anyhow!(
-                        "{}: does not match {}: {e}",
+                        "{} with the towers of {} (recorded in {}): {e}",
                         weights.display(),
+                        config.siglip.display(),
                         cfg_path.display()
                     )
                 })?;
+            Loaded::Paper {
+                config: Box::new(config),
+                predictor: Box::new(predictor),
+            }
+        } else {
+            let config: TrainConfig = serde_json::from_value(value)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
+            let tok_path = dir.join("tokenizer.json");
+            let tokenizer = tokenizers::Tokenizer::from_str(&read("tokenizer.json")?)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", tok_path.display()))?;
+            let predictor =
+                TinyPredictor::load(&weights, &config.model, &config.encoders, config.image_size)
+                    .map_err(|e| mismatch(e.to_string()))?;
+            Loaded::Tiny {
+                config: Box::new(config),
+                tokenizer: Box::new(tokenizer),
+                predictor,
+            }
+        };
         Ok(Self {
             dir: dir.to_path_buf(),
-            config,
-            tokenizer,
-            predictor,
+            model,
         })
     }
 
@@ -113,47 +151,75 @@ impl Checkpoint {
         &self.dir
     }
 
-    /// The training configuration.
-    pub fn config(&self) -> &TrainConfig {
-        &self.config
+    /// `tiny` or `paper`.
+    pub fn preset(&self) -> &'static str {
+        match self.model {
+            Loaded::Tiny { .. } => "tiny",
+            Loaded::Paper { .. } => "paper",
+        }
     }
 
-    /// The tokenizer.
-    pub fn tokenizer(&self) -> &tokenizers::Tokenizer {
-        &self.tokenizer
+    /// The tiny preset's training configuration (`None` for a paper checkpoint).
+    pub fn tiny_config(&self) -> Option<&TrainConfig> {
+        match &self.model {
+            Loaded::Tiny { config, .. } => Some(config),
+            Loaded::Paper { .. } => None,
+        }
     }
 
-    /// The predictor.
-    pub fn predictor(&self) -> &TinyPredictor {
-        &self.predictor
+    /// The paper preset's training configuration (`None` for a tiny checkpoint).
+    pub fn paper_config(&self) -> Option<&PaperTrainConfig> {
+        match &self.model {
+            Loaded::Paper { config, .. } => Some(config),
+            Loaded::Tiny { .. } => None,
+        }
+    }
+
+    fn predictor(&self) -> &dyn Predictor {
+        match &self.model {
+            Loaded::Tiny { predictor, .. } => predictor,
+            Loaded::Paper { predictor, .. } => predictor.as_ref(),
+        }
     }
 
     /// Head parameters (fusion stack + query decoder), Table I's column.
     pub fn head_param_count(&self) -> usize {
-        self.predictor.head_param_count()
+        self.predictor().head_param_count()
     }
 
     /// All parameters.
     pub fn param_count(&self) -> usize {
-        self.predictor.param_count()
+        self.predictor().param_count()
     }
 
-    /// The flow field of (`image`, `instruction`): encoders and fusion run once here; the field
-    /// then answers batched point queries.
+    /// The flow field of (`image`, `instruction`): preprocessing, tokenization, encoders and
+    /// fusion run once here; the field then answers batched point queries.
     pub fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
-        let size = self.config.image_size;
-        let pixels = model_pixels(image, size);
-        let (ids, mask) =
-            encode(&self.tokenizer, instruction).map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
-        let mask: Vec<f32> = mask.into_iter().map(|m| m as f32).collect();
-        self.predictor
-            .field(&HostInput {
-                size,
-                pixels: &pixels,
-                ids: &ids,
-                mask: &mask,
-            })
-            .map_err(|e| anyhow::anyhow!("{}: model forward failed: {e}", self.dir.display()))
+        let failed = |e| anyhow::anyhow!("{}: model forward failed: {e}", self.dir.display());
+        match &self.model {
+            Loaded::Tiny {
+                config,
+                tokenizer,
+                predictor,
+            } => {
+                let size = config.image_size;
+                let pixels = model_pixels(image, size);
+                let (ids, mask) = encode(tokenizer, instruction)
+                    .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+                let mask: Vec<f32> = mask.into_iter().map(|m| m as f32).collect();
+                predictor
+                    .field(&HostInput {
+                        size,
+                        pixels: &pixels,
+                        ids: &ids,
+                        mask: &mask,
+                    })
+                    .map_err(failed)
+            }
+            Loaded::Paper { predictor, .. } => {
+                predictor.field_for(image, instruction).map_err(failed)
+            }
+        }
     }
 }
 

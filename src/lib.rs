@@ -24,6 +24,7 @@ pub mod io;
 pub mod methods;
 pub mod metrics_job;
 pub mod navigate_job;
+pub mod paper_train;
 pub mod render;
 pub mod render_job;
 pub mod rollout_job;

@@ -19,7 +19,7 @@ use cofl_data::sampler::QuerySampler;
 use cofl_model::cofl::{CoflConfig, TinyEncoderConfig};
 use cofl_model::tokenizer::{build_word_tokenizer, encode, instruction_words};
 use cofl_model::train::{AdamWConfig, CosineSchedule};
-use cofl_model::trainer::{HostBatch, TinyTrainer};
+use cofl_model::trainer::{HostBatch, StepStats, TinyTrainer};
 
 use crate::io::{write_atomic, write_png};
 
@@ -161,6 +161,174 @@ fn save_run_files(dir: &Path, cfg: &TrainConfig, tok: &tokenizers::Tokenizer) ->
     write_atomic(&dir.join("tokenizer.json"), tok_json.as_bytes())
 }
 
+/// The parts of a run the shared loop needs from a preset.
+pub(crate) trait Preset {
+    /// One optimiser step on `examples`.
+    fn step(&mut self, examples: &[Example], lr: f64, clip: f64) -> Result<StepStats>;
+    /// Losses of `examples` without an update.
+    fn eval(&mut self, examples: &[Example]) -> Result<StepStats>;
+    /// Weights (and optimiser state) plus the files that make `dir` a checkpoint.
+    fn save(&self, dir: &Path, with_optimizer: bool) -> Result<()>;
+    /// Trainable parameters.
+    fn param_count(&self) -> usize;
+}
+
+/// Loop settings shared by the presets.
+pub(crate) struct LoopSettings {
+    pub(crate) epochs: usize,
+    pub(crate) batch_size: usize,
+    pub(crate) lr: f64,
+    pub(crate) warmup_steps: usize,
+    pub(crate) min_lr_ratio: f64,
+    pub(crate) clip: f64,
+    pub(crate) loader: LoaderConfig,
+}
+
+/// Read `out/state.json` when `out` holds a run whose `config.json` equals `cfg` up to the
+/// epoch count (which may change between invocations: the cosine schedule is stretched).
+pub(crate) fn resume_state<C>(
+    out: &Path,
+    cfg: &C,
+    same: impl Fn(&C, &C) -> bool,
+) -> Result<Option<TrainState>>
+where
+    C: serde::de::DeserializeOwned,
+{
+    let state_path = out.join("state.json");
+    if !state_path.exists() {
+        return Ok(None);
+    }
+    let saved: C = serde_json::from_str(&std::fs::read_to_string(out.join("config.json"))?)
+        .with_context(|| format!("{}: unreadable config", out.display()))?;
+    if !same(&saved, cfg) {
+        bail!(
+            "{}: holds a run with a different configuration; use a new --out",
+            out.display()
+        );
+    }
+    Ok(Some(
+        serde_json::from_str(&std::fs::read_to_string(&state_path)?)
+            .with_context(|| format!("{}: unreadable", state_path.display()))?,
+    ))
+}
+
+pub(crate) fn train_loop(
+    ds: &Arc<Dataset>,
+    s: &LoopSettings,
+    preset: &mut dyn Preset,
+    out: &Path,
+    state: &mut TrainState,
+    progress: bool,
+    stop_after: Option<usize>,
+) -> Result<f64> {
+    let n_train = ds.split(Split::Train).len();
+    let steps_per_epoch = n_train.div_ceil(s.batch_size);
+    let schedule = CosineSchedule {
+        warmup_steps: s.warmup_steps,
+        total_steps: steps_per_epoch * s.epochs,
+        min_ratio: s.min_lr_ratio,
+    };
+    let pb = indicatif::ProgressBar::new((steps_per_epoch * s.epochs) as u64);
+    if !progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    pb.set_position(state.step as u64);
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(out.join("log.jsonl"))
+        .with_context(|| format!("{}: cannot open the log", out.display()))?;
+    let (t0, mut seen) = (Instant::now(), 0usize);
+    let last = stop_after.map_or(s.epochs, |k| (state.epoch + k).min(s.epochs));
+    for epoch in state.epoch..last {
+        let mut it = ds.loader(Split::Train, &s.loader, epoch as u64);
+        loop {
+            let chunk: Vec<Example> = it
+                .by_ref()
+                .take(s.batch_size)
+                .collect::<cofl_data::Result<_>>()?;
+            if chunk.is_empty() {
+                break;
+            }
+            let t = Instant::now();
+            let lr = s.lr * schedule.factor(state.step);
+            let st = preset.step(&chunk, lr, s.clip)?;
+            state.step += 1;
+            seen += chunk.len();
+            let line = LogLine {
+                step: state.step,
+                epoch,
+                loss: st.loss,
+                loss_dir: st.loss_dir,
+                loss_mag: st.loss_mag,
+                lr,
+                grad_norm: st.grad_norm,
+                samples_per_s: chunk.len() as f64 / t.elapsed().as_secs_f64().max(1e-9),
+            };
+            use std::io::Write;
+            writeln!(log, "{}", serde_json::to_string(&line)?)?;
+            pb.set_message(format!("loss {:.4}", line.loss));
+            pb.inc(1);
+        }
+        // Validation (the whole val split, fixed queries).
+        let val_cfg = LoaderConfig {
+            shuffle: false,
+            ..s.loader.clone()
+        };
+        let mut vit = ds.loader(Split::Val, &val_cfg, 0);
+        let (mut sum, mut n) = (0.0, 0usize);
+        loop {
+            let chunk: Vec<Example> = vit
+                .by_ref()
+                .take(s.batch_size)
+                .collect::<cofl_data::Result<_>>()?;
+            if chunk.is_empty() {
+                break;
+            }
+            sum += preset.eval(&chunk)?.loss * chunk.len() as f64;
+            n += chunk.len();
+        }
+        let val = if n > 0 { sum / n as f64 } else { f64::NAN };
+        state.val_losses.push((n > 0).then_some(val));
+        state.epoch = epoch + 1;
+        preset.save(out, true)?;
+        if n > 0 && state.best_val_loss.is_none_or(|b| val < b) {
+            state.best_val_loss = Some(val);
+            preset.save(&out.join("best"), false)?;
+        }
+        write_atomic(
+            &out.join("state.json"),
+            serde_json::to_string_pretty(&state)?.as_bytes(),
+        )?;
+        plot_curves(out)?;
+    }
+    pb.finish_and_clear();
+    Ok(seen as f64 / t0.elapsed().as_secs_f64().max(1e-9))
+}
+
+struct TinyPreset {
+    cfg: TrainConfig,
+    tok: tokenizers::Tokenizer,
+    trainer: TinyTrainer,
+}
+
+impl Preset for TinyPreset {
+    fn step(&mut self, examples: &[Example], lr: f64, clip: f64) -> Result<StepStats> {
+        let batch = to_batch(examples, &self.tok)?;
+        Ok(self.trainer.train_step(&batch, lr, clip)?)
+    }
+    fn eval(&mut self, examples: &[Example]) -> Result<StepStats> {
+        Ok(self.trainer.eval(&to_batch(examples, &self.tok)?)?)
+    }
+    fn save(&self, dir: &Path, with_optimizer: bool) -> Result<()> {
+        save_run_files(dir, &self.cfg, &self.tok)?;
+        Ok(self.trainer.save(dir, with_optimizer)?)
+    }
+    fn param_count(&self) -> usize {
+        self.trainer.param_count()
+    }
+}
+
 /// Train the tiny preset on `data` into the run directory `out`, resuming when `out` holds a run
 /// with the same configuration. `stop_after` ends this invocation after that many epochs (for job
 /// schedulers with time limits); rerunning continues exactly where it stopped.
@@ -183,127 +351,47 @@ pub fn run_train(
     let tok = build_word_tokenizer(&words, cfg.encoders.max_text_len)
         .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
     let mut trainer = TinyTrainer::new(&cfg.model, &cfg.encoders, cfg.optim, cfg.seed)?;
-    let state_path = out.join("state.json");
-    let mut state = TrainState::default();
-    if state_path.exists() {
-        let saved: TrainConfig =
-            serde_json::from_str(&std::fs::read_to_string(out.join("config.json"))?)
-                .with_context(|| format!("{}: unreadable config", out.display()))?;
-        // The epoch count may change between invocations (extend or shorten a run; the cosine
-        // schedule is stretched to the new length); nothing else may.
-        let comparable = TrainConfig {
-            epochs: saved.epochs,
-            ..cfg.clone()
-        };
-        if saved != comparable {
-            bail!(
-                "{}: holds a run with a different configuration; use a new --out",
-                out.display()
-            );
+    let resumed = resume_state(out, &cfg, |a, b| {
+        *a == TrainConfig {
+            epochs: a.epochs,
+            ..b.clone()
         }
-        state = serde_json::from_str(&std::fs::read_to_string(&state_path)?)
-            .with_context(|| format!("{}: unreadable", state_path.display()))?;
+    })?;
+    if resumed.is_some() {
         trainer.load(out)?;
     }
-    let loader_cfg = LoaderConfig {
-        image_size: cfg.image_size,
-        queries: cfg.queries,
-        sampler: cfg.sampler,
-        seed: cfg.seed,
-        shuffle: true,
-        prefetch: cfg.batch_size * 2,
-    };
-    let n_train = ds.split(Split::Train).len();
-    let steps_per_epoch = n_train.div_ceil(cfg.batch_size);
-    let schedule = CosineSchedule {
+    let mut state = resumed.unwrap_or_default();
+    let settings = LoopSettings {
+        epochs: cfg.epochs,
+        batch_size: cfg.batch_size,
+        lr: cfg.optim.lr,
         warmup_steps: cfg.warmup_steps,
-        total_steps: steps_per_epoch * cfg.epochs,
-        min_ratio: cfg.min_lr_ratio,
+        min_lr_ratio: cfg.min_lr_ratio,
+        clip: cfg.clip,
+        loader: LoaderConfig {
+            image_size: cfg.image_size,
+            queries: cfg.queries,
+            sampler: cfg.sampler,
+            seed: cfg.seed,
+            shuffle: true,
+            prefetch: cfg.batch_size * 2,
+        },
     };
-    let pb = indicatif::ProgressBar::new((steps_per_epoch * cfg.epochs) as u64);
-    if !progress {
-        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    pb.set_position(state.step as u64);
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(out.join("log.jsonl"))
-        .with_context(|| format!("{}: cannot open the log", out.display()))?;
-    let (t0, mut seen) = (Instant::now(), 0usize);
-    let last = stop_after.map_or(cfg.epochs, |k| (state.epoch + k).min(cfg.epochs));
-    for epoch in state.epoch..last {
-        let mut it = ds.loader(Split::Train, &loader_cfg, epoch as u64);
-        loop {
-            let chunk: Vec<Example> = it
-                .by_ref()
-                .take(cfg.batch_size)
-                .collect::<cofl_data::Result<_>>()?;
-            if chunk.is_empty() {
-                break;
-            }
-            let t = Instant::now();
-            let batch = to_batch(&chunk, &tok)?;
-            let lr = cfg.optim.lr * schedule.factor(state.step);
-            let st = trainer.train_step(&batch, lr, cfg.clip)?;
-            state.step += 1;
-            seen += chunk.len();
-            let line = LogLine {
-                step: state.step,
-                epoch,
-                loss: st.loss,
-                loss_dir: st.loss_dir,
-                loss_mag: st.loss_mag,
-                lr,
-                grad_norm: st.grad_norm,
-                samples_per_s: chunk.len() as f64 / t.elapsed().as_secs_f64().max(1e-9),
-            };
-            use std::io::Write;
-            writeln!(log, "{}", serde_json::to_string(&line)?)?;
-            pb.set_message(format!("loss {:.4}", line.loss));
-            pb.inc(1);
-        }
-        // Validation (the whole val split, fixed queries).
-        let val_cfg = LoaderConfig {
-            shuffle: false,
-            ..loader_cfg.clone()
-        };
-        let mut vit = ds.loader(Split::Val, &val_cfg, 0);
-        let (mut sum, mut n) = (0.0, 0usize);
-        loop {
-            let chunk: Vec<Example> = vit
-                .by_ref()
-                .take(cfg.batch_size)
-                .collect::<cofl_data::Result<_>>()?;
-            if chunk.is_empty() {
-                break;
-            }
-            let batch = to_batch(&chunk, &tok)?;
-            sum += trainer.eval(&batch)?.loss * chunk.len() as f64;
-            n += chunk.len();
-        }
-        let val = if n > 0 { sum / n as f64 } else { f64::NAN };
-        state.val_losses.push((n > 0).then_some(val));
-        state.epoch = epoch + 1;
-        save_run_files(out, &cfg, &tok)?;
-        trainer.save(out, true)?;
-        if n > 0 && state.best_val_loss.is_none_or(|b| val < b) {
-            state.best_val_loss = Some(val);
-            save_run_files(&out.join("best"), &cfg, &tok)?;
-            trainer.save(&out.join("best"), false)?;
-        }
-        write_atomic(
-            &state_path,
-            serde_json::to_string_pretty(&state)?.as_bytes(),
-        )?;
-        plot_curves(out)?;
-    }
-    pb.finish_and_clear();
+    let mut preset = TinyPreset { cfg, tok, trainer };
+    let samples_per_s = train_loop(
+        &ds,
+        &settings,
+        &mut preset,
+        out,
+        &mut state,
+        progress,
+        stop_after,
+    )?;
     Ok(TrainReport {
         out: out.to_path_buf(),
         state,
-        samples_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
-        parameters: trainer.param_count(),
+        samples_per_s,
+        parameters: preset.param_count(),
     })
 }
 

@@ -162,3 +162,91 @@ fn the_shipped_model_navigates_the_shipped_example() {
     .sqrt();
     assert!(err < 0.1, "final goal error on the example: {err}");
 }
+
+#[test]
+fn paper_preset_trains_the_head_on_cached_frozen_features_and_evaluates() {
+    use cofl::model::features::write_random_siglip;
+    use cofl::model::siglip::SiglipConfig;
+    use cofl::paper_train::{PaperTrainConfig, run_train_paper};
+    let d = scratch("paper");
+    let mut synth: SynthConfig = toml::from_str(
+        "val_fraction = 0.5\n[render]\nsize = 48\noblique_views = 1\n[samples]\nper_view = 1\nmin_target_pixels = 6\n",
+    )
+    .unwrap();
+    synth.scenes = 2;
+    synth.seed = 12;
+    let data = d.join("data");
+    run_synth(&data, &synth, Shard::ALL, false).unwrap();
+    // A stand-in for a downloaded SigLIP 2 checkpoint: the tiny tower shapes, random weights,
+    // a word-level tokenizer over the instruction vocabulary.
+    let ds = cofl::data::loader::Dataset::open(&data).unwrap();
+    let vocab = cofl::annotate::vocabulary_for(ds.labels()).unwrap();
+    let words = cofl::model::tokenizer::instruction_words(&vocab, 20);
+    let siglip = d.join("siglip");
+    write_random_siglip(&siglip, &SiglipConfig::tiny(), &words, 4).unwrap();
+    let mut cfg: PaperTrainConfig = toml::from_str(
+        "epochs = 1\nbatch_size = 4\nqueries = 32\nwarmup_steps = 2\n[model]\nhidden_size = 32\nnum_fusion_layers = 1\nnum_decoder_layers = 1\nnum_attention_heads = 2\nintermediate_size = 64\nnum_fourier_features = 8\nmagnitude_hidden_sizes = [16]\ndirection_hidden_sizes = [16]\n",
+    )
+    .unwrap();
+    cfg.siglip = siglip.clone();
+    let run = d.join("run");
+    let r = run_train_paper(&data, &cfg, &run, false, None).unwrap();
+    assert!(r.state.step > 0 && r.state.best_val_loss.unwrap().is_finite());
+    // One feature file per distinct view and per distinct instruction used.
+    let n_files = |sub: &str| {
+        std::fs::read_dir(run.join("features").join(sub))
+            .unwrap()
+            .count()
+    };
+    let views: std::collections::BTreeSet<&str> =
+        ds.samples().iter().map(|s| s.image.as_str()).collect();
+    let texts: std::collections::BTreeSet<&str> = ds
+        .samples()
+        .iter()
+        .map(|s| s.instruction.as_str())
+        .collect();
+    assert_eq!(n_files("views"), views.len());
+    assert_eq!(n_files("texts"), 2 * texts.len());
+    // Extending the run by an epoch resumes it; the cached features are reused.
+    let before = std::fs::metadata(run.join("features/views"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let r2 = run_train_paper(
+        &data,
+        &PaperTrainConfig {
+            epochs: 2,
+            ..cfg.clone()
+        },
+        &run,
+        false,
+        None,
+    )
+    .unwrap();
+    assert_eq!(r2.state.epoch, 2);
+    assert_eq!(
+        std::fs::metadata(run.join("features/views"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        before
+    );
+    // The run directory is a checkpoint for eval.
+    let job = EvalJob {
+        data: data.clone(),
+        split: Split::All,
+        checkpoint: Some(run.clone()),
+        methods: vec!["cofl".into(), "gt".into()],
+        settings: MethodSettings {
+            grid: 16,
+            ..MethodSettings::default()
+        },
+        limit: Some(4),
+        json: None,
+        out: None,
+        gallery_rows: 1,
+    };
+    let e = run_eval(&job, false).unwrap();
+    let (_, s) = &e.summaries[0];
+    assert!(s.fge.is_finite() && s.ae.unwrap().is_finite() && s.episodes == 4);
+}

@@ -223,7 +223,12 @@ struct TrainArgs {
     /// Model preset.
     #[arg(long, value_enum, default_value_t = PresetArg::Tiny)]
     preset: PresetArg,
-    /// Training configuration (TOML, fields of TrainConfig); flags override it.
+    /// SigLIP (2) checkpoint directory for --preset paper (config.json, model.safetensors,
+    /// tokenizer.json; e.g. a snapshot of google/siglip2-base-patch16-224).
+    #[arg(long, value_name = "DIR")]
+    siglip: Option<PathBuf>,
+    /// Training configuration (TOML, fields of TrainConfig or, with --preset paper,
+    /// PaperTrainConfig); flags override it.
     #[arg(long, value_name = "FILE.toml")]
     config: Option<PathBuf>,
     /// Run directory (resumed when it holds a run with the same configuration).
@@ -753,33 +758,61 @@ fn data(cmd: DataCommand) -> Result<()> {
     Ok(())
 }
 
-fn train(a: TrainArgs) -> Result<()> {
-    use cofl::train_job::{TrainConfig, run_train};
-    if matches!(a.preset, PresetArg::Paper) {
-        anyhow::bail!(
-            "--preset paper needs the SigLIP 2 feature pipeline, which is not wired into training yet; use --preset tiny"
-        );
-    }
-    let mut cfg: TrainConfig = match &a.config {
+fn read_toml<T: serde::de::DeserializeOwned + Default>(
+    path: Option<&std::path::Path>,
+) -> Result<T> {
+    match path {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .map_err(|e| anyhow::anyhow!("{}: cannot read ({e})", p.display()))?;
-            toml::from_str(&text)
-                .map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))?
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))
         }
-        None => TrainConfig::default(),
-    };
+        None => Ok(T::default()),
+    }
+}
+
+fn train(a: TrainArgs) -> Result<()> {
+    use cofl::paper_train::{PaperTrainConfig, run_train_paper};
+    use cofl::train_job::{TrainConfig, run_train};
+    if let Some(b) = a.batch_size {
+        anyhow::ensure!(b >= 1, "--batch-size must be at least 1");
+    }
+    if matches!(a.preset, PresetArg::Paper) {
+        let mut cfg: PaperTrainConfig = read_toml(a.config.as_deref())?;
+        if let Some(d) = a.siglip {
+            cfg.siglip = d;
+        }
+        if let Some(e) = a.epochs {
+            cfg.epochs = e;
+        }
+        if let Some(b) = a.batch_size {
+            cfg.batch_size = b;
+        }
+        if let Some(s) = a.seed {
+            cfg.seed = s;
+        }
+        let r = run_train_paper(&a.data, &cfg, &a.out, !a.quiet, a.stop_after)?;
+        return report_training(&r);
+    }
+    anyhow::ensure!(
+        a.siglip.is_none(),
+        "--siglip applies only to --preset paper"
+    );
+    let mut cfg: TrainConfig = read_toml(a.config.as_deref())?;
     if let Some(e) = a.epochs {
         cfg.epochs = e;
     }
     if let Some(b) = a.batch_size {
-        anyhow::ensure!(b >= 1, "--batch-size must be at least 1");
         cfg.batch_size = b;
     }
     if let Some(s) = a.seed {
         cfg.seed = s;
     }
     let r = run_train(&a.data, &cfg, &a.out, !a.quiet, a.stop_after)?;
+    report_training(&r)
+}
+
+fn report_training(r: &cofl::train_job::TrainReport) -> Result<()> {
     println!(
         "trained {} parameters to step {} (epoch {}): best validation loss {}, {:.1} samples/s; run in {}",
         r.parameters,

@@ -640,7 +640,7 @@ fn training_resumes_exactly_and_keeps_the_best_checkpoint() {
     );
     run_err(
         &mut train(&d.join("p"), &["--preset", "paper"]),
-        "not wired",
+        "needs --siglip",
     );
 }
 

@@ -12,7 +12,7 @@ use candle_nn::VarMap;
 
 use crate::cofl::seeded_var_builder;
 use crate::cofl::{CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConfig};
-use crate::siglip::{SiglipConfig, SiglipModel};
+use crate::siglip::{SiglipConfig, SiglipModel, preprocess_image};
 
 /// One (image, instruction) in host memory.
 #[derive(Debug, Clone, Copy)]
@@ -172,7 +172,7 @@ impl PaperPredictor {
         let device = Device::Cpu;
         let varmap = VarMap::new();
         let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
-        let head = CoflModel::new(head, vb.pp("head"))?;
+        let head = CoflModel::new(head, vb)?;
         Ok(Self {
             _varmap: varmap,
             siglip,
@@ -181,17 +181,50 @@ impl PaperPredictor {
         })
     }
 
+    /// Pretrained towers from a SigLIP directory and a trained head (`model.safetensors` of
+    /// [`crate::features::HeadTrainer`]).
+    pub fn load(siglip: SiglipModel, head: &CoflConfig, weights: &Path) -> Result<Self> {
+        let mut p = Self::with_towers(siglip, head, 0)?;
+        p._varmap.load(weights)?;
+        Ok(p)
+    }
+
+    /// [`Self::load`] with the towers read from a Hugging Face SigLIP directory (its
+    /// `tokenizer.json` included).
+    pub fn from_dirs(siglip_dir: &Path, head: &CoflConfig, weights: &Path) -> Result<Self> {
+        let towers = SiglipModel::from_dir(siglip_dir, &Device::Cpu)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        Self::load(towers, head, weights)
+    }
+
     /// Text length the towers expect (instructions are padded to it).
     pub fn text_len(&self) -> usize {
         self.siglip.config().text_config.max_position_embeddings
     }
 }
 
-impl Predictor for PaperPredictor {
-    fn field(&self, input: &HostInput<'_>) -> Result<ContextField> {
-        let (img, ids, _) = input.tensors(&self.device)?;
-        let v = self.siglip.forward_vision(&img)?;
-        let t = self.siglip.forward_text(&ids)?;
+impl PaperPredictor {
+    /// The field of an RGB image and an instruction: SigLIP preprocessing and the checkpoint's
+    /// tokenizer (padded to the model's length), then [`Predictor::field`].
+    pub fn field_for(&self, img: &image::RgbImage, text: &str) -> Result<ContextField> {
+        let size = self.image_size();
+        let px = preprocess_image(
+            &image::DynamicImage::ImageRgb8(img.clone()),
+            size,
+            &self.device,
+        )?;
+        let tok = self.siglip.tokenizer().ok_or_else(|| {
+            candle_core::Error::Msg("the SigLIP checkpoint has no tokenizer.json".into())
+        })?;
+        let ids = tok
+            .encode_batch(&[text], &self.device)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        self.field_tensors(&px, &ids)
+    }
+
+    fn field_tensors(&self, img: &Tensor, ids: &Tensor) -> Result<ContextField> {
+        let v = self.siglip.forward_vision(img)?;
+        let t = self.siglip.forward_text(ids)?;
         // SigLIP 2 pads to a fixed length and attends to every position (no mask).
         let c = self.head.context(
             &v.last_hidden_state,
@@ -200,6 +233,13 @@ impl Predictor for PaperPredictor {
             None,
         )?;
         self.head.context_field(&c)
+    }
+}
+
+impl Predictor for PaperPredictor {
+    fn field(&self, input: &HostInput<'_>) -> Result<ContextField> {
+        let (img, ids, _) = input.tensors(&self.device)?;
+        self.field_tensors(&img, &ids)
     }
 
     fn image_size(&self) -> usize {

@@ -47,6 +47,43 @@ pub struct StepStats {
     pub grad_norm: f64,
 }
 
+impl StepStats {
+    /// The scalars of `loss` with the gradient norm.
+    pub fn from_loss(loss: &crate::cofl::FlowLoss, grad_norm: f64) -> Result<Self> {
+        Ok(Self {
+            loss: f64::from(loss.total.to_scalar::<f32>()?),
+            loss_dir: f64::from(loss.direction.to_scalar::<f32>()?),
+            loss_mag: f64::from(loss.magnitude.to_scalar::<f32>()?),
+            grad_norm,
+        })
+    }
+}
+
+/// Write `model.safetensors` (and, with an optimiser, `optimizer.safetensors`) into `dir`, each
+/// through a temporary name.
+pub fn save_state(varmap: &VarMap, opt: Option<&AdamW>, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let tmp = dir.join("model.safetensors.partial");
+    varmap.save(&tmp)?;
+    std::fs::rename(&tmp, dir.join("model.safetensors"))?;
+    if let Some(opt) = opt {
+        let tmp = dir.join("optimizer.safetensors.partial");
+        opt.save(&tmp)?;
+        std::fs::rename(&tmp, dir.join("optimizer.safetensors"))?;
+    }
+    Ok(())
+}
+
+/// Load what [`save_state`] wrote (the optimiser state only when present).
+pub fn load_state(varmap: &mut VarMap, opt: &mut AdamW, dir: &Path) -> Result<()> {
+    varmap.load(dir.join("model.safetensors"))?;
+    let p = dir.join("optimizer.safetensors");
+    if p.exists() {
+        opt.load(&p)?;
+    }
+    Ok(())
+}
+
 /// The tiny model with its variables and optimiser.
 pub struct TinyTrainer {
     varmap: VarMap,
@@ -108,47 +145,22 @@ impl TinyTrainer {
         let l = self.losses(b)?;
         let grads = l.total.backward()?;
         let grad_norm = self.opt.step(&grads, lr, Some(clip))?;
-        Ok(StepStats {
-            loss: f64::from(l.total.to_scalar::<f32>()?),
-            loss_dir: f64::from(l.direction.to_scalar::<f32>()?),
-            loss_mag: f64::from(l.magnitude.to_scalar::<f32>()?),
-            grad_norm,
-        })
+        StepStats::from_loss(&l, grad_norm)
     }
 
     /// Losses without an update.
     pub fn eval(&self, b: &HostBatch) -> Result<StepStats> {
-        let l = self.losses(b)?;
-        Ok(StepStats {
-            loss: f64::from(l.total.to_scalar::<f32>()?),
-            loss_dir: f64::from(l.direction.to_scalar::<f32>()?),
-            loss_mag: f64::from(l.magnitude.to_scalar::<f32>()?),
-            grad_norm: 0.0,
-        })
+        StepStats::from_loss(&self.losses(b)?, 0.0)
     }
 
     /// Write `model.safetensors` (and, with `with_optimizer`, `optimizer.safetensors`) into
     /// `dir`, each through a temporary name.
     pub fn save(&self, dir: &Path, with_optimizer: bool) -> Result<()> {
-        std::fs::create_dir_all(dir)?;
-        let tmp = dir.join("model.safetensors.partial");
-        self.varmap.save(&tmp)?;
-        std::fs::rename(&tmp, dir.join("model.safetensors"))?;
-        if with_optimizer {
-            let tmp = dir.join("optimizer.safetensors.partial");
-            self.opt.save(&tmp)?;
-            std::fs::rename(&tmp, dir.join("optimizer.safetensors"))?;
-        }
-        Ok(())
+        save_state(&self.varmap, with_optimizer.then_some(&self.opt), dir)
     }
 
     /// Load what [`TinyTrainer::save`] wrote (the optimiser state only when present).
     pub fn load(&mut self, dir: &Path) -> Result<()> {
-        self.varmap.load(dir.join("model.safetensors"))?;
-        let opt = dir.join("optimizer.safetensors");
-        if opt.exists() {
-            self.opt.load(&opt)?;
-        }
-        Ok(())
+        load_state(&mut self.varmap, &mut self.opt, dir)
     }
 }
