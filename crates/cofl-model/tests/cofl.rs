@@ -349,6 +349,7 @@ fn tiny_encoder_gradients_match_finite_differences_f64() {
     };
     let enc = TinyEncoderConfig {
         cnn_channels: vec![4],
+        cnn_blocks: 1,
         grid_size: 2,
         vocab_size: 11,
         max_text_len: 5,

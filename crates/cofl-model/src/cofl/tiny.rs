@@ -19,6 +19,9 @@ pub struct TinyEncoderConfig {
     /// then one 3×3 stride-2 convolution per further entry and a last 3×3 stride-2 convolution to
     /// `vision_hidden_size` (total stride 4·2^len).
     pub cnn_channels: Vec<usize>,
+    /// Residual 3×3 stride-1 convolutions after each strided one (`x + act(conv(x))`, keys
+    /// `blocks.{i}.{j}`); 0 (the default) gives the plain strided CNN.
+    pub cnn_blocks: usize,
     /// The feature map is average-pooled (adaptively) to `grid_size × grid_size` tokens.
     pub grid_size: usize,
     /// Size of the token-id vocabulary.
@@ -49,6 +52,7 @@ impl TinyEncoderConfig {
     pub fn tiny() -> Self {
         Self {
             cnn_channels: vec![32, 64],
+            cnn_blocks: 0,
             grid_size: 8,
             vocab_size: 512,
             max_text_len: 32,
@@ -106,6 +110,7 @@ fn adaptive_pool_matrix(n_in: usize, n_out: usize, dtype: DType, dev: &Device) -
 #[derive(Debug, Clone)]
 pub struct TinyCnnEncoder {
     convs: Vec<Conv2d>,
+    blocks: Vec<Vec<Conv2d>>,
     pos_embed: Tensor,
     norm: LayerNorm,
     grid_size: usize,
@@ -119,6 +124,7 @@ impl TinyCnnEncoder {
             candle_core::bail!("TinyEncoderConfig needs cnn_channels, a grid size and a width");
         }
         let mut convs = Vec::new();
+        let mut blocks = Vec::new();
         let mut c_in = 3;
         for (i, &c) in cfg
             .cnn_channels
@@ -132,6 +138,11 @@ impl TinyCnnEncoder {
             } else {
                 conv(c_in, c, 3, 2, 1, vbi)?
             });
+            blocks.push(
+                (0..cfg.cnn_blocks)
+                    .map(|j| conv(c, c, 3, 1, 1, vb.pp(format!("blocks.{i}.{j}"))))
+                    .collect::<Result<Vec<_>>>()?,
+            );
             c_in = c;
         }
         let tokens = cfg.grid_size * cfg.grid_size;
@@ -145,6 +156,7 @@ impl TinyCnnEncoder {
         )?;
         Ok(Self {
             convs,
+            blocks,
             pos_embed,
             norm: LayerNorm::new(out_dim, cfg.layer_norm_eps, vb.pp("norm"))?,
             grid_size: cfg.grid_size,
@@ -156,6 +168,7 @@ impl TinyCnnEncoder {
     pub fn param_count(&self) -> usize {
         self.convs
             .iter()
+            .chain(self.blocks.iter().flatten())
             .map(|c| c.weight().elem_count() + c.bias().map_or(0, Tensor::elem_count))
             .sum::<usize>()
             + self.pos_embed.elem_count()
@@ -170,6 +183,9 @@ impl TinyCnnEncoder {
             x = c.forward(&x)?;
             if i + 1 < self.convs.len() {
                 x = self.act.apply(&x)?;
+            }
+            for b in &self.blocks[i] {
+                x = (&x + self.act.apply(&b.forward(&x)?)?)?;
             }
         }
         let (b, c, h, w) = x.dims4()?;
