@@ -23,6 +23,10 @@ use cofl_model::trainer::{HostBatch, StepStats, TinyTrainer};
 
 use crate::io::{write_atomic, write_png};
 
+/// Instructions synthesised per (category, layout, instance, side) to collect the tiny
+/// tokenizer's words (see [`instruction_words`]).
+pub const TOKENIZER_SAMPLES: usize = 6;
+
 /// Everything a training run is made of (saved as the run's `config.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -345,7 +349,7 @@ pub fn run_train(
     }
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
     let vocab = cofl_annotate::vocabulary_for(ds.labels())?;
-    let words = instruction_words(&vocab, 20);
+    let words = instruction_words(&vocab, TOKENIZER_SAMPLES);
     let mut cfg = cfg.clone();
     cfg.encoders.vocab_size = words.len() + 2;
     let tok = build_word_tokenizer(&words, cfg.encoders.max_text_len)

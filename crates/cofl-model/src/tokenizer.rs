@@ -18,8 +18,8 @@ pub const PAD: &str = "[PAD]";
 pub const UNK: &str = "[UNK]";
 
 /// Every word (and punctuation token) the instruction synthesiser produces with `vocab`:
-/// its phrases, plus the words of `samples` random instructions per category with random
-/// instances, sides and descriptors (deterministic).
+/// its phrases, plus the words of `samples` random instructions per category, instance layout
+/// (rows, columns and grids of one to six), instance and side (deterministic).
 pub fn instruction_words(vocab: &Vocabulary, samples: usize) -> BTreeSet<String> {
     let mut words = BTreeSet::new();
     let split = |text: &str, words: &mut BTreeSet<String>| {
@@ -42,27 +42,55 @@ pub fn instruction_words(vocab: &Vocabulary, samples: usize) -> BTreeSet<String>
         }
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x70_6b_e7);
-    let layouts: [&[[f64; 2]]; 4] = [
+    // Instance layouts covering every descriptor the synthesiser uses: single instances, rows and
+    // columns of two to six (ordinals from either end, "leftmost", "upper", …) and grids.
+    let layouts: [&[[f64; 2]]; 9] = [
         &[[0.5, 0.5]],
         &[[0.2, 0.3], [0.8, 0.7]],
+        &[[0.5, 0.2], [0.5, 0.8]],
         &[[0.1, 0.5], [0.5, 0.5], [0.9, 0.5]],
+        &[[0.5, 0.1], [0.5, 0.5], [0.5, 0.9]],
         &[[0.2, 0.2], [0.8, 0.2], [0.2, 0.8], [0.8, 0.8]],
+        &[[0.1, 0.5], [0.3, 0.5], [0.5, 0.5], [0.7, 0.5], [0.9, 0.5]],
+        &[
+            [0.5, 0.1],
+            [0.5, 0.25],
+            [0.5, 0.4],
+            [0.5, 0.55],
+            [0.5, 0.7],
+            [0.5, 0.85],
+        ],
+        &[
+            [0.1, 0.2],
+            [0.5, 0.2],
+            [0.9, 0.2],
+            [0.1, 0.8],
+            [0.5, 0.8],
+            [0.9, 0.8],
+        ],
+    ];
+    let sides = [
+        None,
+        Some(Side::Left),
+        Some(Side::Right),
+        Some(Side::Top),
+        Some(Side::Bottom),
     ];
     for category in vocab.categories() {
         for phrase in vocab.phrases(category).unwrap_or_default() {
             split(phrase, &mut words);
         }
-        for i in 0..samples {
-            let layout = layouts[i % layouts.len()];
-            let side = [
-                None,
-                Some(Side::Left),
-                Some(Side::Right),
-                Some(Side::Top),
-                Some(Side::Bottom),
-            ][i % 5];
-            if let Ok(ins) = synthesize(vocab, category, layout, i % layout.len(), side, &mut rng) {
-                split(&ins.text, &mut words);
+        for layout in layouts {
+            for instance in 0..layout.len() {
+                for side in sides {
+                    for _ in 0..samples {
+                        if let Ok(ins) =
+                            synthesize(vocab, category, layout, instance, side, &mut rng)
+                        {
+                            split(&ins.text, &mut words);
+                        }
+                    }
+                }
             }
         }
     }
@@ -112,6 +140,47 @@ pub fn encode(tok: &Tokenizer, text: &str) -> tokenizers::Result<(Vec<u32>, Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Random layouts of one to six instances anywhere, any instance and side: every word the
+    /// synthesiser writes is in the tokenizer (ordinals and "upper"/"leftmost" descriptors
+    /// included).
+    #[test]
+    fn random_instructions_have_no_unknown_words() {
+        use rand::RngExt;
+        let vocab = Vocabulary::mpcat40();
+        let tok = build_word_tokenizer(&instruction_words(&vocab, 6), 40).unwrap();
+        let cats: Vec<&str> = vocab.categories().collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
+        let sides = [
+            None,
+            Some(Side::Left),
+            Some(Side::Right),
+            Some(Side::Top),
+            Some(Side::Bottom),
+        ];
+        let mut checked = 0;
+        for _ in 0..3000 {
+            let n = rng.random_range(1..=6);
+            let layout: Vec<[f64; 2]> = (0..n)
+                .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)])
+                .collect();
+            let cat = cats[rng.random_range(0..cats.len())];
+            let side = sides[rng.random_range(0..sides.len())];
+            let Ok(ins) = synthesize(&vocab, cat, &layout, rng.random_range(0..n), side, &mut rng)
+            else {
+                continue;
+            };
+            let (ids, mask) = encode(&tok, &ins.text).unwrap();
+            let k = mask.iter().filter(|&&m| m == 1).count();
+            assert!(
+                ids[..k].iter().all(|&i| i != 1),
+                "unknown word in {:?}",
+                ins.text
+            );
+            checked += 1;
+        }
+        assert!(checked > 2000, "{checked}");
+    }
 
     #[test]
     fn every_synthesised_instruction_is_in_vocabulary() {
