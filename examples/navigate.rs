@@ -35,6 +35,7 @@ fn main() -> Result<()> {
         grid: 100,
         rollout: RolloutParams::default(),
         dense: false,
+        halo: cofl::methods::DEFAULT_HALO,
         repeat: 5,
         render: Some(out.join("navigate.png")),
         json: None,

@@ -36,6 +36,8 @@ pub struct BenchJob {
     pub start: [f64; 2],
     /// Grid sizes.
     pub grids: Vec<usize>,
+    /// Halo of the lazy grid.
+    pub halo: usize,
     /// Rollout (T = 100 in the paper).
     pub rollout: RolloutParams,
     /// Timed repetitions per point for the tiny model (median reported); the paper
@@ -118,7 +120,7 @@ fn measure(
                     rollout(&mut grid, &[job.start], &job.rollout)?;
                     (nodes, batches) = (grid.evaluated_nodes(), 1);
                 } else {
-                    let mut grid = LazyGrid::new(base, g)?;
+                    let mut grid = LazyGrid::new(base, g)?.with_halo(job.halo);
                     rollout(&mut grid, &[job.start], &job.rollout)?;
                     (nodes, batches) = (grid.evaluated_nodes(), grid.batches());
                 }

@@ -129,6 +129,8 @@ pub const METHOD_NAMES: [&str; 4] = ["cofl", "gt", "naive", "planner"];
 pub struct MethodSettings {
     /// Query grid side `g̃` (also the AE/ME grid).
     pub grid: usize,
+    /// Halo of the lazy grid (see `LazyGrid::with_halo`; trajectories do not depend on it).
+    pub halo: usize,
     /// Rollout.
     pub rollout: RolloutParams,
     /// Planner occupancy grid side `G`.
@@ -141,6 +143,7 @@ impl Default for MethodSettings {
     fn default() -> Self {
         Self {
             grid: 100,
+            halo: DEFAULT_HALO,
             rollout: RolloutParams::default(),
             planner_grid: 128,
             planner_margin_px: 10.0,
@@ -186,15 +189,20 @@ impl<'a> CoflMethod<'a> {
     }
 }
 
-/// Roll `field` out from `starts` through a lazy `g × g` grid; returns the trajectories and the
-/// nodes evaluated.
+/// The lazy grid's default halo: one ring of nodes around every miss (fewer, larger decoder calls;
+/// measured in BENCHMARKS.md).
+pub const DEFAULT_HALO: usize = 1;
+
+/// Roll `field` out from `starts` through a lazy `g × g` grid with `halo`; returns the
+/// trajectories, the nodes evaluated and the field.
 pub fn lazy_rollout<F: FlowField>(
     field: F,
     starts: &[[f64; 2]],
     g: usize,
+    halo: usize,
     params: &RolloutParams,
 ) -> Result<(cofl_rollout::Trajectories, usize, F)> {
-    let mut lazy = LazyGrid::new(field, g)?;
+    let mut lazy = LazyGrid::new(field, g)?.with_halo(halo);
     let traj = rollout(&mut lazy, starts, params)?;
     let nodes = lazy.evaluated_nodes();
     Ok((traj, nodes, lazy.into_inner()))
@@ -217,6 +225,7 @@ impl Method for CoflMethod<'_> {
             base,
             &[ep.start],
             self.settings.grid,
+            self.settings.halo,
             &self.settings.rollout,
         )?;
         let latency_ms = t.elapsed().as_secs_f64() * 1e3;

@@ -30,6 +30,8 @@ pub struct NavigateJob {
     pub grid: usize,
     /// Rollout.
     pub rollout: RolloutParams,
+    /// Halo of the lazy grid.
+    pub halo: usize,
     /// Evaluate the whole grid first (the paper's dense grid) instead of lazily.
     pub dense: bool,
     /// Timed repetitions (the reported latency is their median).
@@ -100,7 +102,7 @@ pub fn run_navigate(job: &NavigateJob) -> Result<NavigateReport> {
             let traj = rollout(&mut grid, &job.starts, &job.rollout)?;
             (traj, grid.evaluated_nodes(), base)
         } else {
-            lazy_rollout(base, &job.starts, job.grid, &job.rollout)?
+            lazy_rollout(base, &job.starts, job.grid, job.halo, &job.rollout)?
         };
         let t2 = Instant::now();
         ctx_t.push((t1 - t0).as_secs_f64() * 1e3);

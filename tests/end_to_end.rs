@@ -115,6 +115,7 @@ fn the_shipped_model_navigates_the_shipped_example() {
         grid: 100,
         rollout: RolloutParams::default(),
         dense: false,
+        halo: cofl::methods::DEFAULT_HALO,
         repeat: 1,
         render: Some(picture.clone()),
         json: None,

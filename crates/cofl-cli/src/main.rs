@@ -90,6 +90,9 @@ struct EvalArgs {
     /// Query grid side g̃ (also the grid of AE and ME).
     #[arg(long, default_value_t = 100)]
     grid: usize,
+    /// Halo of CoFL's lazy query grid.
+    #[arg(long, default_value_t = cofl::methods::DEFAULT_HALO)]
+    halo: usize,
     #[command(flatten)]
     rule: RuleArgs,
     /// Evaluate at most N episodes, evenly spread over the split.
@@ -137,6 +140,10 @@ struct NavigateArgs {
     /// Decode the whole grid first (the paper's dense grid) instead of lazily.
     #[arg(long)]
     dense: bool,
+    /// Rings of neighbouring nodes the lazy grid decodes with every miss (same trajectories,
+    /// fewer decoder calls).
+    #[arg(long, default_value_t = cofl::methods::DEFAULT_HALO)]
+    halo: usize,
     #[command(flatten)]
     rule: RuleArgs,
     /// Timed repetitions; the latency printed is their median.
@@ -173,6 +180,9 @@ struct BenchArgs {
     /// Grid sizes (default: the paper's 50,75,...,200).
     #[arg(long, value_delimiter = ',')]
     grids: Option<Vec<usize>>,
+    /// Halo of the lazy grid.
+    #[arg(long, default_value_t = cofl::methods::DEFAULT_HALO)]
+    halo: usize,
     #[command(flatten)]
     rule: RuleArgs,
     /// Timed repetitions per point (the paper configuration uses a fifth of them).
@@ -846,6 +856,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         methods,
         settings: MethodSettings {
             grid: a.grid,
+            halo: a.halo,
             rollout: a.rule.params()?,
             ..MethodSettings::default()
         },
@@ -896,6 +907,7 @@ fn navigate(a: NavigateArgs) -> Result<()> {
         grid: a.grid,
         rollout: a.rule.params()?,
         dense: a.dense,
+        halo: a.halo,
         repeat: a.repeat,
         render: a.render,
         json: a.json,
@@ -925,6 +937,7 @@ fn bench(a: BenchArgs) -> Result<()> {
             .transpose()?
             .unwrap_or(ex.start),
         grids: a.grids.unwrap_or_else(|| PAPER_GRIDS.to_vec()),
+        halo: a.halo,
         rollout: a.rule.params()?,
         repeat: a.repeat,
         out: a.out,

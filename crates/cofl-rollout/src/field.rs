@@ -197,6 +197,7 @@ pub struct LazyGrid<F> {
     evaluated: usize,
     batches: usize,
     pending: Vec<usize>,
+    halo: usize,
 }
 
 impl<F: FlowField> LazyGrid<F> {
@@ -211,7 +212,17 @@ impl<F: FlowField> LazyGrid<F> {
             evaluated: 0,
             batches: 0,
             pending: Vec::new(),
+            halo: 0,
         })
+    }
+
+    /// Also evaluate the unknown nodes within `halo` rows and columns of every node a lookup
+    /// misses, in the same batch. Trajectories do not change (node values are the base field's);
+    /// a rollout then sends far fewer, slightly larger batches — what a model with a per-call
+    /// cost wants. 0 (the default) evaluates exactly the corners touched.
+    pub fn with_halo(mut self, halo: usize) -> Self {
+        self.halo = halo;
+        self
     }
 
     /// Nodes evaluated so far.
@@ -251,6 +262,18 @@ impl<F: FlowField> FlowField for LazyGrid<F> {
                 if !self.known[n] {
                     self.known[n] = true; // marked now, filled below
                     self.pending.push(n);
+                    if self.halo > 0 {
+                        let (r, c, h) = (n / g, n % g, self.halo);
+                        for rr in r.saturating_sub(h)..(r + h + 1).min(g) {
+                            for cc in c.saturating_sub(h)..(c + h + 1).min(g) {
+                                let m = rr * g + cc;
+                                if !self.known[m] {
+                                    self.known[m] = true;
+                                    self.pending.push(m);
+                                }
+                            }
+                        }
+                    }
                 }
             }
         }

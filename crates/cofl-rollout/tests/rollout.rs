@@ -225,7 +225,16 @@ proptest! {
         let a = rollout(&mut dense, &starts, &params).unwrap();
         let mut lazy = LazyGrid::new(FnField(swirl), g).unwrap();
         let b = rollout(&mut lazy, &starts, &params).unwrap();
-        prop_assert_eq!(a, b);
+        prop_assert_eq!(&a, &b);
         prop_assert!(lazy.evaluated_nodes() <= g * g);
+        // A halo changes which nodes are evaluated when, never the trajectories, and needs no
+        // more batches than the plain lazy grid.
+        for halo in [1usize, 2] {
+            let mut h = LazyGrid::new(FnField(swirl), g).unwrap().with_halo(halo);
+            let c = rollout(&mut h, &starts, &params).unwrap();
+            prop_assert_eq!(&a, &c);
+            prop_assert!(h.batches() <= lazy.batches());
+            prop_assert!(h.evaluated_nodes() >= lazy.evaluated_nodes() && h.evaluated_nodes() <= g * g);
+        }
     }
 }
