@@ -296,6 +296,7 @@ pub fn run_train_paper(
             seed: cfg.seed,
             shuffle: true,
             prefetch: cfg.batch_size * 2,
+            goal_grid: 0,
         },
     };
     let cache = FeatureCache::new(&out.join("features"), towers, Arc::clone(&ds))?;

@@ -55,6 +55,10 @@ pub struct TrainConfig {
     pub clip: f64,
     /// Seed of the weights, the data order and the queries.
     pub seed: u64,
+    /// Weight of the auxiliary goal-localisation loss (cross-entropy of the context tokens'
+    /// goal logits against the share of the goal in each token's cell; needs
+    /// `encoders.goal_head`). 0 = off; the validation loss never includes it.
+    pub goal_weight: f64,
 }
 
 impl Default for TrainConfig {
@@ -75,6 +79,7 @@ impl Default for TrainConfig {
             min_lr_ratio: 0.05,
             clip: 1.0,
             seed: 0,
+            goal_weight: 0.0,
         }
     }
 }
@@ -103,6 +108,8 @@ struct LogLine {
     lr: f64,
     grad_norm: f64,
     samples_per_s: f64,
+    #[serde(default)]
+    loss_goal: f64,
 }
 
 /// What a run reports.
@@ -118,7 +125,11 @@ pub struct TrainReport {
     pub parameters: usize,
 }
 
-fn to_batch(examples: &[Example], tok: &tokenizers::Tokenizer) -> Result<HostBatch> {
+fn to_batch(
+    examples: &[Example],
+    tok: &tokenizers::Tokenizer,
+    goal_weight: f64,
+) -> Result<HostBatch> {
     let b = examples.len();
     let s = examples[0].image.width() as usize;
     let mut pixels = Vec::with_capacity(b * 3 * s * s);
@@ -150,6 +161,11 @@ fn to_batch(examples: &[Example], tok: &tokenizers::Tokenizer) -> Result<HostBat
         num_queries: examples[0].queries.len(),
         queries: flat(&|e| &e.queries),
         targets: flat(&|e| &e.targets),
+        goal_grid: examples
+            .iter()
+            .flat_map(|e| e.goal_grid.iter().copied())
+            .collect(),
+        goal_weight,
     })
 }
 
@@ -268,6 +284,7 @@ pub(crate) fn train_loop(
                 lr,
                 grad_norm: st.grad_norm,
                 samples_per_s: chunk.len() as f64 / t.elapsed().as_secs_f64().max(1e-9),
+                loss_goal: st.loss_goal,
             };
             use std::io::Write;
             writeln!(log, "{}", serde_json::to_string(&line)?)?;
@@ -318,11 +335,13 @@ struct TinyPreset {
 
 impl Preset for TinyPreset {
     fn step(&mut self, examples: &[Example], lr: f64, clip: f64) -> Result<StepStats> {
-        let batch = to_batch(examples, &self.tok)?;
+        let batch = to_batch(examples, &self.tok, self.cfg.goal_weight)?;
         Ok(self.trainer.train_step(&batch, lr, clip)?)
     }
     fn eval(&mut self, examples: &[Example]) -> Result<StepStats> {
-        Ok(self.trainer.eval(&to_batch(examples, &self.tok)?)?)
+        Ok(self
+            .trainer
+            .eval(&to_batch(examples, &self.tok, self.cfg.goal_weight)?)?)
     }
     fn save(&self, dir: &Path, with_optimizer: bool) -> Result<()> {
         save_run_files(dir, &self.cfg, &self.tok)?;
@@ -354,6 +373,9 @@ pub fn run_train(
     cfg.encoders.vocab_size = words.len() + 2;
     let tok = build_word_tokenizer(&words, cfg.encoders.max_text_len)
         .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+    if cfg.goal_weight > 0.0 && !cfg.encoders.goal_head {
+        bail!("goal_weight > 0 needs encoders.goal_head = true");
+    }
     let mut trainer = TinyTrainer::new(&cfg.model, &cfg.encoders, cfg.optim, cfg.seed)?;
     let resumed = resume_state(out, &cfg, |a, b| {
         *a == TrainConfig {
@@ -379,6 +401,11 @@ pub fn run_train(
             seed: cfg.seed,
             shuffle: true,
             prefetch: cfg.batch_size * 2,
+            goal_grid: if cfg.goal_weight > 0.0 {
+                cfg.encoders.grid_size
+            } else {
+                0
+            },
         },
     };
     let mut preset = TinyPreset { cfg, tok, trainer };

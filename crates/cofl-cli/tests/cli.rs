@@ -817,3 +817,76 @@ fn eval_without_a_model_scores_the_reference_methods() {
     assert!(doc["methods"]["gt"]["fge"].as_f64().unwrap() < 0.1);
     assert!(d.join("eval/gallery.png").is_file() && d.join("eval/table.md").is_file());
 }
+
+#[test]
+fn navigate_and_demo_run_the_shipped_model() {
+    let d = scratch("shipped");
+    let ckpt = shipped("models/cofl-tiny");
+    let image = shipped("assets/example_bev.png");
+    let picture = d.join("nav.png");
+    let out = run_ok(
+        cofl()
+            .args([
+                "navigate",
+                "--instruction",
+                "go to the sofa",
+                "--start",
+                "0.3,0.7",
+            ])
+            .arg("--checkpoint")
+            .arg(&ckpt)
+            .arg("--image")
+            .arg(&image)
+            .arg("--render")
+            .arg(&picture),
+    );
+    let r: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    let t = r["trajectories"][0].as_array().unwrap();
+    assert_eq!(t.len(), 101);
+    assert_eq!(t[0][0].as_f64().unwrap(), 0.3);
+    assert!(r["latency"]["total_ms"].as_f64().unwrap() > 0.0);
+    assert!(r["evaluated_nodes"].as_u64().unwrap() > 0);
+    assert!(picture.is_file());
+    // Many starts from a .npy file.
+    let starts = d.join("starts.npy");
+    ndarray_npy::write_npy(
+        &starts,
+        &ndarray::array![[0.2f32, 0.2], [0.8, 0.8], [0.5, 0.1]],
+    )
+    .unwrap();
+    let out = run_ok(
+        cofl()
+            .args(["navigate", "--instruction", "go to the sofa", "--dense"])
+            .arg("--starts")
+            .arg(&starts)
+            .arg("--checkpoint")
+            .arg(&ckpt)
+            .arg("--image")
+            .arg(&image),
+    );
+    let r: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(r["trajectories"].as_array().unwrap().len(), 3);
+    assert_eq!(r["evaluated_nodes"], 100 * 100);
+    // The demo on a small budget: unseen scenes, every method, table and gallery.
+    let demo = d.join("demo");
+    let out = run_ok(
+        cofl()
+            .args([
+                "demo",
+                "--quiet",
+                "--scenes",
+                "1",
+                "--episodes",
+                "6",
+                "--out",
+            ])
+            .arg(&demo),
+    );
+    assert!(
+        out.contains("CoFL (ours)") && out.contains("Oracle-perception planner"),
+        "{out}"
+    );
+    for f in ["table.md", "gallery.png", "eval.json"] {
+        assert!(demo.join(f).is_file(), "{f}");
+    }
+}

@@ -62,6 +62,8 @@ pub struct LoaderConfig {
     pub shuffle: bool,
     /// Examples computed ahead (in chunks on the rayon pool).
     pub prefetch: usize,
+    /// Side of the goal grid of [`Example::goal_grid`] (0: none).
+    pub goal_grid: usize,
 }
 
 impl Default for LoaderConfig {
@@ -73,6 +75,7 @@ impl Default for LoaderConfig {
             seed: 0,
             shuffle: true,
             prefetch: 32,
+            goal_grid: 0,
         }
     }
 }
@@ -94,6 +97,28 @@ pub struct Example {
     pub queries: Vec<[f32; 2]>,
     /// `V*` bilinearly sampled at the queries.
     pub targets: Vec<[f32; 2]>,
+    /// With [`LoaderConfig::goal_grid`] `= g > 0`: the share of the goal's source pixels in each
+    /// cell of a `g × g` grid over the view, row-major (sums to 1); empty otherwise.
+    pub goal_grid: Vec<f32>,
+}
+
+/// The share of the `true` pixels of `sources` in each cell of a `g × g` grid, row-major (cell
+/// `(i, j)` covers rows `[i·H/g, (i+1)·H/g)` and columns `[j·W/g, (j+1)·W/g)`); all zero when
+/// there are none.
+pub fn goal_grid(sources: &Array2<bool>, g: usize) -> Vec<f32> {
+    let (h, w) = sources.dim();
+    let mut out = vec![0.0f32; g * g];
+    let mut n = 0usize;
+    for ((r, c), &s) in sources.indexed_iter() {
+        if s {
+            out[(r * g / h) * g + c * g / w] += 1.0;
+            n += 1;
+        }
+    }
+    if n > 0 {
+        out.iter_mut().for_each(|v| *v /= n as f32);
+    }
+    out
 }
 
 /// An opened dataset.
@@ -189,11 +214,17 @@ impl Dataset {
         cfg: &LoaderConfig,
         rng_seed: u64,
     ) -> Result<Example> {
-        let flow = match &rec.field {
-            Some(f) => crate::f16npy::read(&self.root.join(f))?,
-            None => {
+        let (flow, goal) = match &rec.field {
+            Some(f) if cfg.goal_grid == 0 => (crate::f16npy::read(&self.root.join(f))?, Vec::new()),
+            _ => {
                 let semantic = self.semantic(rec)?;
-                annotate(&semantic.view(), &self.labels, &rec.target, &self.annotate)?.flow
+                let a = annotate(&semantic.view(), &self.labels, &rec.target, &self.annotate)?;
+                let goal = if cfg.goal_grid > 0 {
+                    goal_grid(&a.goal.sources, cfg.goal_grid)
+                } else {
+                    Vec::new()
+                };
+                (a.flow, goal)
             }
         };
         let img = self.image(rec)?;
@@ -224,6 +255,7 @@ impl Dataset {
             trajectory: rec.trajectory.clone(),
             queries,
             targets,
+            goal_grid: goal,
         })
     }
 
@@ -311,4 +343,29 @@ pub fn read_semantic(path: &Path) -> Result<Array2<u16>> {
         }
     };
     Array2::from_shape_vec((h, w), data).map_err(|e| format_err(path, e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn goal_grid_counts_the_share_of_sources_per_cell() {
+        let mut s = Array2::from_elem((8, 12), false);
+        s[[0, 0]] = true; // cell (0, 0)
+        s[[7, 11]] = true; // cell (3, 3)
+        s[[7, 10]] = true; // cell (3, 3)
+        s[[4, 6]] = true; // cell (2, 2)
+        let g = goal_grid(&s, 4);
+        assert_eq!(g.len(), 16);
+        assert!((g.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert_eq!(g[0], 0.25);
+        assert_eq!(g[3 * 4 + 3], 0.5);
+        assert_eq!(g[2 * 4 + 2], 0.25);
+        assert!(
+            goal_grid(&Array2::from_elem((5, 5), false), 3)
+                .iter()
+                .all(|&v| v == 0.0)
+        );
+    }
 }

@@ -32,6 +32,10 @@ pub struct HostBatch {
     pub targets: Vec<f32>,
     /// `Q`.
     pub num_queries: usize,
+    /// `[B, Nv]` share of the goal in each context token's cell (empty: no goal loss).
+    pub goal_grid: Vec<f32>,
+    /// Weight of the goal loss in the optimised total.
+    pub goal_weight: f64,
 }
 
 /// Losses of one batch.
@@ -45,6 +49,9 @@ pub struct StepStats {
     pub loss_mag: f64,
     /// Gradient norm before clipping (0 for validation).
     pub grad_norm: f64,
+    /// Auxiliary goal-localisation cross-entropy (0 when not trained with it).
+    #[serde(default)]
+    pub loss_goal: f64,
 }
 
 impl StepStats {
@@ -55,6 +62,7 @@ impl StepStats {
             loss_dir: f64::from(loss.direction.to_scalar::<f32>()?),
             loss_mag: f64::from(loss.magnitude.to_scalar::<f32>()?),
             grad_norm,
+            loss_goal: 0.0,
         })
     }
 }
@@ -134,23 +142,49 @@ impl TinyTrainer {
         ])
     }
 
-    fn losses(&self, b: &HostBatch) -> Result<crate::cofl::FlowLoss> {
+    /// The flow loss and, when the batch has goal grids and the model a goal head, the goal
+    /// cross-entropy `−Σ p·log softmax(logits)` averaged over the batch.
+    fn losses(&self, b: &HostBatch) -> Result<(crate::cofl::FlowLoss, Option<Tensor>)> {
         let [img, ids, mask, q, t] = self.tensors(b)?;
-        let out = self.model.forward(&img, &ids, Some(&mask), &q)?;
-        self.model.model().loss(&out.velocity, &t)
+        let context = self.model.context(&img, &ids, Some(&mask))?;
+        let out = self.model.model().decode(&q, &context)?;
+        let flow = self.model.model().loss(&out.velocity, &t)?;
+        let goal = match self.model.goal_logits(&context)? {
+            Some(logits) if !b.goal_grid.is_empty() => {
+                let n = logits.dim(1)?;
+                let p = Tensor::from_slice(&b.goal_grid, (b.batch, n), &self.device)?;
+                let logp = candle_nn::ops::log_softmax(&logits, candle_core::D::Minus1)?;
+                Some(((p * logp)?.sum_all()? * (-1.0 / b.batch as f64))?)
+            }
+            _ => None,
+        };
+        Ok((flow, goal))
     }
 
     /// Forward, backward and one AdamW step at learning rate `lr`, clipping the gradient norm.
     pub fn train_step(&mut self, b: &HostBatch, lr: f64, clip: f64) -> Result<StepStats> {
-        let l = self.losses(b)?;
-        let grads = l.total.backward()?;
+        let (l, goal) = self.losses(b)?;
+        let total = match &goal {
+            Some(g) => (&l.total + (g * b.goal_weight)?)?,
+            None => l.total.clone(),
+        };
+        let grads = total.backward()?;
         let grad_norm = self.opt.step(&grads, lr, Some(clip))?;
-        StepStats::from_loss(&l, grad_norm)
+        let mut st = StepStats::from_loss(&l, grad_norm)?;
+        if let Some(g) = goal {
+            st.loss_goal = f64::from(g.to_scalar::<f32>()?);
+        }
+        Ok(st)
     }
 
     /// Losses without an update.
     pub fn eval(&self, b: &HostBatch) -> Result<StepStats> {
-        StepStats::from_loss(&self.losses(b)?, 0.0)
+        let (l, goal) = self.losses(b)?;
+        let mut st = StepStats::from_loss(&l, 0.0)?;
+        if let Some(g) = goal {
+            st.loss_goal = f64::from(g.to_scalar::<f32>()?);
+        }
+        Ok(st)
     }
 
     /// Write `model.safetensors` (and, with `with_optimizer`, `optimizer.safetensors`) into

@@ -38,6 +38,9 @@ pub struct TinyEncoderConfig {
     pub hidden_act: Activation,
     /// ε of the LayerNorms.
     pub layer_norm_eps: f64,
+    /// An auxiliary linear head on the context tokens (key `goal_head`) giving one goal logit per
+    /// token, for a goal-localisation loss during training; inference does not use it.
+    pub goal_head: bool,
 }
 
 impl Default for TinyEncoderConfig {
@@ -61,6 +64,7 @@ impl TinyEncoderConfig {
             text_intermediate_size: 256,
             hidden_act: Activation::Gelu,
             layer_norm_eps: 1e-5,
+            goal_head: false,
         }
     }
 }
@@ -299,6 +303,7 @@ pub struct TinyCofl {
     image_encoder: TinyCnnEncoder,
     text_encoder: TinyTextEncoder,
     model: CoflModel,
+    goal_head: Option<candle_nn::Linear>,
     encoder_config: TinyEncoderConfig,
 }
 
@@ -316,6 +321,15 @@ impl TinyCofl {
                 cfg.text_hidden_size,
                 vb.pp("text_encoder"),
             )?,
+            goal_head: if encoders.goal_head {
+                Some(super::layers::linear(
+                    cfg.hidden_size,
+                    1,
+                    vb.pp("goal_head"),
+                )?)
+            } else {
+                None
+            },
             model: CoflModel::new(cfg, vb)?,
             encoder_config: encoders.clone(),
         })
@@ -341,9 +355,20 @@ impl TinyCofl {
         &self.encoder_config
     }
 
+    /// Goal logits of the context tokens, (B, Nv), when the model has a goal head.
+    pub fn goal_logits(&self, context: &Tensor) -> Result<Option<Tensor>> {
+        self.goal_head
+            .as_ref()
+            .map(|h| h.forward(context)?.squeeze(candle_core::D::Minus1))
+            .transpose()
+    }
+
     /// Trainable scalars of both encoders, the fusion stack and the head.
     pub fn param_count(&self) -> usize {
-        self.image_encoder.param_count()
+        self.goal_head
+            .as_ref()
+            .map_or(0, super::layers::linear_params)
+            + self.image_encoder.param_count()
             + self.text_encoder.param_count()
             + self.model.fusion_param_count()
             + self.model.head_param_count()
