@@ -39,7 +39,7 @@ enum Loaded {
     Tiny {
         config: Box<TrainConfig>,
         tokenizer: Box<tokenizers::Tokenizer>,
-        predictor: TinyPredictor,
+        predictor: Box<TinyPredictor>,
     },
     Paper {
         config: Box<PaperTrainConfig>,
@@ -137,7 +137,7 @@ impl Checkpoint {
             Loaded::Tiny {
                 config: Box::new(config),
                 tokenizer: Box::new(tokenizer),
-                predictor,
+                predictor: Box::new(predictor),
             }
         };
         Ok(Self {
@@ -177,7 +177,7 @@ impl Checkpoint {
 
     fn predictor(&self) -> &dyn Predictor {
         match &self.model {
-            Loaded::Tiny { predictor, .. } => predictor,
+            Loaded::Tiny { predictor, .. } => predictor.as_ref(),
             Loaded::Paper { predictor, .. } => predictor.as_ref(),
         }
     }

@@ -203,6 +203,33 @@ impl HeadTrainer {
     }
 }
 
+/// Write a SigLIP checkpoint directory with freshly initialised weights from `seed` —
+/// `config.json`, `model.safetensors` and a word-level `tokenizer.json` over `words` (the text
+/// vocabulary is widened to hold them) — a stand-in for a downloaded checkpoint in tests and in
+/// offline runs of the paper-preset pipeline.
+pub fn write_random_siglip(
+    dir: &Path,
+    config: &crate::siglip::SiglipConfig,
+    words: &std::collections::BTreeSet<String>,
+    seed: u64,
+) -> Result<()> {
+    let mut config = config.clone();
+    config.text_config.vocab_size = config.text_config.vocab_size.max(words.len() + 2);
+    std::fs::create_dir_all(dir)?;
+    let varmap = VarMap::new();
+    let vb = seeded_var_builder(&varmap, seed, DType::F32, &Device::Cpu);
+    SiglipModel::new(&config, vb)?;
+    varmap.save(dir.join("model.safetensors"))?;
+    let json = serde_json::to_string_pretty(&config).map_err(candle_core::Error::wrap)?;
+    std::fs::write(dir.join("config.json"), json)?;
+    let tok =
+        crate::tokenizer::build_word_tokenizer(words, config.text_config.max_position_embeddings)
+            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    tok.save(dir.join("tokenizer.json"), false)
+        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -270,31 +297,4 @@ mod tests {
         std::fs::remove_dir_all(&dir).ok();
         Ok(())
     }
-}
-
-/// Write a SigLIP checkpoint directory with freshly initialised weights from `seed` —
-/// `config.json`, `model.safetensors` and a word-level `tokenizer.json` over `words` (the text
-/// vocabulary is widened to hold them) — a stand-in for a downloaded checkpoint in tests and in
-/// offline runs of the paper-preset pipeline.
-pub fn write_random_siglip(
-    dir: &Path,
-    config: &crate::siglip::SiglipConfig,
-    words: &std::collections::BTreeSet<String>,
-    seed: u64,
-) -> Result<()> {
-    let mut config = config.clone();
-    config.text_config.vocab_size = config.text_config.vocab_size.max(words.len() + 2);
-    std::fs::create_dir_all(dir)?;
-    let varmap = VarMap::new();
-    let vb = seeded_var_builder(&varmap, seed, DType::F32, &Device::Cpu);
-    SiglipModel::new(&config, vb)?;
-    varmap.save(dir.join("model.safetensors"))?;
-    let json = serde_json::to_string_pretty(&config).map_err(candle_core::Error::wrap)?;
-    std::fs::write(dir.join("config.json"), json)?;
-    let tok =
-        crate::tokenizer::build_word_tokenizer(words, config.text_config.max_position_embeddings)
-            .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-    tok.save(dir.join("tokenizer.json"), false)
-        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-    Ok(())
 }
