@@ -84,7 +84,7 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// A short description of this machine (CPU model, threads).
+/// A short description of this machine (CPU model, cores, the thread setting).
 pub fn machine() -> String {
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
@@ -95,8 +95,11 @@ pub fn machine() -> String {
                 .map(|s| s.trim().to_string())
         })
         .unwrap_or_else(|| "unknown CPU".into());
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    format!("{cpu}, {threads} threads")
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match std::env::var("RAYON_NUM_THREADS") {
+        Ok(t) if !t.is_empty() => format!("{cpu}, {cores} cores, RAYON_NUM_THREADS={t}"),
+        _ => format!("{cpu}, {cores} cores"),
+    }
 }
 
 fn measure(
