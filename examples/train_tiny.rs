@@ -9,7 +9,13 @@
 //! Expected output (numbers vary with the machine; a few minutes of training is far from the
 //! shipped model, which trained for hours):
 //! ```text
-//! EXPECTED_OUTPUT
+//! synthesised 3816 samples from 24 scenes in 14.3 s
+//! trained 1106979 parameters for 198 steps at 38.3 samples/s; validation loss 0.6702
+//!     cofl: FGE 0.341  CR 0.88  AE 56.4°
+//!       gt: FGE 0.029  CR 0.03  AE --
+//!    naive: FGE 0.000  CR 0.54  AE --
+//!  planner: FGE 0.189  CR 0.00  AE --
+//! wrote out/train_tiny/eval/gallery.png
 //! ```
 
 use anyhow::Result;
