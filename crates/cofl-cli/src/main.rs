@@ -789,18 +789,10 @@ fn train(a: TrainArgs) -> Result<()> {
     }
     if matches!(a.preset, PresetArg::Paper) {
         let mut cfg: PaperTrainConfig = read_toml(a.config.as_deref())?;
-        if let Some(d) = a.siglip {
+        if let Some(d) = a.siglip.clone() {
             cfg.siglip = d;
         }
-        if let Some(e) = a.epochs {
-            cfg.epochs = e;
-        }
-        if let Some(b) = a.batch_size {
-            cfg.batch_size = b;
-        }
-        if let Some(s) = a.seed {
-            cfg.seed = s;
-        }
+        a.override_loop(&mut cfg.epochs, &mut cfg.batch_size, &mut cfg.seed);
         let r = run_train_paper(&a.data, &cfg, &a.out, !a.quiet, a.stop_after)?;
         return report_training(&r);
     }
@@ -809,17 +801,24 @@ fn train(a: TrainArgs) -> Result<()> {
         "--siglip applies only to --preset paper"
     );
     let mut cfg: TrainConfig = read_toml(a.config.as_deref())?;
-    if let Some(e) = a.epochs {
-        cfg.epochs = e;
-    }
-    if let Some(b) = a.batch_size {
-        cfg.batch_size = b;
-    }
-    if let Some(s) = a.seed {
-        cfg.seed = s;
-    }
+    a.override_loop(&mut cfg.epochs, &mut cfg.batch_size, &mut cfg.seed);
     let r = run_train(&a.data, &cfg, &a.out, !a.quiet, a.stop_after)?;
     report_training(&r)
+}
+
+impl TrainArgs {
+    /// The flags that override either preset's configuration file.
+    fn override_loop(&self, epochs: &mut usize, batch_size: &mut usize, seed: &mut u64) {
+        if let Some(e) = self.epochs {
+            *epochs = e;
+        }
+        if let Some(b) = self.batch_size {
+            *batch_size = b;
+        }
+        if let Some(s) = self.seed {
+            *seed = s;
+        }
+    }
 }
 
 fn report_training(r: &cofl::train_job::TrainReport) -> Result<()> {
