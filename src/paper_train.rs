@@ -280,7 +280,7 @@ pub fn run_train_paper(
     if resumed.is_some() {
         trainer.load(out)?;
     }
-    let mut state = resumed.unwrap_or_default();
+    let state = resumed.unwrap_or_default();
     let settings = LoopSettings {
         epochs: cfg.epochs,
         batch_size: cfg.batch_size,
@@ -305,19 +305,13 @@ pub fn run_train_paper(
         cache,
         trainer,
     };
-    let samples_per_s = train_loop(
+    train_loop(
         &ds,
         &settings,
         &mut preset,
         out,
-        &mut state,
+        state,
         progress,
         stop_after,
-    )?;
-    Ok(TrainReport {
-        out: out.to_path_buf(),
-        state,
-        samples_per_s,
-        parameters: preset.param_count(),
-    })
+    )
 }

@@ -237,10 +237,10 @@ pub(crate) fn train_loop(
     s: &LoopSettings,
     preset: &mut dyn Preset,
     out: &Path,
-    state: &mut TrainState,
+    mut state: TrainState,
     progress: bool,
     stop_after: Option<usize>,
-) -> Result<f64> {
+) -> Result<TrainReport> {
     let n_train = ds.split(Split::Train).len();
     let steps_per_epoch = n_train.div_ceil(s.batch_size);
     let schedule = CosineSchedule {
@@ -324,7 +324,12 @@ pub(crate) fn train_loop(
         plot_curves(out)?;
     }
     pb.finish_and_clear();
-    Ok(seen as f64 / t0.elapsed().as_secs_f64().max(1e-9))
+    Ok(TrainReport {
+        out: out.to_path_buf(),
+        state,
+        samples_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+        parameters: preset.param_count(),
+    })
 }
 
 struct TinyPreset {
@@ -386,7 +391,7 @@ pub fn run_train(
     if resumed.is_some() {
         trainer.load(out)?;
     }
-    let mut state = resumed.unwrap_or_default();
+    let state = resumed.unwrap_or_default();
     let settings = LoopSettings {
         epochs: cfg.epochs,
         batch_size: cfg.batch_size,
@@ -409,21 +414,15 @@ pub fn run_train(
         },
     };
     let mut preset = TinyPreset { cfg, tok, trainer };
-    let samples_per_s = train_loop(
+    train_loop(
         &ds,
         &settings,
         &mut preset,
         out,
-        &mut state,
+        state,
         progress,
         stop_after,
-    )?;
-    Ok(TrainReport {
-        out: out.to_path_buf(),
-        state,
-        samples_per_s,
-        parameters: preset.param_count(),
-    })
+    )
 }
 
 /// Draw the training loss (per step, grey; running mean, blue) and the validation loss (per
