@@ -75,6 +75,7 @@ fn main() -> Result<()> {
             settings: MethodSettings::default(),
             limit: Some(100),
             json: None,
+            episodes: None,
             out: Some(root.join("eval")),
             gallery_rows: 4,
         },

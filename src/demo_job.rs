@@ -124,6 +124,7 @@ pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
             settings: MethodSettings::default(),
             limit: Some(job.episodes),
             json: Some(job.out.join("eval.json")),
+            episodes: Some(job.out.join("episodes.jsonl")),
             out: Some(job.out.clone()),
             gallery_rows: 6,
         },

@@ -11,7 +11,8 @@ use serde_json::json;
 
 use cofl_data::loader::{Dataset, Split};
 use cofl_geom::bilinear::VectorSampler;
-use cofl_metrics::{DEFAULT_K, EpisodeRecord, Table, episode_metrics};
+pub use cofl_metrics::Outcome;
+use cofl_metrics::{DEFAULT_K, EpisodeRecord, OutcomeThresholds, Table, classify, episode_metrics};
 
 use crate::checkpoint::Checkpoint;
 use crate::io::{write_atomic, write_png};
@@ -35,6 +36,9 @@ pub struct EvalJob {
     pub limit: Option<usize>,
     /// Write the JSON summary here.
     pub json: Option<PathBuf>,
+    /// Write one JSON line per (episode, method) here: id, instruction, metrics, outcome, end
+    /// point and goal.
+    pub episodes: Option<PathBuf>,
     /// Write `table.md` and `gallery.png` into this directory.
     pub out: Option<PathBuf>,
     /// Episodes (rows) in the gallery.
@@ -64,6 +68,9 @@ pub struct MethodSummary {
     pub success_01: f64,
     /// Median FGE.
     pub fge_median: f64,
+    /// Fraction of episodes per [`Outcome`] (`success`, `short`, `elsewhere`, `unsettled`):
+    /// what limits FGE.
+    pub outcomes: BTreeMap<String, f64>,
 }
 
 /// The result of an evaluation.
@@ -77,6 +84,8 @@ pub struct EvalReport {
     pub json: serde_json::Value,
     /// Every episode's record.
     pub records: Vec<EpisodeRecord>,
+    /// Every record's [`Outcome`], aligned with `records`.
+    pub outcomes: Vec<Outcome>,
     /// Where the gallery was written.
     pub gallery: Option<PathBuf>,
 }
@@ -86,9 +95,22 @@ fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
     (n > 0).then(|| s / n as f64)
 }
 
-/// Means per method name (the JSON summary).
-pub fn summarize(records: &[EpisodeRecord], name: &str) -> MethodSummary {
+/// Means per method name (the JSON summary); `outcomes` is aligned with `records`.
+pub fn summarize(records: &[EpisodeRecord], outcomes: &[Outcome], name: &str) -> MethodSummary {
     let rs: Vec<&EpisodeRecord> = records.iter().filter(|r| r.method == name).collect();
+    let mine: Vec<Outcome> = records
+        .iter()
+        .zip(outcomes)
+        .filter(|(r, _)| r.method == name)
+        .map(|(_, o)| *o)
+        .collect();
+    let outcome_shares = Outcome::ALL
+        .iter()
+        .map(|&o| {
+            let n = mine.iter().filter(|&&m| m == o).count();
+            (o.name().to_string(), n as f64 / mine.len().max(1) as f64)
+        })
+        .collect();
     let mut fges: Vec<f64> = rs.iter().map(|r| r.metrics.fge).collect();
     fges.sort_by(f64::total_cmp);
     MethodSummary {
@@ -103,6 +125,7 @@ pub fn summarize(records: &[EpisodeRecord], name: &str) -> MethodSummary {
         success_01: mean(rs.iter().map(|r| f64::from(u8::from(r.metrics.fge <= 0.1))))
             .unwrap_or(f64::NAN),
         fge_median: fges.get(fges.len() / 2).copied().unwrap_or(f64::NAN),
+        outcomes: outcome_shares,
     }
 }
 
@@ -143,6 +166,8 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     }
     let g = job.settings.grid;
     let mut records = Vec::new();
+    let mut outcomes = Vec::new();
+    let mut lines = String::new();
     let mut gallery_rows: Vec<Vec<RgbImage>> = Vec::new();
     for (k, &i) in chosen.iter().enumerate() {
         let rec = recs[i];
@@ -165,6 +190,29 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
                 DEFAULT_K,
             )
             .with_context(|| format!("{}: scoring {}", rec.id, m.name()))?;
+            let outcome = classify(
+                &out.trajectory,
+                &ep.reference,
+                &OutcomeThresholds::default(),
+            )
+            .with_context(|| format!("{}: classifying {}", rec.id, m.name()))?;
+            if job.episodes.is_some() {
+                let line = json!({
+                    "id": rec.id,
+                    "section": ep.section,
+                    "instruction": ep.instruction,
+                    "method": m.name(),
+                    "metrics": metrics,
+                    "outcome": outcome,
+                    "start": ep.start,
+                    "end": out.trajectory.last(),
+                    "goal": ep.reference.last(),
+                    "latency_ms": out.latency_ms,
+                });
+                lines.push_str(&serde_json::to_string(&line)?);
+                lines.push('\n');
+            }
+            outcomes.push(outcome);
             records.push(EpisodeRecord {
                 dataset: dataset_name.clone(),
                 section: ep.section.clone(),
@@ -202,7 +250,12 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     let table = Table::from_records(&shown, &head_params);
     let summaries: Vec<(String, MethodSummary)> = methods
         .iter()
-        .map(|m| (m.name().to_string(), summarize(&records, m.name())))
+        .map(|m| {
+            (
+                m.name().to_string(),
+                summarize(&records, &outcomes, m.name()),
+            )
+        })
         .collect();
     let mut methods_json = serde_json::Map::new();
     for (name, s) in &summaries {
@@ -221,6 +274,9 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     if let Some(p) = &job.json {
         write_atomic(p, serde_json::to_string_pretty(&doc)?.as_bytes())?;
     }
+    if let Some(p) = &job.episodes {
+        write_atomic(p, lines.as_bytes())?;
+    }
     let mut gallery = None;
     if let Some(dir) = &job.out {
         std::fs::create_dir_all(dir)
@@ -237,6 +293,7 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
         summaries,
         json: doc,
         records,
+        outcomes,
         gallery,
     })
 }

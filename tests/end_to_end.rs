@@ -73,6 +73,7 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
         },
         limit: Some(8),
         json: Some(json.clone()),
+        episodes: Some(out.join("episodes.jsonl")),
         out: Some(out.clone()),
         gallery_rows: 3,
     };
@@ -99,6 +100,28 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
     assert!(md.contains("CoFL (ours)") && md.contains("Oracle-perception planner"));
     // The naive line ends on the true goal by construction.
     assert!(doc["methods"]["naive"]["fge"].as_f64().unwrap() < 1e-9);
+    assert_eq!(doc["methods"]["naive"]["outcomes"]["success"], 1.0);
+    for name in METHOD_NAMES {
+        let shares = doc["methods"][name]["outcomes"].as_object().unwrap();
+        let total: f64 = shares.values().map(|v| v.as_f64().unwrap()).sum();
+        assert!((total - 1.0).abs() < 1e-9, "{name}: {shares:?}");
+    }
+    // One line per (episode, method), each with its outcome and end point.
+    let lines = std::fs::read_to_string(out.join("episodes.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = lines
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), r.records.len());
+    assert_eq!(r.records.len(), r.outcomes.len());
+    for l in &lines {
+        let o = l["outcome"].as_str().unwrap();
+        assert!(
+            ["success", "short", "elsewhere", "unsettled"].contains(&o),
+            "{l}"
+        );
+        assert_eq!(l["end"].as_array().unwrap().len(), 2, "{l}");
+    }
 }
 
 #[test]
@@ -233,6 +256,7 @@ fn paper_preset_trains_the_head_on_cached_frozen_features_and_evaluates() {
         },
         limit: Some(4),
         json: None,
+        episodes: None,
         out: None,
         gallery_rows: 1,
     };

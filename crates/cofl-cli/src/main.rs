@@ -101,6 +101,9 @@ struct EvalArgs {
     /// Write the summary JSON here.
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
+    /// Write one JSON line per episode and method here (metrics, outcome, end point, goal).
+    #[arg(long, value_name = "FILE.jsonl")]
+    episodes: Option<PathBuf>,
     /// Write table.md and gallery.png into this directory.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
@@ -861,6 +864,7 @@ fn eval(a: EvalArgs) -> Result<()> {
         },
         limit: a.limit,
         json: a.json,
+        episodes: a.episodes,
         out: a.out,
         gallery_rows: a.gallery,
     };
@@ -877,8 +881,9 @@ fn eval(a: EvalArgs) -> Result<()> {
             s.ae.map_or("--".into(), |v| format!("{v:.2}°")),
             s.latency_ms.map_or("--".into(), |v| format!("{v:.2}"))
         );
+        println!("  {}", outcome_line(s));
     }
-    if let Some(p) = &job.json {
+    for p in job.json.iter().chain(&job.episodes) {
         println!("wrote {}", p.display());
     }
     if let Some(p) = &r.gallery {
@@ -889,6 +894,18 @@ fn eval(a: EvalArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// `success 12%, short 30%, elsewhere 40%, unsettled 18%`: how a method's episodes ended.
+fn outcome_line(s: &cofl::eval_job::MethodSummary) -> String {
+    let parts: Vec<String> = cofl::eval_job::Outcome::ALL
+        .iter()
+        .map(|o| {
+            let share = s.outcomes.get(o.name()).copied().unwrap_or(0.0);
+            format!("{} {:.0}%", o.name(), 100.0 * share)
+        })
+        .collect();
+    format!("ended: {}", parts.join(", "))
 }
 
 fn navigate(a: NavigateArgs) -> Result<()> {
@@ -970,10 +987,11 @@ fn demo(a: DemoArgs) -> Result<()> {
     print!("{}", r.eval.table.to_markdown());
     for (name, s) in &r.eval.summaries {
         println!(
-            "{name}: FGE {:.3}, CR {:.3}, {:.0}% of episodes within 0.1 of the goal",
+            "{name}: FGE {:.3}, CR {:.3}, {:.0}% of episodes within 0.1 of the goal; {}",
             s.fge,
             s.cr,
-            100.0 * s.success_01
+            100.0 * s.success_01,
+            outcome_line(s)
         );
     }
     println!(

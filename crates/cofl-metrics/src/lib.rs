@@ -9,6 +9,8 @@
 //!   [`path_length`], [`plr`]: the trajectory metrics, on resampled trajectories.
 //! - [`angular_error_deg`], [`magnitude_error`]: the field metrics over the full grid.
 //! - [`episode_metrics`]: all of them for one episode, as an [`EpisodeMetrics`].
+//! - [`classify`]: why a rollout missed its goal ([`Outcome`]: short of it on the route, at rest
+//!   elsewhere, or still moving), to report what limits FGE.
 //! - [`Table::from_records`]: aggregation of [`EpisodeRecord`]s into the layout of the paper's
 //!   Table I, rendered by [`Table::to_markdown`] and [`Table::to_json`].
 //!
@@ -59,12 +61,14 @@
 mod episode;
 mod error;
 mod field;
+mod outcome;
 mod table;
 mod trajectory;
 
 pub use episode::{EpisodeMetrics, episode_metrics};
 pub use error::{MetricsError, Result};
 pub use field::{FIELD_EPS, angular_error_deg, magnitude_error};
+pub use outcome::{Outcome, OutcomeThresholds, classify, distance_to_polyline};
 pub use table::{DatasetBlock, EpisodeRecord, MethodRow, SectionInfo, SectionStats, Stats, Table};
 pub use trajectory::{
     DEFAULT_K, SEGMENT_EPS, cell_index, collision, curvature, fge, path_length, plr, resample,

@@ -2,8 +2,11 @@
 //! initialized linear layers, a differentiable LayerNorm, multi-head attention with a key padding
 //! mask, the feed-forward block and MLPs.
 //!
-//! Candle's own `LayerNorm` and `softmax_last_dim` take fused kernels without a backward pass, so
-//! this file composes them from elementary (differentiable, f64-capable) operations.
+//! Candle's own `layer_norm` and `softmax_last_dim` are fused kernels without a backward pass (and
+//! the LayerNorm one is f32 only), so LayerNorm and the attention softmax take them only for
+//! inference: when nothing involved tracks gradients and the input is contiguous f32
+//! ([`inference_fast_path`]). Otherwise they are composed from elementary (differentiable,
+//! f64-capable) operations. Both paths compute the same function.
 
 use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
@@ -44,8 +47,17 @@ fn xavier_linear(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Linear
     Ok(Linear::new(w, Some(b)))
 }
 
-/// LayerNorm over the last dimension with a learned affine map (keys `weight`, `bias`), built from
-/// differentiable operations.
+/// Whether `x` may take Candle's fused, backward-less f32 kernels: contiguous f32, and neither it
+/// nor any of `params` is (or depends on) a variable.
+fn inference_fast_path(x: &Tensor, params: &[&Tensor]) -> bool {
+    x.dtype() == DType::F32
+        && x.is_contiguous()
+        && !x.track_op()
+        && params.iter().all(|p| !p.track_op())
+}
+
+/// LayerNorm over the last dimension with a learned affine map (keys `weight`, `bias`): Candle's
+/// fused kernel for inference, differentiable operations otherwise.
 #[derive(Debug, Clone)]
 pub(crate) struct LayerNorm {
     weight: Tensor,
@@ -70,6 +82,9 @@ impl LayerNorm {
 impl Module for LayerNorm {
     /// x: (…, dim) → (…, dim)
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        if inference_fast_path(x, &[&self.weight, &self.bias]) {
+            return candle_nn::ops::layer_norm(x, &self.weight, &self.bias, self.eps as f32);
+        }
         let mean = x.mean_keepdim(D::Minus1)?;
         let xc = x.broadcast_sub(&mean)?;
         let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
@@ -195,11 +210,16 @@ impl Attention {
         let (b, nq, d) = x.dims3()?;
         let q = self.split_heads(&self.q_proj.forward(x)?)?;
         let scale = 1.0 / (self.head_dim as f64).sqrt();
-        let mut scores = (q.matmul(&k.t()?)? * scale)?; // (B, h, Nq, Nk)
+        // Scaling the queries (Nq·d/h per head) is cheaper than scaling the scores (Nq·Nk).
+        let mut scores = (q * scale)?.matmul(&k.t()?)?; // (B, h, Nq, Nk)
         if let Some(bias) = bias {
             scores = scores.broadcast_add(bias)?;
         }
-        let attn = candle_nn::ops::softmax(&scores, D::Minus1)?;
+        let attn = if inference_fast_path(&scores, &[]) {
+            candle_nn::ops::softmax_last_dim(&scores)?
+        } else {
+            candle_nn::ops::softmax(&scores, D::Minus1)?
+        };
         let out = attn.matmul(v)?.transpose(1, 2)?.reshape((b, nq, d))?;
         self.out_proj.forward(&out)
     }
@@ -320,5 +340,61 @@ impl Module for Mlp {
             h = l.forward(&h)?;
         }
         Ok(h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+    use candle_nn::VarMap;
+
+    /// The fused inference kernels and the differentiable composition compute the same function.
+    #[test]
+    fn fused_and_composed_paths_agree() -> Result<()> {
+        let dev = Device::Cpu;
+        let map = VarMap::new();
+        let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
+        let attn = Attention::new(32, 4, vb.pp("attn"))?;
+        let norm = LayerNorm::new(32, 1e-5, vb.pp("norm"))?;
+        // Non-trivial affine parameters.
+        for (name, var) in map.data().lock().unwrap().iter() {
+            if name.starts_with("norm") {
+                var.set(&var.randn_like(0.5, 1.0)?)?;
+            }
+        }
+        let x = Tensor::randn(0f32, 1.0, (2, 7, 32), &dev)?.affine(3.0, 1.5)?;
+        let kv = Tensor::randn(0f32, 1.0, (2, 5, 32), &dev)?;
+        // Parameters are variables: the composed path. Detached copies: the fused path.
+        let detach = |m: &Tensor| m.detach();
+        let composed = (norm.forward(&x)?, attn.forward(&x, &kv, None)?);
+        let fused_norm = LayerNorm {
+            weight: detach(&norm.weight),
+            bias: detach(&norm.bias),
+            eps: norm.eps,
+        };
+        assert!(inference_fast_path(&x, &[&fused_norm.weight]));
+        assert!(!inference_fast_path(&x, &[&norm.weight]));
+        let fused_x = Var::from_tensor(&x)?;
+        assert!(!inference_fast_path(fused_x.as_tensor(), &[]));
+        let fused = fused_norm.forward(&x)?;
+        let d = (composed.0 - fused)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert!(d < 1e-5, "LayerNorm paths differ by {d}");
+        // Attention: detach every projection by rebuilding from the same tensors.
+        let detached_attn = Attention {
+            q_proj: Linear::new(detach(attn.q_proj.weight()), attn.q_proj.bias().map(detach)),
+            k_proj: Linear::new(detach(attn.k_proj.weight()), attn.k_proj.bias().map(detach)),
+            v_proj: Linear::new(detach(attn.v_proj.weight()), attn.v_proj.bias().map(detach)),
+            out_proj: Linear::new(
+                detach(attn.out_proj.weight()),
+                attn.out_proj.bias().map(detach),
+            ),
+            num_heads: attn.num_heads,
+            head_dim: attn.head_dim,
+        };
+        let fused = detached_attn.forward(&x, &kv, None)?;
+        let d = (composed.1 - fused)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert!(d < 1e-5, "attention paths differ by {d}");
+        Ok(())
     }
 }
