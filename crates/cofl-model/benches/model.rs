@@ -17,7 +17,7 @@ use std::time::Duration;
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarMap;
-use cofl_model::cofl::{CoflConfig, CoflModel, seeded_var_builder};
+use cofl_model::cofl::{CoflConfig, CoflModel, frozen_var_builder, seeded_var_builder};
 use criterion::{Criterion, criterion_group, criterion_main};
 
 // As the `cofl` binary: mimalloc keeps Candle's per-op buffers mapped instead of returning them
@@ -59,7 +59,10 @@ fn bench(c: &mut Criterion) {
     let cfg = CoflConfig::paper();
     let varmap = VarMap::new();
     let vb = seeded_var_builder(&varmap, 0, DType::F32, &Device::Cpu);
-    let model = CoflModel::new(&cfg, vb).unwrap();
+    CoflModel::new(&cfg, vb).unwrap();
+    // Inference, as a loaded checkpoint: frozen weights (no autograd graph, fused kernels).
+    let frozen = frozen_var_builder(&varmap, DType::F32, &Device::Cpu).unwrap();
+    let model = CoflModel::new(&cfg, frozen).unwrap();
     eprintln!("{}", model.summary());
     eprintln!(
         "candle threads: {} (RAYON_NUM_THREADS={:?})",
@@ -123,5 +126,46 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+/// One training step of the paper-configuration head (fusion stack + query decoder, d = 768) on
+/// cached frozen-SigLIP features: forward, backward and AdamW, B = 4 examples of the paper
+/// preset's 1000 queries each. Samples/s = 4 / step time.
+fn bench_train(c: &mut Criterion) {
+    use cofl_model::features::{FeatureBatch, HeadTrainer};
+    use cofl_model::train::AdamWConfig;
+    let cfg = CoflConfig::paper();
+    let (b, nq) = (4, 1000);
+    let mut trainer = HeadTrainer::new(
+        &cfg,
+        AdamWConfig {
+            lr: 1e-4,
+            weight_decay: 1e-5,
+            ..AdamWConfig::default()
+        },
+        0,
+    )
+    .unwrap();
+    let host = |t: Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let batch = FeatureBatch {
+        batch: b,
+        vision: host(pseudo_random(&[b, NV, cfg.vision_hidden_size], 11)),
+        nv: NV,
+        text: host(pseudo_random(&[b, NT, cfg.text_hidden_size], 12)),
+        nt: NT,
+        pooled: host(pseudo_random(&[b, cfg.text_hidden_size], 13)),
+        queries: host(pseudo_random(&[b, nq, 2], 14).affine(0.5, 0.5).unwrap()),
+        targets: host(pseudo_random(&[b, nq, 2], 15)),
+        num_queries: nq,
+    };
+    let mut group = c.benchmark_group("cofl_paper_train");
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(3))
+        .measurement_time(Duration::from_secs(30));
+    group.bench_function(format!("step/b{b}_q{nq}"), |bch| {
+        bch.iter(|| trainer.train_step(black_box(&batch), 1e-4, 1.0).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench, bench_train);
 criterion_main!(benches);

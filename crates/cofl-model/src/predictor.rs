@@ -10,8 +10,8 @@ use std::path::Path;
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarMap;
 
-use crate::cofl::seeded_var_builder;
 use crate::cofl::{CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConfig};
+use crate::cofl::{frozen_var_builder, seeded_var_builder};
 use crate::siglip::{SiglipConfig, SiglipModel, preprocess_image};
 
 /// One (image, instruction) in host memory.
@@ -78,9 +78,7 @@ impl TinyPredictor {
         enc: &TinyEncoderConfig,
         image_size: usize,
     ) -> Result<Self> {
-        let mut p = Self::random(cfg, enc, image_size, 0)?;
-        p._varmap.load(weights)?;
-        Ok(p)
+        Self::build(cfg, enc, image_size, 0, Some(weights))
     }
 
     /// Freshly initialised weights from `seed` (for latency measurements and tests).
@@ -90,11 +88,30 @@ impl TinyPredictor {
         image_size: usize,
         seed: u64,
     ) -> Result<Self> {
+        Self::build(cfg, enc, image_size, seed, None)
+    }
+
+    /// Variables from `seed`, overwritten from `weights` when given; the network is then built
+    /// over frozen copies (inference only: no autograd graph, fused kernels).
+    fn build(
+        cfg: &CoflConfig,
+        enc: &TinyEncoderConfig,
+        image_size: usize,
+        seed: u64,
+        weights: Option<&Path>,
+    ) -> Result<Self> {
         cfg.validate()?;
         let device = Device::Cpu;
-        let varmap = VarMap::new();
-        let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
-        let model = TinyCofl::new(cfg, enc, vb)?;
+        let mut varmap = VarMap::new();
+        TinyCofl::new(
+            cfg,
+            enc,
+            seeded_var_builder(&varmap, seed, DType::F32, &device),
+        )?;
+        if let Some(w) = weights {
+            varmap.load(w)?;
+        }
+        let model = TinyCofl::new(cfg, enc, frozen_var_builder(&varmap, DType::F32, &device)?)?;
         Ok(Self {
             _varmap: varmap,
             model,
@@ -156,37 +173,49 @@ impl PaperPredictor {
         let device = Device::Cpu;
         let varmap = VarMap::new();
         let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
-        let siglip = SiglipModel::new(siglip, vb.pp("siglip"))?;
-        let head = CoflModel::new(head, vb.pp("head"))?;
+        SiglipModel::new(siglip, vb.pp("siglip"))?;
+        CoflModel::new(head, vb.pp("head"))?;
+        let vb = frozen_var_builder(&varmap, DType::F32, &device)?;
         Ok(Self {
+            siglip: SiglipModel::new(siglip, vb.pp("siglip"))?,
+            head: CoflModel::new(head, vb.pp("head"))?,
             _varmap: varmap,
-            siglip,
-            head,
             device,
         })
     }
 
     /// Pretrained towers from a loaded [`SiglipModel`] and a freshly initialised head.
     pub fn with_towers(siglip: SiglipModel, head: &CoflConfig, seed: u64) -> Result<Self> {
+        Self::head_from(siglip, head, seed, None)
+    }
+
+    /// Pretrained towers from a loaded [`SiglipModel`] and a trained head (`model.safetensors` of
+    /// [`crate::features::HeadTrainer`]).
+    pub fn load(siglip: SiglipModel, head: &CoflConfig, weights: &Path) -> Result<Self> {
+        Self::head_from(siglip, head, 0, Some(weights))
+    }
+
+    /// The head's variables from `seed`, overwritten from `weights` when given, then frozen.
+    fn head_from(
+        siglip: SiglipModel,
+        head: &CoflConfig,
+        seed: u64,
+        weights: Option<&Path>,
+    ) -> Result<Self> {
         head.validate()?;
         let device = Device::Cpu;
-        let varmap = VarMap::new();
-        let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
-        let head = CoflModel::new(head, vb)?;
+        let mut varmap = VarMap::new();
+        CoflModel::new(head, seeded_var_builder(&varmap, seed, DType::F32, &device))?;
+        if let Some(w) = weights {
+            varmap.load(w)?;
+        }
+        let head = CoflModel::new(head, frozen_var_builder(&varmap, DType::F32, &device)?)?;
         Ok(Self {
             _varmap: varmap,
             siglip,
             head,
             device,
         })
-    }
-
-    /// Pretrained towers from a SigLIP directory and a trained head (`model.safetensors` of
-    /// [`crate::features::HeadTrainer`]).
-    pub fn load(siglip: SiglipModel, head: &CoflConfig, weights: &Path) -> Result<Self> {
-        let mut p = Self::with_towers(siglip, head, 0)?;
-        p._varmap.load(weights)?;
-        Ok(p)
     }
 
     /// [`Self::load`] with the towers read from a Hugging Face SigLIP directory (its

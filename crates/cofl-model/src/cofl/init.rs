@@ -27,6 +27,23 @@ pub fn seeded_var_builder(
     )
 }
 
+/// A [`VarBuilder`] over detached copies of every variable in `varmap` (sharing their storage):
+/// a model built from it is for inference only. Its forward passes record no autograd graph and
+/// may take Candle's fused, backward-less kernels. Build it after the variables hold their final
+/// values (e.g. after [`VarMap::load`]): later [`Var::set`] calls are not seen.
+pub fn frozen_var_builder(
+    varmap: &VarMap,
+    dtype: DType,
+    device: &Device,
+) -> Result<VarBuilder<'static>> {
+    let data = varmap.data().lock().map_err(|_| lock_error())?;
+    let tensors: std::collections::HashMap<String, Tensor> = data
+        .iter()
+        .map(|(name, var)| (name.clone(), var.as_tensor().detach()))
+        .collect();
+    Ok(VarBuilder::from_tensors(tensors, dtype, device))
+}
+
 struct SeededBackend {
     varmap: VarMap,
     seed: u64,

@@ -36,7 +36,7 @@ use candle_nn::{Init, VarBuilder};
 use cofl_rollout::{FlowField, RolloutError};
 use serde::{Deserialize, Serialize};
 
-pub use init::seeded_var_builder;
+pub use init::{frozen_var_builder, seeded_var_builder};
 pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoderConfig, TinyTextEncoder};
 
 use layers::{Attention, FeedForward, LayerNorm, LinearNorm, Mlp};
