@@ -554,3 +554,38 @@ fn tiny_model_overfits_one_batch() {
     );
     assert!(last * 10.0 <= first, "{first} → {last}");
 }
+
+/// A model over frozen weights (inference: fused kernels, queries decoded in chunks of
+/// `QueryDecoder::INFERENCE_CHUNK`) computes what the trainable one (composed ops, one pass)
+/// computes.
+#[test]
+fn frozen_inference_matches_trainable_model() {
+    use cofl_model::cofl::{QueryDecoder, frozen_var_builder};
+    let cfg = CoflConfig::tiny();
+    let (vm, model) = build(&cfg, 5, DType::F32);
+    let frozen = CoflModel::new(&cfg, frozen_var_builder(&vm, DType::F32, &CPU).unwrap()).unwrap();
+    let x = inputs(&cfg, 2, 16, 5, DType::F32);
+    let c = model
+        .context(&x.vision, &x.text, &x.pooled, Some(&x.mask))
+        .unwrap();
+    let cf = frozen
+        .context(&x.vision, &x.text, &x.pooled, Some(&x.mask))
+        .unwrap();
+    assert!(c.track_op() && !cf.track_op());
+    assert!(max_abs_diff(&c, &cf) < 1e-5, "contexts differ");
+    let q = 2 * QueryDecoder::INFERENCE_CHUNK + 77;
+    let p = points(2, q, 9, DType::F32);
+    let a = model.decode(&p, &c).unwrap();
+    let b = frozen.decode(&p, &cf).unwrap();
+    assert_eq!(b.velocity.dims(), &[2, q, 2]);
+    assert_eq!(b.magnitude.dims(), &[2, q, 1]);
+    for (u, v) in [
+        (&a.velocity, &b.velocity),
+        (&a.magnitude, &b.magnitude),
+        (&a.direction, &b.direction),
+    ] {
+        // f32 rounding: the fused LayerNorm sums E[x²] − E[x]² in one pass.
+        let d = max_abs_diff(u, v);
+        assert!(d < 1e-4, "outputs differ by {d}");
+    }
+}

@@ -477,17 +477,43 @@ impl QueryDecoder {
         self.forward_prepared(points, &self.prepare(context)?)
     }
 
+    /// Queries per pass in inference: the decoder has no query self-attention, so queries are
+    /// independent and larger grids are decoded in chunks of this many. That bounds the FFN's
+    /// `Q × 4d` activations (12 MB instead of 123 MB for the paper head on a 100×100 grid) at the
+    /// same speed (measured within 2 % on one thread).
+    pub const INFERENCE_CHUNK: usize = 1024;
+
     /// [`Self::forward`] against a [`PreparedContext`] (same values, fewer operations).
     pub fn forward_prepared(
         &self,
         points: &Tensor,
         prepared: &PreparedContext,
     ) -> Result<FlowOutput> {
-        let (b, _, _) = points.dims3()?;
+        let (b, q, _) = points.dims3()?;
         let (bc, _, _) = prepared.context.dims3()?;
         if b != bc {
             candle_core::bail!("batch sizes differ: points {b}, context {bc}");
         }
+        let chunk = Self::INFERENCE_CHUNK;
+        if q <= chunk || points.track_op() || prepared.context.track_op() {
+            return self.forward_chunk(points, prepared);
+        }
+        let mut parts = Vec::with_capacity(q.div_ceil(chunk));
+        for start in (0..q).step_by(chunk) {
+            let n = chunk.min(q - start);
+            parts.push(self.forward_chunk(&points.narrow(1, start, n)?, prepared)?);
+        }
+        let cat = |f: fn(&FlowOutput) -> &Tensor| -> Result<Tensor> {
+            Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 1)
+        };
+        Ok(FlowOutput {
+            magnitude: cat(|o| &o.magnitude)?,
+            direction: cat(|o| &o.direction)?,
+            velocity: cat(|o| &o.velocity)?,
+        })
+    }
+
+    fn forward_chunk(&self, points: &Tensor, prepared: &PreparedContext) -> Result<FlowOutput> {
         let mut h = self.query_proj.forward(&self.fourier_features(points)?)?;
         for (layer, (k, v)) in self.layers.iter().zip(&prepared.keys_values) {
             h = layer.forward(&h, k, v)?;
