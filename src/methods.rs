@@ -333,6 +333,12 @@ impl OraclePlanner {
 
     /// The `G × G` occupancy grid of `semantic` (`true` = blocked), inflation included.
     pub fn occupancy(&self, semantic: &Array2<u16>) -> Result<Array2<bool>> {
+        Ok(self.occupancy_layers(semantic)?.0)
+    }
+
+    /// The occupancy grid and, beside it, the structure (walls, void) on the same grid before
+    /// inflation.
+    fn occupancy_layers(&self, semantic: &Array2<u16>) -> Result<(Array2<bool>, Array2<bool>)> {
         let g = self.settings.planner_grid;
         let (h, w) = semantic.dim();
         let (mx, my) = (
@@ -375,7 +381,7 @@ impl OraclePlanner {
                 }
             }
         }
-        Ok(occ)
+        Ok((occ, structure))
     }
 }
 
@@ -389,7 +395,7 @@ impl Method for OraclePlanner {
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
         let g = self.settings.planner_grid;
-        let occ = self.occupancy(&ep.semantic)?;
+        let (occ, walls) = self.occupancy_layers(&ep.semantic)?;
         let to_cell = |p: [f64; 2]| {
             (
                 ((p[1] * g as f64) as usize).min(g - 1),
@@ -398,9 +404,12 @@ impl Method for OraclePlanner {
         };
         let n = self.settings.rollout.steps.max(1) + 1;
         let free = occ.mapv(|o| !o);
-        // Snap the start to the nearest free cell and the goal to the nearest cell reachable
-        // from it (a goal snapped into a pocket the start cannot reach would leave no path).
-        let points: Vec<[f64; 2]> = match nearest_traversable(&free.view(), to_cell(ep.start)) {
+        // Snap the start to the nearest free cell on its side of the walls, and the goal to the
+        // nearest cell reachable from it (a goal snapped into a pocket the start cannot reach
+        // would leave no path).
+        let snapped = snap_within_walls(&walls, &free, to_cell(ep.start))
+            .or_else(|| nearest_traversable(&free.view(), to_cell(ep.start)));
+        let points: Vec<[f64; 2]> = match snapped {
             None => vec![ep.start],
             Some(start) => {
                 let goal = nearest_reachable(&free, start, to_cell(ep.goal()));
@@ -422,6 +431,38 @@ impl Method for OraclePlanner {
             evaluated_nodes: None,
         })
     }
+}
+
+/// The free cell nearest to `start` (fewest 4-connected steps; ties: first found) among those
+/// reachable from it without entering a `walls` cell: a start inside an obstacle's inflation
+/// margin snaps out on its own side of a thin wall, never through it. `None` when no free cell is
+/// reachable so (e.g. the start lies inside a wall).
+pub fn snap_within_walls(walls: &Array2<bool>, free: &Array2<bool>, start: Cell) -> Option<Cell> {
+    let (h, w) = free.dim();
+    if start.0 >= h || start.1 >= w || walls[start] {
+        return None;
+    }
+    let mut seen = Array2::from_elem((h, w), false);
+    let mut queue = std::collections::VecDeque::from([start]);
+    seen[start] = true;
+    while let Some(c) = queue.pop_front() {
+        if free[c] {
+            return Some(c);
+        }
+        let (r, cc) = c;
+        for n in [
+            (r.wrapping_sub(1), cc),
+            (r + 1, cc),
+            (r, cc.wrapping_sub(1)),
+            (r, cc + 1),
+        ] {
+            if n.0 < h && n.1 < w && !walls[n] && !seen[n] {
+                seen[n] = true;
+                queue.push_back(n);
+            }
+        }
+    }
+    None
 }
 
 /// The cell reachable from `start` through 4-connected free cells (the set A* with 8 neighbours
@@ -461,6 +502,27 @@ pub fn nearest_reachable(free: &Array2<bool>, start: Cell, target: Cell) -> Cell
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_start_snaps_out_on_its_own_side_of_a_wall() {
+        // A one-cell wall at column 5; its inflation blocks columns 3..=7. The start at column 6
+        // is nearer to the free column 2 across the wall than to the free column 8 on its side.
+        let walls = Array2::from_shape_fn((5, 12), |(_, c)| c == 5);
+        let free = Array2::from_shape_fn((5, 12), |(_, c)| !(3..=7).contains(&c));
+        assert_eq!(nearest_traversable(&free.view(), (2, 4)), Some((2, 2)));
+        assert_eq!(snap_within_walls(&walls, &free, (2, 4)), Some((2, 2)));
+        assert_eq!(snap_within_walls(&walls, &free, (2, 6)), Some((2, 8)));
+        // Euclidean snapping from column 6 would pick column 8 too, but from column 6 with the
+        // free side further away it would cross: free only at columns 0..=2 and 11.
+        let free = Array2::from_shape_fn((5, 12), |(_, c)| c <= 2 || c == 11);
+        assert_eq!(nearest_traversable(&free.view(), (2, 6)), Some((2, 2)));
+        assert_eq!(snap_within_walls(&walls, &free, (2, 6)), Some((2, 11)));
+        // A start inside the wall, or walled in with no free cell: no snap.
+        assert_eq!(snap_within_walls(&walls, &free, (2, 5)), None);
+        let boxed = Array2::from_shape_fn((5, 12), |(r, c)| r == 0 || r == 4 || c == 5 || c == 9);
+        let free = Array2::from_shape_fn((5, 12), |(_, c)| c <= 2);
+        assert_eq!(snap_within_walls(&boxed, &free, (2, 7)), None);
+    }
 
     #[test]
     fn nearest_reachable_stays_in_the_start_component() {
