@@ -136,6 +136,10 @@ def main():
     yy, xx = torch.meshgrid(ax, ax, indexing="ij")
     points = torch.stack([xx.reshape(-1), yy.reshape(-1)], -1).unsqueeze(0)  # (1, Q, 2)
 
+    # The head's largest matrix product alone: the FFN's first layer on a 100×100 grid.
+    mm_x = torch.rand(GRID * GRID, D) * 2 - 1
+    mm_w = torch.rand(FFN, D) * 2 - 1
+
     with torch.inference_mode():
         context = fusion(vision, text, pooled)
         assert context.shape == (1, NV, D)
@@ -143,6 +147,7 @@ def main():
         for name, f, warm in [
             ("fusion/nv196_nt64", lambda: fusion(vision, text, pooled), args.warmup + 2),
             (f"head/q{GRID * GRID}", lambda: head(points, context), args.warmup),
+            (f"matmul/{GRID * GRID}x{D}x{FFN}", lambda: F.linear(mm_x, mm_w), args.warmup),
         ]:
             med, lo, hi = median_time(f, warm, args.runs)
             print(f"{name:24} median {med * 1e3:9.2f} ms  (min {lo * 1e3:.2f}, max {hi * 1e3:.2f}, "

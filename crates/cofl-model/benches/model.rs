@@ -108,6 +108,21 @@ fn bench(c: &mut Criterion) {
         })
     });
 
+    // The head's largest matrix product alone (the FFN's first layer on the whole grid), as
+    // `Linear` computes it: the peer of the GEMM kernel behind every other number here.
+    let mm_x = pseudo_random(&[1, q, cfg.hidden_size], 21);
+    let mm_w = pseudo_random(&[cfg.intermediate_size, cfg.hidden_size], 22);
+    group.bench_function(
+        format!("matmul/{q}x{}x{}", cfg.hidden_size, cfg.intermediate_size),
+        |b| {
+            b.iter(|| {
+                black_box(&mm_x)
+                    .matmul(&mm_w.broadcast_left(1).unwrap().t().unwrap())
+                    .unwrap()
+            })
+        },
+    );
+
     for chunk in [1024, 4096] {
         group.bench_function(format!("head/forward_prepared_chunk{chunk}/q{q}"), |b| {
             b.iter(|| {
