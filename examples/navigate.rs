@@ -9,12 +9,12 @@
 //! Expected output (latencies vary with the machine):
 //! ```text
 //! instruction: "can you get to the front side of the couch?"
-//!   start (0.45, 0.52) -> end (0.467, 0.431)
-//!   start (0.15, 0.85) -> end (0.301, 0.588)
-//!   start (0.85, 0.15) -> end (0.491, 0.395)
-//!   start (0.50, 0.90) -> end (0.491, 0.395)
-//!   annotated goal (0.201, 0.393); final goal error from the example's start 0.269
-//! latency for 4 starts (median of 5): context 9.10 ms + rollout 29.36 ms = 39.76 ms; 565 of 10000 grid nodes decoded
+//!   start (0.45, 0.52) -> end (0.544, 0.560)
+//!   start (0.15, 0.85) -> end (0.608, 0.451)
+//!   start (0.85, 0.15) -> end (0.381, 0.412)
+//!   start (0.50, 0.90) -> end (0.608, 0.443)
+//!   annotated goal (0.201, 0.393); final goal error from the example's start 0.382
+//! latency for 4 starts (median of 5): context 6.19 ms + rollout 35.90 ms = 42.09 ms; 567 of 10000 grid nodes decoded
 //! wrote out/navigate.png
 //! ```
 

@@ -12,7 +12,9 @@ use serde_json::json;
 use cofl_data::loader::{Dataset, Split};
 use cofl_geom::bilinear::VectorSampler;
 pub use cofl_metrics::Outcome;
-use cofl_metrics::{DEFAULT_K, EpisodeRecord, OutcomeThresholds, Table, classify, episode_metrics};
+use cofl_metrics::{
+    DEFAULT_K, EpisodeRecord, OutcomeThresholds, Table, classify, classify_path, episode_metrics,
+};
 
 use crate::checkpoint::Checkpoint;
 use crate::io::{write_atomic, write_png};
@@ -190,7 +192,12 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
                 DEFAULT_K,
             )
             .with_context(|| format!("{}: scoring {}", rec.id, m.name()))?;
-            let outcome = classify(
+            let sort = if m.is_rollout() {
+                classify
+            } else {
+                classify_path
+            };
+            let outcome = sort(
                 &out.trajectory,
                 &ep.reference,
                 &OutcomeThresholds::default(),

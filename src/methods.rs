@@ -117,6 +117,11 @@ pub trait Method {
     fn head_params(&self) -> Option<usize> {
         None
     }
+    /// Whether the trajectory integrates a field over time (so it can come to rest or still be
+    /// moving at the end), rather than being a path resampled by arc length. Default: `true`.
+    fn is_rollout(&self) -> bool {
+        true
+    }
     /// Run on one episode.
     fn run(&mut self, episode: &Episode) -> Result<MethodOutput>;
 }
@@ -276,6 +281,9 @@ impl Method for StraightLine {
     fn display_name(&self) -> &str {
         "Straight line (naive)"
     }
+    fn is_rollout(&self) -> bool {
+        false
+    }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
         let (a, b) = (ep.start, ep.goal());
@@ -391,6 +399,9 @@ impl Method for OraclePlanner {
     }
     fn display_name(&self) -> &str {
         "Oracle-perception planner"
+    }
+    fn is_rollout(&self) -> bool {
+        false
     }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();

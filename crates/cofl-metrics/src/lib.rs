@@ -68,7 +68,7 @@ mod trajectory;
 pub use episode::{EpisodeMetrics, episode_metrics};
 pub use error::{MetricsError, Result};
 pub use field::{FIELD_EPS, angular_error_deg, magnitude_error};
-pub use outcome::{Outcome, OutcomeThresholds, classify, distance_to_polyline};
+pub use outcome::{Outcome, OutcomeThresholds, classify, classify_path, distance_to_polyline};
 pub use table::{DatasetBlock, EpisodeRecord, MethodRow, SectionInfo, SectionStats, Stats, Table};
 pub use trajectory::{
     DEFAULT_K, SEGMENT_EPS, cell_index, collision, curvature, fge, path_length, plr, resample,

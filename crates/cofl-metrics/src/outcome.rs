@@ -13,7 +13,9 @@
 //!   oscillating, or simply too slow).
 //!
 //! "At rest" means the last tenth of the rollout's points span at most
-//! [`OutcomeThresholds::rest`] (normalized units).
+//! [`OutcomeThresholds::rest`] (normalized units). A path that is not a rollout (a planner's,
+//! resampled by arc length) never comes to rest; [`classify_path`] sorts its misses into short and
+//! elsewhere only.
 
 use serde::{Deserialize, Serialize};
 
@@ -110,14 +112,10 @@ pub fn classify(
     reference: &[[f64; 2]],
     thresholds: &OutcomeThresholds,
 ) -> Result<Outcome> {
-    check_finite(pred, "predicted")?;
-    check_unit_square(reference, "reference")?;
-    let end = pred[pred.len() - 1];
-    let goal = reference[reference.len() - 1];
-    let fge = ((end[0] - goal[0]).powi(2) + (end[1] - goal[1]).powi(2)).sqrt();
-    if fge <= thresholds.success {
-        return Ok(Outcome::Success);
+    if let Some(o) = success_or_route(pred, reference, thresholds, true)? {
+        return Ok(o);
     }
+    let end = pred[pred.len() - 1];
     let tail = &pred[pred.len() - pred.len().div_ceil(10).max(2).min(pred.len())..];
     let spread = tail
         .iter()
@@ -126,10 +124,48 @@ pub fn classify(
     if spread > thresholds.rest {
         return Ok(Outcome::Unsettled);
     }
-    if distance_to_polyline(end, reference) <= thresholds.on_route {
-        Ok(Outcome::Short)
+    Ok(on_route(end, reference, thresholds))
+}
+
+/// [`classify`] for a path that is not a rollout (no rest test): success, short or elsewhere.
+///
+/// Errors: as [`classify`].
+pub fn classify_path(
+    pred: &[[f64; 2]],
+    reference: &[[f64; 2]],
+    thresholds: &OutcomeThresholds,
+) -> Result<Outcome> {
+    Ok(success_or_route(pred, reference, thresholds, false)?
+        .unwrap_or_else(|| on_route(pred[pred.len() - 1], reference, thresholds)))
+}
+
+/// Validates the input; `Some(Success)` within the success threshold; otherwise `None`, or the
+/// route class at once when `defer` is false.
+fn success_or_route(
+    pred: &[[f64; 2]],
+    reference: &[[f64; 2]],
+    thresholds: &OutcomeThresholds,
+    defer: bool,
+) -> Result<Option<Outcome>> {
+    check_finite(pred, "predicted")?;
+    check_unit_square(reference, "reference")?;
+    let end = pred[pred.len() - 1];
+    let goal = reference[reference.len() - 1];
+    let fge = ((end[0] - goal[0]).powi(2) + (end[1] - goal[1]).powi(2)).sqrt();
+    if fge <= thresholds.success {
+        Ok(Some(Outcome::Success))
+    } else if defer {
+        Ok(None)
     } else {
-        Ok(Outcome::Elsewhere)
+        Ok(Some(on_route(end, reference, thresholds)))
+    }
+}
+
+fn on_route(end: [f64; 2], reference: &[[f64; 2]], thresholds: &OutcomeThresholds) -> Outcome {
+    if distance_to_polyline(end, reference) <= thresholds.on_route {
+        Outcome::Short
+    } else {
+        Outcome::Elsewhere
     }
 }
 
@@ -165,6 +201,11 @@ mod tests {
         assert_eq!(c(&line([0.1, 0.1], [0.5, 0.6], 100)), Outcome::Unsettled);
         // One point: at rest where it starts.
         assert_eq!(c(&[[0.1, 0.1]]), Outcome::Short);
+        // A path is never unsettled.
+        let p = |pred: &[[f64; 2]]| classify_path(pred, &reference, &th).unwrap();
+        assert_eq!(p(&line([0.1, 0.1], [0.5, 0.6], 100)), Outcome::Elsewhere);
+        assert_eq!(p(&line([0.1, 0.1], [0.5, 0.1], 100)), Outcome::Short);
+        assert_eq!(p(&line([0.1, 0.1], [0.88, 0.1], 100)), Outcome::Success);
     }
 
     #[test]
