@@ -17,6 +17,15 @@ pub const PAD: &str = "[PAD]";
 /// Unknown-word token (id 1).
 pub const UNK: &str = "[UNK]";
 
+/// No side, then every side an instruction can name.
+const SIDES: [Option<Side>; 5] = [
+    None,
+    Some(Side::Left),
+    Some(Side::Right),
+    Some(Side::Top),
+    Some(Side::Bottom),
+];
+
 /// Every word (and punctuation token) the instruction synthesiser produces with `vocab`:
 /// its phrases, plus the words of `samples` random instructions per category, instance layout
 /// (rows, columns and grids of one to six), instance and side (deterministic).
@@ -69,20 +78,13 @@ pub fn instruction_words(vocab: &Vocabulary, samples: usize) -> BTreeSet<String>
             [0.9, 0.8],
         ],
     ];
-    let sides = [
-        None,
-        Some(Side::Left),
-        Some(Side::Right),
-        Some(Side::Top),
-        Some(Side::Bottom),
-    ];
     for category in vocab.categories() {
         for phrase in vocab.phrases(category).unwrap_or_default() {
             split(phrase, &mut words);
         }
         for layout in layouts {
             for instance in 0..layout.len() {
-                for side in sides {
+                for side in SIDES {
                     for _ in 0..samples {
                         if let Ok(ins) =
                             synthesize(vocab, category, layout, instance, side, &mut rng)
@@ -151,13 +153,6 @@ mod tests {
         let tok = build_word_tokenizer(&instruction_words(&vocab, 6), 40).unwrap();
         let cats: Vec<&str> = vocab.categories().collect();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2026);
-        let sides = [
-            None,
-            Some(Side::Left),
-            Some(Side::Right),
-            Some(Side::Top),
-            Some(Side::Bottom),
-        ];
         let mut checked = 0;
         for _ in 0..3000 {
             let n = rng.random_range(1..=6);
@@ -165,7 +160,7 @@ mod tests {
                 .map(|_| [rng.random_range(0.0..1.0), rng.random_range(0.0..1.0)])
                 .collect();
             let cat = cats[rng.random_range(0..cats.len())];
-            let side = sides[rng.random_range(0..sides.len())];
+            let side = SIDES[rng.random_range(0..SIDES.len())];
             let Ok(ins) = synthesize(&vocab, cat, &layout, rng.random_range(0..n), side, &mut rng)
             else {
                 continue;
