@@ -144,6 +144,10 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     if job.methods.is_empty() {
         bail!("no methods to evaluate");
     }
+    // Output paths fail before the evaluation runs, not after.
+    for p in job.json.iter().chain(&job.episodes) {
+        check_output_parent(p)?;
+    }
     let ds = Dataset::open(&job.data)?;
     let checkpoint = job
         .checkpoint

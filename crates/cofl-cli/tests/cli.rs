@@ -697,6 +697,18 @@ fn eval_navigate_bench_reject_bad_input_in_one_line() {
             .arg(&data),
         "needs --checkpoint",
     );
+    // An output under a regular file fails before anything is evaluated, naming the file.
+    let blocker = d.join("a-file");
+    std::fs::write(&blocker, b"x").unwrap();
+    run_err(
+        cofl()
+            .args(["eval", "--quiet", "--split", "all", "--methods", "gt"])
+            .arg("--data")
+            .arg(&data)
+            .arg("--episodes")
+            .arg(blocker.join("e.jsonl")),
+        "a-file",
+    );
     // A directory that is not a checkpoint: the error names the missing file.
     run_err(
         cofl()
