@@ -836,19 +836,19 @@ fn navigate_and_demo_run_the_shipped_model() {
     let ckpt = shipped("models/cofl-tiny");
     let image = shipped("assets/example_bev.png");
     let picture = d.join("nav.png");
-    let out = run_ok(
-        cofl()
-            .args([
-                "navigate",
-                "--instruction",
-                "go to the sofa",
-                "--start",
-                "0.3,0.7",
-            ])
+    // `cofl navigate` on the shipped checkpoint and image; the caller adds the rest.
+    let navigate = || {
+        let mut c = cofl();
+        c.args(["navigate", "--instruction", "go to the sofa"])
             .arg("--checkpoint")
             .arg(&ckpt)
             .arg("--image")
-            .arg(&image)
+            .arg(&image);
+        c
+    };
+    let out = run_ok(
+        navigate()
+            .args(["--start", "0.3,0.7"])
             .arg("--render")
             .arg(&picture),
     );
@@ -866,16 +866,7 @@ fn navigate_and_demo_run_the_shipped_model() {
         &ndarray::array![[0.2f32, 0.2], [0.8, 0.8], [0.5, 0.1]],
     )
     .unwrap();
-    let out = run_ok(
-        cofl()
-            .args(["navigate", "--instruction", "go to the sofa", "--dense"])
-            .arg("--starts")
-            .arg(&starts)
-            .arg("--checkpoint")
-            .arg(&ckpt)
-            .arg("--image")
-            .arg(&image),
-    );
+    let out = run_ok(navigate().arg("--dense").arg("--starts").arg(&starts));
     let r: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(r["trajectories"].as_array().unwrap().len(), 3);
     assert_eq!(r["evaluated_nodes"], 100 * 100);
