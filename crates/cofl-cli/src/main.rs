@@ -20,6 +20,21 @@ use cofl::rollout_job::{RolloutJob, run_rollout};
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// mimalloc's `mi_option_purge_delay` (index 15 of `mi_option_e` in its `mimalloc.h`).
+const MI_OPTION_PURGE_DELAY: libmimalloc_sys::mi_option_t = 15;
+
+/// Keeps freed memory mapped for reuse. By default mimalloc returns ("purges") freed pages to
+/// the kernel after a delay, and each reuse then costs a page fault and the kernel zeroing the
+/// page. Candle allocates every operation's output fresh, so a forward pass of the paper head
+/// took 92 510 page faults in its bench; with purging off, 672 (and 5 % less time, BENCHMARKS.md).
+/// The price is that the process keeps its peak memory until it exits.
+#[allow(unsafe_code)]
+fn keep_freed_memory() {
+    // SAFETY: `mi_option_set` is not thread-safe; this runs first in `main`, before any thread
+    // is started.
+    unsafe { libmimalloc_sys::mi_option_set(MI_OPTION_PURGE_DELAY, -1) }
+}
+
 /// Continuous flow fields for language-conditioned navigation (CoFL).
 #[derive(Debug, Parser)]
 #[command(name = "cofl", version, about, propagate_version = true)]
@@ -1023,6 +1038,7 @@ fn default_sigpipe() {
 }
 
 fn main() -> ExitCode {
+    keep_freed_memory();
     #[cfg(unix)]
     default_sigpipe();
     let cli = match Cli::try_parse() {

@@ -25,6 +25,15 @@ use criterion::{Criterion, criterion_group, criterion_main};
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+/// As the `cofl` binary: freed memory stays mapped (mimalloc's `mi_option_purge_delay`, index 15
+/// of `mi_option_e`, set to -1), so reused buffers cost no page faults.
+#[allow(unsafe_code)]
+fn keep_freed_memory() {
+    // SAFETY: `mi_option_set` is not thread-safe; it runs at the start of the first bench, before
+    // Candle or criterion start any thread.
+    unsafe { libmimalloc_sys::mi_option_set(15, -1) }
+}
+
 const NV: usize = 196;
 const NT: usize = 64;
 const GRID: usize = 100;
@@ -56,6 +65,7 @@ fn grid_points(g: usize) -> Tensor {
 }
 
 fn bench(c: &mut Criterion) {
+    keep_freed_memory();
     let cfg = CoflConfig::paper();
     let varmap = VarMap::new();
     let vb = seeded_var_builder(&varmap, 0, DType::F32, &Device::Cpu);

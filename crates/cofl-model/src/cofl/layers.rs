@@ -12,15 +12,82 @@ use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
 
 use super::Activation;
+use super::fused::{Epilogue, LinearOp};
 
-/// Number of scalars in a linear layer.
-pub(crate) fn linear_params(l: &Linear) -> usize {
-    l.weight().elem_count() + l.bias().map_or(0, Tensor::elem_count)
+/// A linear layer `x · Wᵀ + b` (keys `weight` (out, in), `bias` (out)) with an optional epilogue
+/// (scale, residual, ReLU). For inference on the CPU it runs as one fused kernel
+/// ([`super::fused`]); otherwise as Candle's differentiable `Linear` followed by the epilogue's
+/// element-wise ops.
+#[derive(Debug, Clone)]
+pub(crate) struct Dense {
+    inner: Linear,
+}
+
+impl Dense {
+    /// A layer over `weight` (out, in) and `bias` (out). A frozen CPU weight (one that tracks no
+    /// gradients) is stored transposed, (in, out) row-major, and used through a transposed view:
+    /// the same matrix, in the order the GEMM's packing reads fastest (measured up to 1.5× on the
+    /// (196, 3072) · (3072, 768) product of the fusion stack's FFN).
+    pub(crate) fn new(weight: Tensor, bias: Option<Tensor>) -> Result<Self> {
+        let weight = if !weight.track_op() && weight.device().is_cpu() && weight.rank() == 2 {
+            weight.t()?.contiguous()?.t()?
+        } else {
+            weight
+        };
+        Ok(Self {
+            inner: Linear::new(weight, bias),
+        })
+    }
+
+    /// Number of scalars.
+    pub(crate) fn param_count(&self) -> usize {
+        self.inner.weight().elem_count() + self.inner.bias().map_or(0, Tensor::elem_count)
+    }
+
+    /// Whether [`Self::forward_with`] takes the fused kernel for these arguments.
+    fn fused(&self, x: &Tensor, epilogue: &Epilogue) -> bool {
+        // The weight may be strided (the fused kernel reads it through its strides).
+        let w = self.inner.weight();
+        let frozen_w = w.device().is_cpu() && w.dtype() == DType::F32 && !w.track_op();
+        frozen_w
+            && cpu_inference(&[x])
+            && self.inner.bias().is_none_or(|b| cpu_inference(&[b]))
+            && epilogue.residual.is_none_or(|r| cpu_inference(&[r]))
+    }
+
+    /// `act(α · (x · Wᵀ + b) + r)` for the epilogue's α, r and act. x: (…, in) → (…, out)
+    pub(crate) fn forward_with(&self, x: &Tensor, epilogue: Epilogue) -> Result<Tensor> {
+        if self.fused(x, &epilogue) {
+            return x.apply_op1_no_bwd(&LinearOp {
+                weight: self.inner.weight(),
+                bias: self.inner.bias(),
+                epilogue,
+            });
+        }
+        let mut y = self.inner.forward(x)?;
+        if epilogue.scale != 1.0 {
+            y = (y * f64::from(epilogue.scale))?;
+        }
+        if let Some(r) = epilogue.residual {
+            y = (y + r)?;
+        }
+        if epilogue.relu {
+            y = y.relu()?;
+        }
+        Ok(y)
+    }
+}
+
+impl Module for Dense {
+    /// x: (…, in) → (…, out)
+    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with(x, Epilogue::NONE)
+    }
 }
 
 /// `nn.Linear(in_dim, out_dim)` with PyTorch's default initialization: weight and bias
 /// `U(-1/√in, 1/√in)`. Keys `weight` (out, in) and `bias` (out).
-pub(crate) fn linear(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Linear> {
+pub(crate) fn linear(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Dense> {
     let bound = 1.0 / (in_dim.max(1) as f64).sqrt();
     let init = Init::Uniform {
         lo: -bound,
@@ -28,12 +95,12 @@ pub(crate) fn linear(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Li
     };
     let w = vb.get_with_hints((out_dim, in_dim), "weight", init)?;
     let b = vb.get_with_hints(out_dim, "bias", init)?;
-    Ok(Linear::new(w, Some(b)))
+    Dense::new(w, Some(b))
 }
 
 /// A linear layer initialized like the projections of PyTorch's `nn.MultiheadAttention`:
 /// Xavier-uniform weight, zero bias.
-fn xavier_linear(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Linear> {
+fn xavier_linear(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Dense> {
     let bound = (6.0 / (in_dim + out_dim) as f64).sqrt();
     let w = vb.get_with_hints(
         (out_dim, in_dim),
@@ -44,7 +111,7 @@ fn xavier_linear(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Linear
         },
     )?;
     let b = vb.get_with_hints(out_dim, "bias", Init::Const(0.0))?;
-    Ok(Linear::new(w, Some(b)))
+    Dense::new(w, Some(b))
 }
 
 /// Whether `x` may take Candle's fused, backward-less f32 kernels: contiguous f32, and neither it
@@ -54,6 +121,14 @@ fn inference_fast_path(x: &Tensor, params: &[&Tensor]) -> bool {
         && x.is_contiguous()
         && !x.track_op()
         && params.iter().all(|p| !p.track_op())
+}
+
+/// Whether every tensor is contiguous f32 on the CPU and tracks no gradients: the condition for
+/// the fused kernels of [`super::fused`].
+fn cpu_inference(tensors: &[&Tensor]) -> bool {
+    tensors.iter().all(|t| {
+        t.device().is_cpu() && t.dtype() == DType::F32 && t.is_contiguous() && !t.track_op()
+    })
 }
 
 /// LayerNorm over the last dimension with a learned affine map (keys `weight`, `bias`): Candle's
@@ -96,7 +171,7 @@ impl Module for LayerNorm {
 /// A linear projection followed by LayerNorm (keys `linear.*`, `norm.*`).
 #[derive(Debug, Clone)]
 pub(crate) struct LinearNorm {
-    linear: Linear,
+    linear: Dense,
     norm: LayerNorm,
 }
 
@@ -109,7 +184,7 @@ impl LinearNorm {
     }
 
     pub(crate) fn param_count(&self) -> usize {
-        linear_params(&self.linear) + self.norm.param_count()
+        self.linear.param_count() + self.norm.param_count()
     }
 }
 
@@ -126,6 +201,20 @@ impl Activation {
             Activation::Relu => x.relu(),
             Activation::Gelu => x.gelu(),
             Activation::GeluErf => x.gelu_erf(),
+        }
+    }
+
+    /// `act(layer(x))`, with ReLU fused into the layer.
+    pub(crate) fn linear(self, layer: &Dense, x: &Tensor) -> Result<Tensor> {
+        match self {
+            Activation::Relu => layer.forward_with(
+                x,
+                Epilogue {
+                    relu: true,
+                    ..Epilogue::NONE
+                },
+            ),
+            _ => self.apply(&layer.forward(x)?),
         }
     }
 }
@@ -146,10 +235,10 @@ pub(crate) fn key_padding_bias(mask: &Tensor, dtype: DType) -> Result<Tensor> {
 /// of `nn.MultiheadAttention`: 4d² + 4d). Keys `q_proj`, `k_proj`, `v_proj`, `out_proj`.
 #[derive(Debug, Clone)]
 pub(crate) struct Attention {
-    q_proj: Linear,
-    k_proj: Linear,
-    v_proj: Linear,
-    out_proj: Linear,
+    q_proj: Dense,
+    k_proj: Dense,
+    v_proj: Dense,
+    out_proj: Dense,
     num_heads: usize,
     head_dim: usize,
 }
@@ -172,7 +261,7 @@ impl Attention {
     pub(crate) fn param_count(&self) -> usize {
         [&self.q_proj, &self.k_proj, &self.v_proj, &self.out_proj]
             .into_iter()
-            .map(linear_params)
+            .map(Dense::param_count)
             .sum()
     }
 
@@ -192,44 +281,68 @@ impl Attention {
         ))
     }
 
-    /// x: (B, Nq, d) queries, kv: (B, Nk, d) keys/values, bias: optional additive (B, 1, 1, Nk)
-    /// → (B, Nq, d)
-    pub(crate) fn forward(&self, x: &Tensor, kv: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+    /// `x + attn(x, kv)`, the residual added inside the output projection. x: (B, Nq, d) queries,
+    /// kv: (B, Nk, d) keys/values, bias: optional additive (B, 1, 1, Nk) → (B, Nq, d)
+    pub(crate) fn forward_residual(
+        &self,
+        x: &Tensor,
+        kv: &Tensor,
+        bias: Option<&Tensor>,
+    ) -> Result<Tensor> {
         let (k, v) = self.keys_values(kv)?;
-        self.attend(x, &k, &v, bias)
+        self.attend(x, &k, &v, bias, true)
     }
 
-    /// Attention of x: (B, Nq, d) to projected keys/values from [`Self::keys_values`] → (B, Nq, d)
+    /// Attention of x: (B, Nq, d) to projected keys/values from [`Self::keys_values`] → (B, Nq, d);
+    /// with `residual`, x is added to the output (`x + attn(x)`, as the post-norm blocks need).
     pub(crate) fn attend(
         &self,
         x: &Tensor,
         k: &Tensor,
         v: &Tensor,
         bias: Option<&Tensor>,
+        residual: bool,
     ) -> Result<Tensor> {
         let (b, nq, d) = x.dims3()?;
-        let q = self.split_heads(&self.q_proj.forward(x)?)?;
-        let scale = 1.0 / (self.head_dim as f64).sqrt();
-        // Scaling the queries (Nq·d/h per head) is cheaper than scaling the scores (Nq·Nk).
-        let mut scores = (q * scale)?.matmul(&k.t()?)?; // (B, h, Nq, Nk)
-        if let Some(bias) = bias {
-            scores = scores.broadcast_add(bias)?;
-        }
-        let attn = if inference_fast_path(&scores, &[]) {
-            candle_nn::ops::softmax_last_dim(&scores)?
+        // Scaling the queries (Nq·d/h per head) is cheaper than scaling the scores (Nq·Nk); the
+        // fused projection applies it in the same pass.
+        let scale = 1.0 / (self.head_dim as f32).sqrt();
+        let q = self.q_proj.forward_with(
+            x,
+            Epilogue {
+                scale,
+                ..Epilogue::NONE
+            },
+        )?;
+        let out = if cpu_inference(&[&q, k, v]) && bias.is_none_or(|b| cpu_inference(&[b])) {
+            super::fused::attention(&q, k, v, bias)?
         } else {
-            candle_nn::ops::softmax(&scores, D::Minus1)?
+            let mut scores = self.split_heads(&q)?.matmul(&k.t()?)?; // (B, h, Nq, Nk)
+            if let Some(bias) = bias {
+                scores = scores.broadcast_add(bias)?;
+            }
+            let attn = if inference_fast_path(&scores, &[]) {
+                candle_nn::ops::softmax_last_dim(&scores)?
+            } else {
+                candle_nn::ops::softmax(&scores, D::Minus1)?
+            };
+            attn.matmul(v)?.transpose(1, 2)?.reshape((b, nq, d))?
         };
-        let out = attn.matmul(v)?.transpose(1, 2)?.reshape((b, nq, d))?;
-        self.out_proj.forward(&out)
+        self.out_proj.forward_with(
+            &out,
+            Epilogue {
+                residual: residual.then_some(x),
+                ..Epilogue::NONE
+            },
+        )
     }
 }
 
 /// The transformer feed-forward block `Linear(d, ffn) → act → Linear(ffn, d)` (keys `fc1`, `fc2`).
 #[derive(Debug, Clone)]
 pub(crate) struct FeedForward {
-    fc1: Linear,
-    fc2: Linear,
+    fc1: Dense,
+    fc2: Dense,
     act: Activation,
 }
 
@@ -243,14 +356,31 @@ impl FeedForward {
     }
 
     pub(crate) fn param_count(&self) -> usize {
-        linear_params(&self.fc1) + linear_params(&self.fc2)
+        self.fc1.param_count() + self.fc2.param_count()
+    }
+
+    /// `x + FFN(x)`, the residual and (for ReLU) the activation fused into the two linear layers.
+    /// x: (…, d) → (…, d)
+    pub(crate) fn forward_residual(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_epilogue(x, Some(x))
+    }
+
+    fn forward_epilogue(&self, x: &Tensor, residual: Option<&Tensor>) -> Result<Tensor> {
+        let h = self.act.linear(&self.fc1, x)?;
+        self.fc2.forward_with(
+            &h,
+            Epilogue {
+                residual,
+                ..Epilogue::NONE
+            },
+        )
     }
 }
 
 impl Module for FeedForward {
     /// x: (…, d) → (…, d)
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.fc2.forward(&self.act.apply(&self.fc1.forward(x)?)?)
+        self.forward_epilogue(x, None)
     }
 }
 
@@ -292,15 +422,15 @@ impl EncoderLayer {
     pub(crate) fn forward(&self, x: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let x = self
             .norm1
-            .forward(&(x + self.self_attn.forward(x, x, bias)?)?)?;
-        self.norm2.forward(&(&x + self.ffn.forward(&x)?)?)
+            .forward(&self.self_attn.forward_residual(x, x, bias)?)?;
+        self.norm2.forward(&self.ffn.forward_residual(&x)?)
     }
 }
 
 /// An MLP `Linear → act → … → Linear` with the given hidden sizes (keys `layers.{i}`).
 #[derive(Debug, Clone)]
 pub(crate) struct Mlp {
-    layers: Vec<Linear>,
+    layers: Vec<Dense>,
     act: Activation,
 }
 
@@ -325,21 +455,21 @@ impl Mlp {
     }
 
     pub(crate) fn param_count(&self) -> usize {
-        self.layers.iter().map(linear_params).sum()
+        self.layers.iter().map(Dense::param_count).sum()
     }
 }
 
 impl Module for Mlp {
     /// x: (…, in) → (…, out)
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let Some((last, hidden)) = self.layers.split_last() else {
+            return Ok(x.clone());
+        };
         let mut h = x.clone();
-        for (i, l) in self.layers.iter().enumerate() {
-            if i > 0 {
-                h = self.act.apply(&h)?;
-            }
-            h = l.forward(&h)?;
+        for l in hidden {
+            h = self.act.linear(l, &h)?;
         }
-        Ok(h)
+        last.forward(&h)
     }
 }
 
@@ -349,6 +479,19 @@ mod tests {
     use candle_core::{Device, Var};
     use candle_nn::VarMap;
 
+    fn max_diff(a: &Tensor, b: &Tensor) -> Result<f32> {
+        (a - b)?.abs()?.max_all()?.to_scalar::<f32>()
+    }
+
+    /// A copy of `d` whose parameters track no gradients (the fused path).
+    fn detached(d: &Dense) -> Dense {
+        Dense::new(
+            d.inner.weight().detach(),
+            d.inner.bias().map(Tensor::detach),
+        )
+        .unwrap()
+    }
+
     /// The fused inference kernels and the differentiable composition compute the same function.
     #[test]
     fn fused_and_composed_paths_agree() -> Result<()> {
@@ -357,6 +500,8 @@ mod tests {
         let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
         let attn = Attention::new(32, 4, vb.pp("attn"))?;
         let norm = LayerNorm::new(32, 1e-5, vb.pp("norm"))?;
+        let ffn = FeedForward::new(32, 48, Activation::Relu, vb.pp("ffn"))?;
+        let mlp = Mlp::new(32, &[16, 8], 2, Activation::Relu, vb.pp("mlp"))?;
         // Non-trivial affine parameters.
         for (name, var) in map.data().lock().unwrap().iter() {
             if name.starts_with("norm") {
@@ -367,7 +512,7 @@ mod tests {
         let kv = Tensor::randn(0f32, 1.0, (2, 5, 32), &dev)?;
         // Parameters are variables: the composed path. Detached copies: the fused path.
         let detach = |m: &Tensor| m.detach();
-        let composed = (norm.forward(&x)?, attn.forward(&x, &kv, None)?);
+        let composed = (norm.forward(&x)?, attn.forward_residual(&x, &kv, None)?);
         let fused_norm = LayerNorm {
             weight: detach(&norm.weight),
             bias: detach(&norm.bias),
@@ -377,24 +522,105 @@ mod tests {
         assert!(!inference_fast_path(&x, &[&norm.weight]));
         let fused_x = Var::from_tensor(&x)?;
         assert!(!inference_fast_path(fused_x.as_tensor(), &[]));
-        let fused = fused_norm.forward(&x)?;
-        let d = (composed.0 - fused)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        let d = max_diff(&composed.0, &fused_norm.forward(&x)?)?;
         assert!(d < 1e-5, "LayerNorm paths differ by {d}");
-        // Attention: detach every projection by rebuilding from the same tensors.
+        // Attention (scale folded into the query projection, residual into the output one).
         let detached_attn = Attention {
-            q_proj: Linear::new(detach(attn.q_proj.weight()), attn.q_proj.bias().map(detach)),
-            k_proj: Linear::new(detach(attn.k_proj.weight()), attn.k_proj.bias().map(detach)),
-            v_proj: Linear::new(detach(attn.v_proj.weight()), attn.v_proj.bias().map(detach)),
-            out_proj: Linear::new(
-                detach(attn.out_proj.weight()),
-                attn.out_proj.bias().map(detach),
-            ),
+            q_proj: detached(&attn.q_proj),
+            k_proj: detached(&attn.k_proj),
+            v_proj: detached(&attn.v_proj),
+            out_proj: detached(&attn.out_proj),
             num_heads: attn.num_heads,
             head_dim: attn.head_dim,
         };
-        let fused = detached_attn.forward(&x, &kv, None)?;
-        let d = (composed.1 - fused)?.abs()?.max_all()?.to_scalar::<f32>()?;
+        assert!(detached_attn.q_proj.fused(&x, &Epilogue::NONE));
+        assert!(!attn.q_proj.fused(&x, &Epilogue::NONE));
+        let d = max_diff(&composed.1, &detached_attn.forward_residual(&x, &kv, None)?)?;
         assert!(d < 1e-5, "attention paths differ by {d}");
+        // FFN with ReLU and residual fused, and an MLP with ReLU fused into its hidden layers.
+        let detached_ffn = FeedForward {
+            fc1: detached(&ffn.fc1),
+            fc2: detached(&ffn.fc2),
+            act: ffn.act,
+        };
+        let d = max_diff(
+            &ffn.forward_residual(&x)?,
+            &detached_ffn.forward_residual(&x)?,
+        )?;
+        assert!(d < 1e-5, "FFN paths differ by {d}");
+        let detached_mlp = Mlp {
+            layers: mlp.layers.iter().map(detached).collect(),
+            act: mlp.act,
+        };
+        let d = max_diff(&mlp.forward(&x)?, &detached_mlp.forward(&x)?)?;
+        assert!(d < 1e-5, "MLP paths differ by {d}");
+        Ok(())
+    }
+
+    /// The fused kernel against a brute-force triple loop, for every epilogue, with and without
+    /// bias, on a weight stored transposed (strided) as well as contiguous, and on empty inputs.
+    #[test]
+    fn fused_linear_matches_brute_force() -> Result<()> {
+        let dev = Device::Cpu;
+        let (m, k, n) = (9, 13, 6);
+        let x = Tensor::randn(0f32, 1.0, (3, 3, k), &dev)?;
+        let r = Tensor::randn(0f32, 1.0, (3, 3, n), &dev)?;
+        let b = Tensor::randn(0f32, 1.0, n, &dev)?;
+        let w = Tensor::randn(0f32, 1.0, (n, k), &dev)?;
+        // The same matrix W, (n, k) row-major as a Var (kept as it is) and frozen (stored
+        // transposed by `Dense::new`).
+        let w_var = Var::from_tensor(&w)?;
+        assert!(
+            Dense::new(w_var.as_tensor().clone(), None)?
+                .inner
+                .weight()
+                .is_contiguous()
+        );
+        assert!(!Dense::new(w.clone(), None)?.inner.weight().is_contiguous());
+        let w_strided = w.t()?.contiguous()?.t()?;
+        let xs = x.flatten_to(1)?.to_vec2::<f32>()?;
+        let ws = w.to_vec2::<f32>()?;
+        let bs = b.to_vec1::<f32>()?;
+        let rs = r.flatten_to(1)?.to_vec2::<f32>()?;
+        for weight in [&w, &w_strided] {
+            for bias in [None, Some(&b)] {
+                for (scale, residual, relu) in [
+                    (1.0, false, false),
+                    (0.25, true, false),
+                    (-2.0, false, true),
+                    (0.5, true, true),
+                ] {
+                    let layer = Dense::new(weight.clone(), bias.cloned())?;
+                    let epilogue = Epilogue {
+                        scale,
+                        residual: residual.then_some(&r),
+                        relu,
+                    };
+                    assert!(layer.fused(&x, &epilogue));
+                    let got = layer.forward_with(&x, epilogue)?;
+                    assert_eq!(got.dims(), &[3, 3, n]);
+                    let got = got.flatten_to(1)?.to_vec2::<f32>()?;
+                    for i in 0..m {
+                        for j in 0..n {
+                            let dot: f32 = (0..k).map(|l| xs[i][l] * ws[j][l]).sum();
+                            let mut want = scale * (dot + bias.map_or(0.0, |_| bs[j]));
+                            if residual {
+                                want += rs[i][j];
+                            }
+                            if relu {
+                                want = want.max(0.0);
+                            }
+                            let e = (got[i][j] - want).abs();
+                            assert!(e < 1e-4, "({i}, {j}): {} vs {want}", got[i][j]);
+                        }
+                    }
+                }
+            }
+        }
+        // No rows: an empty output of the right shape.
+        let empty = Tensor::zeros((1, 0, k), DType::F32, &dev)?;
+        let out = Dense::new(w.clone(), Some(b.clone()))?.forward(&empty)?;
+        assert_eq!(out.dims(), &[1, 0, n]);
         Ok(())
     }
 }

@@ -27,6 +27,7 @@
 //! d = 512 / 1024 rows agree as well) and a fusion stack of 38,991,360 (the paper's encoder column,
 //! 414.18 M, minus SigLIP 2 B/16's 375.19 M).
 
+mod fused;
 mod init;
 mod layers;
 mod tiny;
@@ -217,11 +218,11 @@ impl FusionLayer {
     fn forward(&self, h: &Tensor, text: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let h = self
             .norm1
-            .forward(&(h + self.self_attn.forward(h, h, None)?)?)?;
+            .forward(&self.self_attn.forward_residual(h, h, None)?)?;
         let h = self
             .norm2
-            .forward(&(&h + self.cross_attn.forward(&h, text, bias)?)?)?;
-        self.norm3.forward(&(&h + self.ffn.forward(&h)?)?)
+            .forward(&self.cross_attn.forward_residual(&h, text, bias)?)?;
+        self.norm3.forward(&self.ffn.forward_residual(&h)?)
     }
 }
 
@@ -332,8 +333,8 @@ impl QueryLayer {
     fn forward(&self, q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
         let q = self
             .norm1
-            .forward(&(q + self.cross_attn.attend(q, k, v, None)?)?)?;
-        self.norm2.forward(&(&q + self.ffn.forward(&q)?)?)
+            .forward(&self.cross_attn.attend(q, k, v, None, true)?)?;
+        self.norm2.forward(&self.ffn.forward_residual(&q)?)
     }
 }
 
@@ -478,12 +479,19 @@ impl QueryDecoder {
     }
 
     /// Queries per pass in inference: the decoder has no query self-attention, so queries are
-    /// independent and larger grids are decoded in chunks of this many. That bounds the FFN's
-    /// `Q × 4d` activations (12 MB instead of 123 MB for the paper head on a 100×100 grid) at the
-    /// same speed (measured within 2 % on one thread).
+    /// independent and larger grids are decoded in chunks of at most this many. That bounds the
+    /// FFN's `Q × 4d` activations (12 MB instead of 123 MB for the paper head on a 100×100 grid)
+    /// at the same speed (measured within 2 % on one thread).
     pub const INFERENCE_CHUNK: usize = 1024;
 
+    /// The smallest chunk that is split off to run on another thread.
+    const MIN_PARALLEL_CHUNK: usize = 256;
+
     /// [`Self::forward`] against a [`PreparedContext`] (same values, fewer operations).
+    ///
+    /// In inference on the CPU (nothing tracks gradients) the queries are decoded in chunks, and
+    /// the chunks run in parallel on rayon's pool, each on one thread: every operation of the
+    /// decoder is then parallel, not only the matrix products.
     pub fn forward_prepared(
         &self,
         points: &Tensor,
@@ -494,15 +502,31 @@ impl QueryDecoder {
         if b != bc {
             candle_core::bail!("batch sizes differ: points {b}, context {bc}");
         }
-        let chunk = Self::INFERENCE_CHUNK;
-        if q <= chunk || points.track_op() || prepared.context.track_op() {
+        if points.track_op() || prepared.context.track_op() {
             return self.forward_chunk(points, prepared);
         }
-        let mut parts = Vec::with_capacity(q.div_ceil(chunk));
-        for start in (0..q).step_by(chunk) {
-            let n = chunk.min(q - start);
-            parts.push(self.forward_chunk(&points.narrow(1, start, n)?, prepared)?);
+        let threads = if points.device().is_cpu() {
+            candle_core::utils::get_num_threads().min(rayon::current_num_threads())
+        } else {
+            1
+        };
+        let chunk = q
+            .div_ceil(threads.max(1))
+            .clamp(Self::MIN_PARALLEL_CHUNK, Self::INFERENCE_CHUNK);
+        if q <= chunk {
+            return self.forward_chunk(points, prepared);
         }
+        let starts: Vec<usize> = (0..q).step_by(chunk).collect();
+        let decode = |&start: &usize| -> Result<FlowOutput> {
+            let n = chunk.min(q - start);
+            self.forward_chunk(&points.narrow(1, start, n)?, prepared)
+        };
+        let parts = if threads > 1 {
+            use rayon::prelude::*;
+            starts.par_iter().map(decode).collect::<Result<Vec<_>>>()?
+        } else {
+            starts.iter().map(decode).collect::<Result<Vec<_>>>()?
+        };
         let cat = |f: fn(&FlowOutput) -> &Tensor| -> Result<Tensor> {
             Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 1)
         };

@@ -303,7 +303,7 @@ pub struct TinyCofl {
     image_encoder: TinyCnnEncoder,
     text_encoder: TinyTextEncoder,
     model: CoflModel,
-    goal_head: Option<candle_nn::Linear>,
+    goal_head: Option<super::layers::Dense>,
     encoder_config: TinyEncoderConfig,
 }
 
@@ -367,7 +367,7 @@ impl TinyCofl {
     pub fn param_count(&self) -> usize {
         self.goal_head
             .as_ref()
-            .map_or(0, super::layers::linear_params)
+            .map_or(0, super::layers::Dense::param_count)
             + self.image_encoder.param_count()
             + self.text_encoder.param_count()
             + self.model.fusion_param_count()

@@ -1,0 +1,586 @@
+//! A fused CPU inference kernel for linear layers:
+//!
+//! ```text
+//! out = act(α · (x · Wᵀ + b) + r)
+//! ```
+//!
+//! in one output buffer. Candle computes `x.matmul(w.t())` into a fresh zeroed buffer and then
+//! adds the bias, the residual and the activation as three more passes, each with a buffer of its
+//! own. Here the buffer is first filled with `r + α·b` (one pass that also faults its pages in)
+//! and the GEMM accumulates `α · x · Wᵀ` into it (`gemm`'s `dst := dst + β·lhs·rhs`). ReLU is then
+//! applied in place. The weight is read through its own strides, so `W` (out, in) as stored in a
+//! checkpoint is used without a transposed copy.
+//!
+//! This is an inference-only path: it has no backward pass, so [`super::layers::Dense`] takes it
+//! only when nothing involved tracks gradients, everything is f32 on the CPU and `x` is
+//! contiguous. Everything else goes through Candle's differentiable operations, which compute the
+//! same function (a test in `layers.rs` checks that they agree).
+
+use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Storage, Tensor};
+
+/// What happens to `x · Wᵀ + b` before it is returned.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Epilogue<'a> {
+    /// α, multiplying `x · Wᵀ + b` (the attention scale folded into the query projection).
+    pub scale: f32,
+    /// r, added after scaling; the same shape as the output.
+    pub residual: Option<&'a Tensor>,
+    /// Whether ReLU is applied last.
+    pub relu: bool,
+}
+
+impl Epilogue<'_> {
+    /// No scaling, no residual, no activation: a plain linear layer.
+    pub(crate) const NONE: Epilogue<'static> = Epilogue {
+        scale: 1.0,
+        residual: None,
+        relu: false,
+    };
+}
+
+/// The custom op: applied to `x` (…, K), it holds `W` (N, K) and `b` (N).
+pub(crate) struct LinearOp<'a> {
+    pub weight: &'a Tensor,
+    pub bias: Option<&'a Tensor>,
+    pub epilogue: Epilogue<'a>,
+}
+
+/// The f32 host buffer of a CPU storage.
+fn cpu_f32<'s>(storage: &'s Storage, what: &str) -> Result<&'s [f32]> {
+    match storage {
+        Storage::Cpu(CpuStorage::F32(v)) => Ok(v),
+        _ => candle_core::bail!("fused linear: {what} is not an f32 CPU tensor"),
+    }
+}
+
+/// The contiguous elements of `layout` in `data`, or an error naming `what`.
+fn contiguous<'s>(data: &'s [f32], layout: &Layout, what: &str) -> Result<&'s [f32]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) if end <= data.len() => Ok(&data[start..end]),
+        _ => candle_core::bail!("fused linear: {what} is not contiguous"),
+    }
+}
+
+impl CustomOp1 for LinearOp<'_> {
+    fn name(&self) -> &'static str {
+        "cofl-fused-linear"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = match storage {
+            CpuStorage::F32(v) => contiguous(v, layout, "the input")?,
+            _ => candle_core::bail!("fused linear: the input is not f32"),
+        };
+        let dims = layout.dims();
+        let Some((&k, rows)) = dims.split_last() else {
+            candle_core::bail!("fused linear: the input is a scalar");
+        };
+        let m: usize = rows.iter().product();
+
+        let (w_storage, w_layout) = self.weight.storage_and_layout();
+        let w = cpu_f32(&w_storage, "the weight")?;
+        let (n, wk) = w_layout.shape().dims2()?;
+        if wk != k {
+            candle_core::bail!("fused linear: input has {k} features, weight expects {wk}");
+        }
+        let (w_rs, w_cs) = (w_layout.stride()[0], w_layout.stride()[1]);
+        let w_off = w_layout.start_offset();
+
+        let mut out_dims = rows.to_vec();
+        out_dims.push(n);
+        let Epilogue {
+            scale,
+            residual,
+            relu,
+        } = self.epilogue;
+
+        let bias_guard = self.bias.map(Tensor::storage_and_layout);
+        let bias = match &bias_guard {
+            Some((s, l)) => {
+                let b = contiguous(cpu_f32(s, "the bias")?, l, "the bias")?;
+                if b.len() != n {
+                    candle_core::bail!("fused linear: bias has {} entries, not {n}", b.len());
+                }
+                Some(b)
+            }
+            None => None,
+        };
+        let residual_guard = residual.map(Tensor::storage_and_layout);
+        let residual = match &residual_guard {
+            Some((s, l)) => {
+                let r = contiguous(cpu_f32(s, "the residual")?, l, "the residual")?;
+                if l.dims() != out_dims.as_slice() {
+                    candle_core::bail!(
+                        "fused linear: residual shape {:?} is not the output shape {out_dims:?}",
+                        l.dims()
+                    );
+                }
+                Some(r)
+            }
+            None => None,
+        };
+
+        let mut dst = vec![0f32; m * n];
+        // Wᵀ (k × n): row stride w_cs, column stride w_rs.
+        let wt = MatRef {
+            data: w,
+            offset: w_off,
+            rs: w_cs,
+            cs: w_rs,
+        };
+        let parts = LinearParts {
+            x,
+            wt,
+            bias,
+            residual,
+            scale,
+            relu,
+        };
+        parts.compute(&mut dst, (m, n, k));
+        Ok((CpuStorage::F32(dst), Shape::from(out_dims)))
+    }
+}
+
+/// The operands of one fused linear layer: x (m × k) row-major, Wᵀ (k × n) strided, b (n),
+/// r (m × n) row-major.
+struct LinearParts<'a> {
+    x: &'a [f32],
+    wt: MatRef<'a>,
+    bias: Option<&'a [f32]>,
+    residual: Option<&'a [f32]>,
+    scale: f32,
+    relu: bool,
+}
+
+/// The column blocks the output is split into, one per thread, each a multiple of 64 columns
+/// (the AVX-512 micro-kernel's tile) except the last.
+fn column_blocks(n: usize, threads: usize) -> Vec<(usize, usize)> {
+    const TILE: usize = 64;
+    let blocks = threads.clamp(1, n.div_ceil(TILE).max(1));
+    let width = n.div_ceil(blocks).div_ceil(TILE) * TILE;
+    (0..n)
+        .step_by(width.max(1))
+        .map(|c0| (c0, width.min(n - c0)))
+        .collect()
+}
+
+/// `*mut f32` that may cross threads: the column blocks below write disjoint elements.
+#[derive(Clone, Copy)]
+struct SharedDst(*mut f32);
+
+impl SharedDst {
+    /// The pointer to element `i` (a method, so that closures capture the whole wrapper).
+    fn at(self, i: usize) -> *mut f32 {
+        self.0.wrapping_add(i)
+    }
+}
+// SAFETY: only used by `LinearParts::compute`, whose blocks touch disjoint columns.
+#[allow(unsafe_code)]
+unsafe impl Send for SharedDst {}
+#[allow(unsafe_code)]
+unsafe impl Sync for SharedDst {}
+
+impl LinearParts<'_> {
+    /// `dst := act(α·(x·Wᵀ + b) + r)`, dst m × n row-major.
+    ///
+    /// Off rayon's pool and with several threads, the output columns are split into one block
+    /// per thread, each computed start to finish (initialization, GEMM, activation) on its
+    /// thread with a single-threaded GEMM: each thread then packs only its own part of the
+    /// weight and the blocks never wait for one another. At the fusion stack's 196 rows this is
+    /// measured faster than `gemm`'s own threading (which synchronizes at every depth block).
+    fn compute(&self, dst: &mut [f32], dims: (usize, usize, usize)) {
+        let threads = if rayon::current_thread_index().is_none() {
+            candle_core::utils::get_num_threads()
+        } else {
+            1
+        };
+        self.compute_blocks(dst, dims, threads);
+    }
+
+    /// [`Self::compute`] in `threads` column blocks.
+    #[allow(unsafe_code)]
+    fn compute_blocks(&self, dst: &mut [f32], (m, n, k): (usize, usize, usize), threads: usize) {
+        assert_eq!(dst.len(), m * n, "destination size");
+        assert!(
+            self.x.len() >= m * k && self.wt.fits(k, n),
+            "operand out of bounds"
+        );
+        assert!(self.bias.is_none_or(|b| b.len() == n), "bias size");
+        assert!(
+            self.residual.is_none_or(|r| r.len() == m * n),
+            "residual size"
+        );
+        if m == 0 || n == 0 {
+            return;
+        }
+        let blocks = column_blocks(n, threads);
+        let gemm_par = if blocks.len() == 1 {
+            gemm_parallelism()
+        } else {
+            gemm::Parallelism::None
+        };
+        let out = SharedDst(dst.as_mut_ptr());
+        let run = |&(c0, nc): &(usize, usize)| {
+            for i in 0..m {
+                // SAFETY: row i, columns c0..c0 + nc of the m × n destination: inside `dst`
+                // (asserted above), and no other block touches these columns.
+                let row = unsafe { std::slice::from_raw_parts_mut(out.at(i * n + c0), nc) };
+                let r = self.residual.map(|r| &r[i * n + c0..i * n + c0 + nc]);
+                let b = self.bias.map(|b| &b[c0..c0 + nc]);
+                match (r, b) {
+                    (Some(r), Some(b)) => {
+                        for ((o, &r), &b) in row.iter_mut().zip(r).zip(b) {
+                            *o = r + self.scale * b;
+                        }
+                    }
+                    (Some(r), None) => row.copy_from_slice(r),
+                    (None, Some(b)) => {
+                        for (o, &b) in row.iter_mut().zip(b) {
+                            *o = self.scale * b;
+                        }
+                    }
+                    (None, None) => row.fill(0.0),
+                }
+            }
+            if k > 0 {
+                // SAFETY: dst block (m × nc at column c0, row stride n) lies inside `dst`; x is
+                // m × k row-major inside its slice and Wᵀ's columns c0..c0 + nc inside its own
+                // (both asserted above). Blocks write disjoint columns and read only their own.
+                unsafe {
+                    gemm::gemm(
+                        m,
+                        nc,
+                        k,
+                        out.at(c0),
+                        1,
+                        n as isize,
+                        true,
+                        self.x.as_ptr(),
+                        1,
+                        k as isize,
+                        self.wt.data.as_ptr().add(self.wt.offset + c0 * self.wt.cs),
+                        self.wt.cs as isize,
+                        self.wt.rs as isize,
+                        1.0,
+                        self.scale,
+                        false,
+                        false,
+                        false,
+                        gemm_par,
+                    );
+                }
+            }
+            if self.relu {
+                for i in 0..m {
+                    // SAFETY: as for the initialization above.
+                    let row = unsafe { std::slice::from_raw_parts_mut(out.at(i * n + c0), nc) };
+                    for v in row {
+                        *v = v.max(0.0);
+                    }
+                }
+            }
+        };
+        if blocks.len() > 1 {
+            use rayon::prelude::*;
+            blocks.par_iter().for_each(run);
+        } else {
+            blocks.iter().for_each(run);
+        }
+    }
+}
+
+/// A strided f32 matrix view: element (i, j) is `data[offset + i·rs + j·cs]`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct MatRef<'a> {
+    pub data: &'a [f32],
+    pub offset: usize,
+    pub rs: usize,
+    pub cs: usize,
+}
+
+impl MatRef<'_> {
+    /// Whether every element of a rows × cols view lies inside `data`.
+    fn fits(&self, rows: usize, cols: usize) -> bool {
+        rows == 0
+            || cols == 0
+            || self.offset + (rows - 1) * self.rs + (cols - 1) * self.cs < self.data.len()
+    }
+}
+
+/// The thread count for one GEMM: Candle's, unless this already runs on a worker of rayon's
+/// pool (a caller parallelizing at a coarser grain), where it runs on this thread alone.
+pub(crate) fn gemm_parallelism() -> gemm::Parallelism {
+    let threads = candle_core::utils::get_num_threads();
+    if threads > 1 && rayon::current_thread_index().is_none() {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    }
+}
+
+/// `dst := α·dst + β·lhs·rhs` (with `read_dst`; `dst := β·lhs·rhs` without) for an m × n
+/// destination of row stride `dst_rs` (column stride 1), lhs m × k and rhs k × n. Panics if any
+/// view does not fit its slice: the bounds that make the raw GEMM call sound.
+#[allow(unsafe_code)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn gemm(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [f32],
+    dst_rs: usize,
+    read_dst: bool,
+    lhs: MatRef,
+    rhs: MatRef,
+    alpha: f32,
+    beta: f32,
+    parallelism: gemm::Parallelism,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(n <= dst_rs || m == 1, "destination rows overlap");
+    assert!(
+        (m - 1) * dst_rs + n <= dst.len(),
+        "destination out of bounds"
+    );
+    assert!(lhs.fits(m, k) && rhs.fits(k, n), "operand out of bounds");
+    // SAFETY: the asserts above keep every element the kernel reads or writes inside its slice
+    // (k = 0 reads no operand); dst is borrowed mutably, so it aliases neither operand.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            dst_rs as isize,
+            read_dst,
+            lhs.data.as_ptr().wrapping_add(lhs.offset),
+            lhs.cs as isize,
+            lhs.rs as isize,
+            rhs.data.as_ptr().wrapping_add(rhs.offset),
+            rhs.cs as isize,
+            rhs.rs as isize,
+            alpha,
+            beta,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// The contiguous f32 elements of a CPU tensor, with the read guard that keeps them alive.
+fn with_slice<T>(t: &Tensor, what: &str, f: impl FnOnce(&[f32]) -> Result<T>) -> Result<T> {
+    let (storage, layout) = t.storage_and_layout();
+    f(contiguous(cpu_f32(&storage, what)?, layout, what)?)
+}
+
+/// Multi-head scaled dot-product attention for inference, `softmax(q_h · k_hᵀ + bias) · v_h` for
+/// every batch element and head, in one pass per head: the queries are read in place through
+/// their strides (no head split copy), the scores and probabilities share one buffer per head,
+/// and the heads run in parallel on rayon's pool with single-threaded GEMMs.
+///
+/// q: (B, Nq, d) contiguous, already scaled; k, v: (B, h, Nk, d/h) contiguous; bias: optional
+/// additive (B, 1, 1, Nk) → (B, Nq, d)
+pub(crate) fn attention(
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    bias: Option<&Tensor>,
+) -> Result<Tensor> {
+    let (b, nq, d) = q.dims3()?;
+    let (kb, h, nk, dh) = k.dims4()?;
+    if kb != b || h * dh != d || v.dims() != k.dims() {
+        candle_core::bail!(
+            "fused attention: q {:?}, k {:?}, v {:?} do not match",
+            q.dims(),
+            k.dims(),
+            v.dims()
+        );
+    }
+    if let Some(bias) = bias {
+        if bias.dims() != [b, 1, 1, nk] {
+            candle_core::bail!(
+                "fused attention: bias {:?} is not (B, 1, 1, Nk)",
+                bias.dims()
+            );
+        }
+    }
+    let heads = with_slice(q, "the queries", |qs| {
+        with_slice(k, "the keys", |ks| {
+            with_slice(v, "the values", |vs| {
+                let bias_guard = bias.map(Tensor::storage_and_layout);
+                let bs = match &bias_guard {
+                    Some((s, l)) => Some(contiguous(cpu_f32(s, "the bias")?, l, "the bias")?),
+                    None => None,
+                };
+                let head = |t: usize| -> Vec<f32> {
+                    let (bi, hi) = (t / h, t % h);
+                    let mut p = vec![0f32; nq * nk];
+                    let q_h = MatRef {
+                        data: qs,
+                        offset: bi * nq * d + hi * dh,
+                        rs: d,
+                        cs: 1,
+                    };
+                    // k_hᵀ: (dh, Nk) over the (Nk, dh) block of this head.
+                    let k_t = MatRef {
+                        data: ks,
+                        offset: t * nk * dh,
+                        rs: 1,
+                        cs: dh,
+                    };
+                    let serial = gemm::Parallelism::None;
+                    gemm((nq, nk, dh), &mut p, nk, false, q_h, k_t, 0.0, 1.0, serial);
+                    let bias_row = bs.map(|bs| &bs[bi * nk..(bi + 1) * nk]);
+                    for row in p.chunks_exact_mut(nk.max(1)) {
+                        softmax_in_place(row, bias_row);
+                    }
+                    let mut out = vec![0f32; nq * dh];
+                    let probs = MatRef {
+                        data: &p,
+                        offset: 0,
+                        rs: nk,
+                        cs: 1,
+                    };
+                    let v_h = MatRef {
+                        data: vs,
+                        offset: t * nk * dh,
+                        rs: dh,
+                        cs: 1,
+                    };
+                    gemm(
+                        (nq, dh, nk),
+                        &mut out,
+                        dh,
+                        false,
+                        probs,
+                        v_h,
+                        0.0,
+                        1.0,
+                        serial,
+                    );
+                    out
+                };
+                let parallel = candle_core::utils::get_num_threads() > 1
+                    && rayon::current_thread_index().is_none();
+                Ok(if parallel {
+                    use rayon::prelude::*;
+                    (0..b * h).into_par_iter().map(head).collect::<Vec<_>>()
+                } else {
+                    (0..b * h).map(head).collect::<Vec<_>>()
+                })
+            })
+        })
+    })?;
+    // Heads side by side: row i of batch element bi holds head hi at columns hi·dh….
+    let mut out = vec![0f32; b * nq * d];
+    for (t, head) in heads.iter().enumerate() {
+        let (bi, hi) = (t / h, t % h);
+        for (i, row) in head.chunks_exact(dh.max(1)).enumerate() {
+            let at = bi * nq * d + i * d + hi * dh;
+            out[at..at + dh].copy_from_slice(row);
+        }
+    }
+    Tensor::from_vec(out, (b, nq, d), q.device())
+}
+
+/// `row := softmax(row + bias)`, max-subtracted as Candle's kernel.
+fn softmax_in_place(row: &mut [f32], bias: Option<&[f32]>) {
+    if let Some(bias) = bias {
+        for (x, b) in row.iter_mut().zip(bias) {
+            *x += b;
+        }
+    }
+    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut sum = 0f32;
+    for x in row.iter_mut() {
+        *x = (*x - max).exp();
+        sum += *x;
+    }
+    let inv = 1.0 / sum;
+    for x in row.iter_mut() {
+        *x *= inv;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The column blocks tile 0..n in order, in at most `threads` blocks, each a multiple
+        /// of 64 columns but the last.
+        #[test]
+        fn column_blocks_tile_the_output(n in 1usize..2000, threads in 1usize..9) {
+            let blocks = column_blocks(n, threads);
+            prop_assert!(!blocks.is_empty() && blocks.len() <= threads);
+            let mut next = 0;
+            for (i, &(c0, nc)) in blocks.iter().enumerate() {
+                prop_assert_eq!(c0, next);
+                prop_assert!(nc > 0);
+                if i + 1 < blocks.len() {
+                    prop_assert_eq!(nc % 64, 0);
+                }
+                next += nc;
+            }
+            prop_assert_eq!(next, n);
+        }
+    }
+
+    /// Every epilogue, in 1 to 4 column blocks, against a brute-force loop.
+    #[test]
+    fn blocks_match_brute_force() {
+        let (m, k, n) = (5, 7, 200);
+        let val = |i: usize, s: usize| ((i * 37 + s * 11) % 17) as f32 / 8.0 - 1.0;
+        let x: Vec<f32> = (0..m * k).map(|i| val(i, 1)).collect();
+        let wt: Vec<f32> = (0..k * n).map(|i| val(i, 2)).collect(); // (k, n) row-major
+        let b: Vec<f32> = (0..n).map(|i| val(i, 3)).collect();
+        let r: Vec<f32> = (0..m * n).map(|i| val(i, 4)).collect();
+        for threads in 1..=4 {
+            for (bias, residual, relu) in [
+                (false, false, false),
+                (true, true, true),
+                (true, false, true),
+            ] {
+                let parts = LinearParts {
+                    x: &x,
+                    wt: MatRef {
+                        data: &wt,
+                        offset: 0,
+                        rs: n,
+                        cs: 1,
+                    },
+                    bias: bias.then_some(&b[..]),
+                    residual: residual.then_some(&r[..]),
+                    scale: 0.5,
+                    relu,
+                };
+                let mut dst = vec![f32::NAN; m * n];
+                if !residual && !bias {
+                    dst.fill(0.0);
+                }
+                parts.compute_blocks(&mut dst, (m, n, k), threads);
+                for i in 0..m {
+                    for j in 0..n {
+                        let dot: f32 = (0..k).map(|l| x[i * k + l] * wt[l * n + j]).sum();
+                        let mut want = 0.5 * (dot + if bias { b[j] } else { 0.0 });
+                        if residual {
+                            want += r[i * n + j];
+                        }
+                        if relu {
+                            want = want.max(0.0);
+                        }
+                        let got = dst[i * n + j];
+                        assert!(
+                            (got - want).abs() < 1e-4,
+                            "{threads} blocks ({i}, {j}): {got} vs {want}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
