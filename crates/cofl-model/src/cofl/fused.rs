@@ -377,28 +377,29 @@ fn with_slice<T>(t: &Tensor, what: &str, f: impl FnOnce(&[f32]) -> Result<T>) ->
 }
 
 /// Multi-head scaled dot-product attention for inference, `softmax(q_h · k_hᵀ + bias) · v_h` for
-/// every batch element and head, in one pass per head: the queries are read in place through
-/// their strides (no head split copy), the scores and probabilities share one buffer per head,
-/// and the heads run in parallel on rayon's pool with single-threaded GEMMs.
+/// every batch element and head, in one pass per head: the queries, keys and values are read in
+/// place through their strides (no head split copies), the scores and probabilities share one
+/// buffer per head, and the heads run in parallel on rayon's pool with single-threaded GEMMs.
 ///
-/// q: (B, Nq, d) contiguous, already scaled; k, v: (B, h, Nk, d/h) contiguous; bias: optional
-/// additive (B, 1, 1, Nk) → (B, Nq, d)
+/// q: (B, Nq, d) contiguous, already scaled; kv: (B, Nk, 2d) contiguous, keys in columns 0..d and
+/// values in d..2d; bias: optional additive (B, 1, 1, Nk) → (B, Nq, d)
 pub(crate) fn attention(
     q: &Tensor,
-    k: &Tensor,
-    v: &Tensor,
+    kv: &Tensor,
+    num_heads: usize,
     bias: Option<&Tensor>,
 ) -> Result<Tensor> {
     let (b, nq, d) = q.dims3()?;
-    let (kb, h, nk, dh) = k.dims4()?;
-    if kb != b || h * dh != d || v.dims() != k.dims() {
+    let (kb, nk, d2) = kv.dims3()?;
+    let h = num_heads;
+    if kb != b || d2 != 2 * d || h == 0 || d % h != 0 {
         candle_core::bail!(
-            "fused attention: q {:?}, k {:?}, v {:?} do not match",
+            "fused attention: q {:?}, kv {:?} and {h} heads do not match",
             q.dims(),
-            k.dims(),
-            v.dims()
+            kv.dims()
         );
     }
+    let dh = d / h;
     if let Some(bias) = bias {
         if bias.dims() != [b, 1, 1, nk] {
             candle_core::bail!(
@@ -408,69 +409,68 @@ pub(crate) fn attention(
         }
     }
     let heads = with_slice(q, "the queries", |qs| {
-        with_slice(k, "the keys", |ks| {
-            with_slice(v, "the values", |vs| {
-                let bias_guard = bias.map(Tensor::storage_and_layout);
-                let bs = match &bias_guard {
-                    Some((s, l)) => Some(contiguous(cpu_f32(s, "the bias")?, l, "the bias")?),
-                    None => None,
+        with_slice(kv, "the keys and values", |kvs| {
+            let bias_guard = bias.map(Tensor::storage_and_layout);
+            let bs = match &bias_guard {
+                Some((s, l)) => Some(contiguous(cpu_f32(s, "the bias")?, l, "the bias")?),
+                None => None,
+            };
+            let head = |t: usize| -> Vec<f32> {
+                let (bi, hi) = (t / h, t % h);
+                let mut p = vec![0f32; nq * nk];
+                let q_h = MatRef {
+                    data: qs,
+                    offset: bi * nq * d + hi * dh,
+                    rs: d,
+                    cs: 1,
                 };
-                let head = |t: usize| -> Vec<f32> {
-                    let (bi, hi) = (t / h, t % h);
-                    let mut p = vec![0f32; nq * nk];
-                    let q_h = MatRef {
-                        data: qs,
-                        offset: bi * nq * d + hi * dh,
-                        rs: d,
-                        cs: 1,
-                    };
-                    // k_hᵀ: (dh, Nk) over the (Nk, dh) block of this head.
-                    let k_t = MatRef {
-                        data: ks,
-                        offset: t * nk * dh,
-                        rs: 1,
-                        cs: dh,
-                    };
-                    let serial = gemm::Parallelism::None;
-                    gemm((nq, nk, dh), &mut p, nk, false, q_h, k_t, 0.0, 1.0, serial);
-                    let bias_row = bs.map(|bs| &bs[bi * nk..(bi + 1) * nk]);
-                    for row in p.chunks_exact_mut(nk.max(1)) {
-                        softmax_in_place(row, bias_row);
-                    }
-                    let mut out = vec![0f32; nq * dh];
-                    let probs = MatRef {
-                        data: &p,
-                        offset: 0,
-                        rs: nk,
-                        cs: 1,
-                    };
-                    let v_h = MatRef {
-                        data: vs,
-                        offset: t * nk * dh,
-                        rs: dh,
-                        cs: 1,
-                    };
-                    gemm(
-                        (nq, dh, nk),
-                        &mut out,
-                        dh,
-                        false,
-                        probs,
-                        v_h,
-                        0.0,
-                        1.0,
-                        serial,
-                    );
-                    out
+                // k_hᵀ: (dh, Nk), columns hi·dh… of the keys.
+                let k_t = MatRef {
+                    data: kvs,
+                    offset: bi * nk * 2 * d + hi * dh,
+                    rs: 1,
+                    cs: 2 * d,
                 };
-                let parallel = candle_core::utils::get_num_threads() > 1
-                    && rayon::current_thread_index().is_none();
-                Ok(if parallel {
-                    use rayon::prelude::*;
-                    (0..b * h).into_par_iter().map(head).collect::<Vec<_>>()
-                } else {
-                    (0..b * h).map(head).collect::<Vec<_>>()
-                })
+                let serial = gemm::Parallelism::None;
+                gemm((nq, nk, dh), &mut p, nk, false, q_h, k_t, 0.0, 1.0, serial);
+                let bias_row = bs.map(|bs| &bs[bi * nk..(bi + 1) * nk]);
+                for row in p.chunks_exact_mut(nk.max(1)) {
+                    softmax_in_place(row, bias_row);
+                }
+                let mut out = vec![0f32; nq * dh];
+                let probs = MatRef {
+                    data: &p,
+                    offset: 0,
+                    rs: nk,
+                    cs: 1,
+                };
+                // v_h: (Nk, dh), columns d + hi·dh… .
+                let v_h = MatRef {
+                    data: kvs,
+                    offset: bi * nk * 2 * d + d + hi * dh,
+                    rs: 2 * d,
+                    cs: 1,
+                };
+                gemm(
+                    (nq, dh, nk),
+                    &mut out,
+                    dh,
+                    false,
+                    probs,
+                    v_h,
+                    0.0,
+                    1.0,
+                    serial,
+                );
+                out
+            };
+            let parallel = candle_core::utils::get_num_threads() > 1
+                && rayon::current_thread_index().is_none();
+            Ok(if parallel {
+                use rayon::prelude::*;
+                (0..b * h).into_par_iter().map(head).collect::<Vec<_>>()
+            } else {
+                (0..b * h).map(head).collect::<Vec<_>>()
             })
         })
     })?;

@@ -236,11 +236,30 @@ pub(crate) fn key_padding_bias(mask: &Tensor, dtype: DType) -> Result<Tensor> {
 #[derive(Debug, Clone)]
 pub(crate) struct Attention {
     q_proj: Dense,
-    k_proj: Dense,
-    v_proj: Dense,
+    kv_proj: KvProj,
     out_proj: Dense,
     num_heads: usize,
     head_dim: usize,
+}
+
+/// The key and value projections.
+#[derive(Debug, Clone)]
+enum KvProj {
+    /// Two layers (trainable weights).
+    Separate { k: Dense, v: Dense },
+    /// One layer of weight `[W_k; W_v]` (2d, d) and bias `[b_k; b_v]`: frozen CPU f32 weights,
+    /// projected in one GEMM for the fused attention.
+    Packed(Dense),
+}
+
+/// Projected keys and values of one key/value sequence, reusable across query batches.
+#[derive(Debug, Clone)]
+pub(crate) enum KeysValues {
+    /// k, v: (B, h, Nk, d/h) each.
+    Split(Tensor, Tensor),
+    /// (B, Nk, 2d): the keys in columns 0..d, the values in d..2d, read in place (through their
+    /// strides) by the fused attention.
+    Packed(Tensor),
 }
 
 impl Attention {
@@ -248,21 +267,47 @@ impl Attention {
         if num_heads == 0 || dim % num_heads != 0 {
             candle_core::bail!("hidden size {dim} is not divisible by {num_heads} heads");
         }
+        Self::from_parts(
+            xavier_linear(dim, dim, vb.pp("q_proj"))?,
+            xavier_linear(dim, dim, vb.pp("k_proj"))?,
+            xavier_linear(dim, dim, vb.pp("v_proj"))?,
+            linear(dim, dim, vb.pp("out_proj"))?,
+            num_heads,
+        )
+    }
+
+    /// From the four projections; frozen CPU f32 key and value weights are packed into one.
+    fn from_parts(q: Dense, k: Dense, v: Dense, out: Dense, num_heads: usize) -> Result<Self> {
+        let dim = q.inner.weight().dim(0)?;
+        let frozen = [&k, &v].iter().all(|l| {
+            let w = l.inner.weight();
+            w.device().is_cpu()
+                && w.dtype() == DType::F32
+                && !w.track_op()
+                && l.inner.bias().is_some_and(|b| !b.track_op())
+        });
+        let kv_proj = match (frozen, k.inner.bias(), v.inner.bias()) {
+            (true, Some(bk), Some(bv)) => {
+                let w = Tensor::cat(&[k.inner.weight(), v.inner.weight()], 0)?;
+                KvProj::Packed(Dense::new(w, Some(Tensor::cat(&[bk, bv], 0)?))?)
+            }
+            _ => KvProj::Separate { k, v },
+        };
         Ok(Self {
-            q_proj: xavier_linear(dim, dim, vb.pp("q_proj"))?,
-            k_proj: xavier_linear(dim, dim, vb.pp("k_proj"))?,
-            v_proj: xavier_linear(dim, dim, vb.pp("v_proj"))?,
-            out_proj: linear(dim, dim, vb.pp("out_proj"))?,
+            q_proj: q,
+            kv_proj,
+            out_proj: out,
             num_heads,
             head_dim: dim / num_heads,
         })
     }
 
     pub(crate) fn param_count(&self) -> usize {
-        [&self.q_proj, &self.k_proj, &self.v_proj, &self.out_proj]
-            .into_iter()
-            .map(Dense::param_count)
-            .sum()
+        let kv = match &self.kv_proj {
+            KvProj::Separate { k, v } => k.param_count() + v.param_count(),
+            KvProj::Packed(kv) => kv.param_count(),
+        };
+        self.q_proj.param_count() + kv + self.out_proj.param_count()
     }
 
     fn split_heads(&self, x: &Tensor) -> Result<Tensor> {
@@ -272,13 +317,15 @@ impl Attention {
             .contiguous()
     }
 
-    /// Projected keys and values of kv: (B, Nk, d) → two (B, h, Nk, d/h) tensors, reusable across
-    /// query batches.
-    pub(crate) fn keys_values(&self, kv: &Tensor) -> Result<(Tensor, Tensor)> {
-        Ok((
-            self.split_heads(&self.k_proj.forward(kv)?)?,
-            self.split_heads(&self.v_proj.forward(kv)?)?,
-        ))
+    /// Projected keys and values of kv: (B, Nk, d), reusable across query batches.
+    pub(crate) fn keys_values(&self, kv: &Tensor) -> Result<KeysValues> {
+        Ok(match &self.kv_proj {
+            KvProj::Separate { k, v } => KeysValues::Split(
+                self.split_heads(&k.forward(kv)?)?,
+                self.split_heads(&v.forward(kv)?)?,
+            ),
+            KvProj::Packed(p) => KeysValues::Packed(p.forward(kv)?),
+        })
     }
 
     /// `x + attn(x, kv)`, the residual added inside the output projection. x: (B, Nq, d) queries,
@@ -289,8 +336,7 @@ impl Attention {
         kv: &Tensor,
         bias: Option<&Tensor>,
     ) -> Result<Tensor> {
-        let (k, v) = self.keys_values(kv)?;
-        self.attend(x, &k, &v, bias, true)
+        self.attend(x, &self.keys_values(kv)?, bias, true)
     }
 
     /// Attention of x: (B, Nq, d) to projected keys/values from [`Self::keys_values`] → (B, Nq, d);
@@ -298,8 +344,7 @@ impl Attention {
     pub(crate) fn attend(
         &self,
         x: &Tensor,
-        k: &Tensor,
-        v: &Tensor,
+        kv: &KeysValues,
         bias: Option<&Tensor>,
         residual: bool,
     ) -> Result<Tensor> {
@@ -314,9 +359,24 @@ impl Attention {
                 ..Epilogue::NONE
             },
         )?;
-        let out = if cpu_inference(&[&q, k, v]) && bias.is_none_or(|b| cpu_inference(&[b])) {
-            super::fused::attention(&q, k, v, bias)?
+        let fused = match kv {
+            KeysValues::Packed(kv)
+                if cpu_inference(&[&q, kv]) && bias.is_none_or(|b| cpu_inference(&[b])) =>
+            {
+                Some(super::fused::attention(&q, kv, self.num_heads, bias)?)
+            }
+            _ => None,
+        };
+        let out = if let Some(out) = fused {
+            out
         } else {
+            let (k, v) = match kv {
+                KeysValues::Split(k, v) => (k.clone(), v.clone()),
+                KeysValues::Packed(kv) => (
+                    self.split_heads(&kv.narrow(2, 0, d)?)?,
+                    self.split_heads(&kv.narrow(2, d, d)?)?,
+                ),
+            };
             let mut scores = self.split_heads(&q)?.matmul(&k.t()?)?; // (B, h, Nq, Nk)
             if let Some(bias) = bias {
                 scores = scores.broadcast_add(bias)?;
@@ -326,7 +386,7 @@ impl Attention {
             } else {
                 candle_nn::ops::softmax(&scores, D::Minus1)?
             };
-            attn.matmul(v)?.transpose(1, 2)?.reshape((b, nq, d))?
+            attn.matmul(&v)?.transpose(1, 2)?.reshape((b, nq, d))?
         };
         self.out_proj.forward_with(
             &out,
@@ -525,18 +585,34 @@ mod tests {
         let d = max_diff(&composed.0, &fused_norm.forward(&x)?)?;
         assert!(d < 1e-5, "LayerNorm paths differ by {d}");
         // Attention (scale folded into the query projection, residual into the output one).
-        let detached_attn = Attention {
-            q_proj: detached(&attn.q_proj),
-            k_proj: detached(&attn.k_proj),
-            v_proj: detached(&attn.v_proj),
-            out_proj: detached(&attn.out_proj),
-            num_heads: attn.num_heads,
-            head_dim: attn.head_dim,
+        let KvProj::Separate { k, v } = &attn.kv_proj else {
+            panic!("trainable key/value weights are packed");
         };
+        let detached_attn = Attention::from_parts(
+            detached(&attn.q_proj),
+            detached(k),
+            detached(v),
+            detached(&attn.out_proj),
+            attn.num_heads,
+        )?;
+        assert!(matches!(detached_attn.kv_proj, KvProj::Packed(_)));
+        assert_eq!(detached_attn.param_count(), attn.param_count());
         assert!(detached_attn.q_proj.fused(&x, &Epilogue::NONE));
         assert!(!attn.q_proj.fused(&x, &Epilogue::NONE));
         let d = max_diff(&composed.1, &detached_attn.forward_residual(&x, &kv, None)?)?;
         assert!(d < 1e-5, "attention paths differ by {d}");
+        // With a key padding mask (the last two keys of the second example padded).
+        let mask = Tensor::new(&[[1f32, 1., 1., 1., 1.], [1., 1., 1., 0., 0.]], &dev)?;
+        let bias = key_padding_bias(&mask, DType::F32)?;
+        let d = max_diff(
+            &attn.forward_residual(&x, &kv, Some(&bias))?,
+            &detached_attn.forward_residual(&x, &kv, Some(&bias))?,
+        )?;
+        assert!(d < 1e-5, "masked attention paths differ by {d}");
+        // Packed frozen weights and an input that tracks gradients: the composed path.
+        let tracked = detached_attn.forward_residual(fused_x.as_tensor(), &kv, Some(&bias))?;
+        let d = max_diff(&attn.forward_residual(&x, &kv, Some(&bias))?, &tracked)?;
+        assert!(d < 1e-5, "packed composed attention differs by {d}");
         // FFN with ReLU and residual fused, and an MLP with ReLU fused into its hidden layers.
         let detached_ffn = FeedForward {
             fc1: detached(&ffn.fc1),

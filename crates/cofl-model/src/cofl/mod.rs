@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 pub use init::{frozen_var_builder, seeded_var_builder};
 pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoderConfig, TinyTextEncoder};
 
-use layers::{Attention, FeedForward, LayerNorm, LinearNorm, Mlp};
+use layers::{Attention, FeedForward, KeysValues, LayerNorm, LinearNorm, Mlp};
 
 /// Non-linearity of the feed-forward blocks and the head MLPs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -329,11 +329,11 @@ impl QueryLayer {
             + self.norm2.param_count()
     }
 
-    /// q: (B, Q, d), k, v: this layer's projected context (B, h, Nv, d/h) → (B, Q, d)
-    fn forward(&self, q: &Tensor, k: &Tensor, v: &Tensor) -> Result<Tensor> {
+    /// q: (B, Q, d), kv: this layer's projected keys and values of the context → (B, Q, d)
+    fn forward(&self, q: &Tensor, kv: &KeysValues) -> Result<Tensor> {
         let q = self
             .norm1
-            .forward(&self.cross_attn.attend(q, k, v, None, true)?)?;
+            .forward(&self.cross_attn.attend(q, kv, None, true)?)?;
         self.norm2.forward(&self.ffn.forward_residual(&q)?)
     }
 }
@@ -343,7 +343,7 @@ impl QueryLayer {
 #[derive(Debug, Clone)]
 pub struct PreparedContext {
     context: Tensor,
-    keys_values: Vec<(Tensor, Tensor)>,
+    keys_values: Vec<KeysValues>,
 }
 
 impl PreparedContext {
@@ -539,8 +539,8 @@ impl QueryDecoder {
 
     fn forward_chunk(&self, points: &Tensor, prepared: &PreparedContext) -> Result<FlowOutput> {
         let mut h = self.query_proj.forward(&self.fourier_features(points)?)?;
-        for (layer, (k, v)) in self.layers.iter().zip(&prepared.keys_values) {
-            h = layer.forward(&h, k, v)?;
+        for (layer, kv) in self.layers.iter().zip(&prepared.keys_values) {
+            h = layer.forward(&h, kv)?;
         }
         let magnitude = softplus(&self.magnitude_head.forward(&h)?)?;
         let raw = self.direction_head.forward(&h)?;
