@@ -16,6 +16,8 @@
 //! contiguous. Everything else goes through Candle's differentiable operations, which compute the
 //! same function (a test in `layers.rs` checks that they agree).
 
+use std::cell::Cell;
+
 use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Storage, Tensor};
 
 /// What happens to `x · Wᵀ + b` before it is returned.
@@ -189,12 +191,7 @@ impl LinearParts<'_> {
     /// weight and the blocks never wait for one another. At the fusion stack's 196 rows this is
     /// measured faster than `gemm`'s own threading (which synchronizes at every depth block).
     fn compute(&self, dst: &mut [f32], dims: (usize, usize, usize)) {
-        let threads = if rayon::current_thread_index().is_none() {
-            candle_core::utils::get_num_threads()
-        } else {
-            1
-        };
-        self.compute_blocks(dst, dims, threads);
+        self.compute_blocks(dst, dims, kernel_threads());
     }
 
     /// [`Self::compute`] in `threads` column blocks.
@@ -307,11 +304,48 @@ impl MatRef<'_> {
     }
 }
 
-/// The thread count for one GEMM: Candle's, unless this already runs on a worker of rayon's
-/// pool (a caller parallelizing at a coarser grain), where it runs on this thread alone.
+thread_local! {
+    /// Set while this thread runs one part of a caller's coarser-grained parallel loop.
+    static SERIAL: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with the fused kernels single-threaded on this thread: for a caller that already
+/// spreads independent work (query chunks) over rayon's pool.
+pub(crate) fn serial<T>(f: impl FnOnce() -> T) -> T {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            SERIAL.set(self.0);
+        }
+    }
+    let _restore = Restore(SERIAL.replace(true));
+    f()
+}
+
+/// The threads one fused kernel may use: Candle's thread count, or 1 inside [`serial`].
+fn kernel_threads() -> usize {
+    if SERIAL.get() {
+        1
+    } else {
+        candle_core::utils::get_num_threads()
+    }
+}
+
+/// Runs `f` on a worker of rayon's pool (the calling thread waits once), so that the fused
+/// kernels' parallel parts inside it are handed between workers that are already awake instead
+/// of waking the pool from outside for every operation.
+pub(crate) fn on_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    if kernel_threads() > 1 && rayon::current_thread_index().is_none() {
+        rayon::scope(|_| f())
+    } else {
+        f()
+    }
+}
+
+/// The thread count for one GEMM: see [`kernel_threads`].
 pub(crate) fn gemm_parallelism() -> gemm::Parallelism {
-    let threads = candle_core::utils::get_num_threads();
-    if threads > 1 && rayon::current_thread_index().is_none() {
+    let threads = kernel_threads();
+    if threads > 1 {
         gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
@@ -464,8 +498,7 @@ pub(crate) fn attention(
                 );
                 out
             };
-            let parallel = candle_core::utils::get_num_threads() > 1
-                && rayon::current_thread_index().is_none();
+            let parallel = kernel_threads() > 1;
             Ok(if parallel {
                 use rayon::prelude::*;
                 (0..b * h).into_par_iter().map(head).collect::<Vec<_>>()

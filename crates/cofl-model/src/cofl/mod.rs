@@ -292,12 +292,19 @@ impl FusionStack {
                 Some(layers::key_padding_bias(&full, vision.dtype())?)
             }
         };
-        let zc = self.text_proj.forward(&zc)?;
-        let mut h = self.vision_proj.forward(vision)?;
-        for layer in &self.layers {
-            h = layer.forward(&h, &zc, bias.as_ref())?;
+        let run = || -> Result<Tensor> {
+            let zc = self.text_proj.forward(&zc)?;
+            let mut h = self.vision_proj.forward(vision)?;
+            for layer in &self.layers {
+                h = layer.forward(&h, &zc, bias.as_ref())?;
+            }
+            Ok(h)
+        };
+        if vision.device().is_cpu() && !vision.track_op() && !zc.track_op() {
+            fused::on_pool(run)
+        } else {
+            run()
         }
-        Ok(h)
     }
 }
 
@@ -519,7 +526,7 @@ impl QueryDecoder {
         let starts: Vec<usize> = (0..q).step_by(chunk).collect();
         let decode = |&start: &usize| -> Result<FlowOutput> {
             let n = chunk.min(q - start);
-            self.forward_chunk(&points.narrow(1, start, n)?, prepared)
+            fused::serial(|| self.forward_chunk(&points.narrow(1, start, n)?, prepared))
         };
         let parts = if threads > 1 {
             use rayon::prelude::*;
