@@ -122,7 +122,6 @@ impl CustomOp1 for LinearOp<'_> {
             None => None,
         };
 
-        let mut dst = vec![0f32; m * n];
         // Wᵀ (k × n): row stride w_cs, column stride w_rs.
         let wt = MatRef {
             data: w,
@@ -138,7 +137,7 @@ impl CustomOp1 for LinearOp<'_> {
             scale,
             relu,
         };
-        parts.compute(&mut dst, (m, n, k));
+        let dst = parts.compute((m, n, k));
         Ok((CpuStorage::F32(dst), Shape::from(out_dims)))
     }
 }
@@ -176,7 +175,8 @@ impl SharedDst {
         self.0.wrapping_add(i)
     }
 }
-// SAFETY: only used by `LinearParts::compute`, whose blocks touch disjoint columns.
+// SAFETY: only used by `LinearParts::compute` and `attention`, whose parallel tasks write
+// disjoint elements.
 #[allow(unsafe_code)]
 unsafe impl Send for SharedDst {}
 #[allow(unsafe_code)]
@@ -190,14 +190,13 @@ impl LinearParts<'_> {
     /// thread with a single-threaded GEMM: each thread then packs only its own part of the
     /// weight and the blocks never wait for one another. At the fusion stack's 196 rows this is
     /// measured faster than `gemm`'s own threading (which synchronizes at every depth block).
-    fn compute(&self, dst: &mut [f32], dims: (usize, usize, usize)) {
-        self.compute_blocks(dst, dims, kernel_threads());
+    fn compute(&self, dims: (usize, usize, usize)) -> Vec<f32> {
+        self.compute_blocks(dims, kernel_threads())
     }
 
     /// [`Self::compute`] in `threads` column blocks.
     #[allow(unsafe_code)]
-    fn compute_blocks(&self, dst: &mut [f32], (m, n, k): (usize, usize, usize), threads: usize) {
-        assert_eq!(dst.len(), m * n, "destination size");
+    fn compute_blocks(&self, (m, n, k): (usize, usize, usize), threads: usize) -> Vec<f32> {
         assert!(
             self.x.len() >= m * k && self.wt.fits(k, n),
             "operand out of bounds"
@@ -207,8 +206,25 @@ impl LinearParts<'_> {
             self.residual.is_none_or(|r| r.len() == m * n),
             "residual size"
         );
+        // r + α·b, written once (no zeroing pass first): the GEMM accumulates into it.
+        let mut dst: Vec<f32> = Vec::with_capacity(m * n);
+        match (self.residual, self.bias) {
+            (Some(r), Some(b)) => {
+                for row in r.chunks_exact(n.max(1)) {
+                    dst.extend(row.iter().zip(b).map(|(&r, &b)| r + self.scale * b));
+                }
+            }
+            (Some(r), None) => dst.extend_from_slice(r),
+            (None, Some(b)) => {
+                for _ in 0..m {
+                    dst.extend(b.iter().map(|&b| self.scale * b));
+                }
+            }
+            (None, None) => {}
+        }
+        dst.resize(m * n, 0.0);
         if m == 0 || n == 0 {
-            return;
+            return dst;
         }
         let blocks = column_blocks(n, threads);
         let gemm_par = if blocks.len() == 1 {
@@ -218,27 +234,6 @@ impl LinearParts<'_> {
         };
         let out = SharedDst(dst.as_mut_ptr());
         let run = |&(c0, nc): &(usize, usize)| {
-            for i in 0..m {
-                // SAFETY: row i, columns c0..c0 + nc of the m × n destination: inside `dst`
-                // (asserted above), and no other block touches these columns.
-                let row = unsafe { std::slice::from_raw_parts_mut(out.at(i * n + c0), nc) };
-                let r = self.residual.map(|r| &r[i * n + c0..i * n + c0 + nc]);
-                let b = self.bias.map(|b| &b[c0..c0 + nc]);
-                match (r, b) {
-                    (Some(r), Some(b)) => {
-                        for ((o, &r), &b) in row.iter_mut().zip(r).zip(b) {
-                            *o = r + self.scale * b;
-                        }
-                    }
-                    (Some(r), None) => row.copy_from_slice(r),
-                    (None, Some(b)) => {
-                        for (o, &b) in row.iter_mut().zip(b) {
-                            *o = self.scale * b;
-                        }
-                    }
-                    (None, None) => row.fill(0.0),
-                }
-            }
             if k > 0 {
                 // SAFETY: dst block (m × nc at column c0, row stride n) lies inside `dst`; x is
                 // m × k row-major inside its slice and Wᵀ's columns c0..c0 + nc inside its own
@@ -269,7 +264,8 @@ impl LinearParts<'_> {
             }
             if self.relu {
                 for i in 0..m {
-                    // SAFETY: as for the initialization above.
+                    // SAFETY: row i, columns c0..c0 + nc of the m × n destination: inside `dst`
+                    // (its length is m · n), and no other block touches these columns.
                     let row = unsafe { std::slice::from_raw_parts_mut(out.at(i * n + c0), nc) };
                     for v in row {
                         *v = v.max(0.0);
@@ -283,6 +279,7 @@ impl LinearParts<'_> {
         } else {
             blocks.iter().for_each(run);
         }
+        dst
     }
 }
 
@@ -442,81 +439,117 @@ pub(crate) fn attention(
             );
         }
     }
-    let heads = with_slice(q, "the queries", |qs| {
+    let mut out = vec![0f32; b * nq * d];
+    let dst = SharedDst(out.as_mut_ptr());
+    with_slice(q, "the queries", |qs| {
         with_slice(kv, "the keys and values", |kvs| {
             let bias_guard = bias.map(Tensor::storage_and_layout);
             let bs = match &bias_guard {
                 Some((s, l)) => Some(contiguous(cpu_f32(s, "the bias")?, l, "the bias")?),
                 None => None,
             };
-            let head = |t: usize| -> Vec<f32> {
+            let head = |t: usize| {
                 let (bi, hi) = (t / h, t % h);
-                let mut p = vec![0f32; nq * nk];
-                let q_h = MatRef {
-                    data: qs,
-                    offset: bi * nq * d + hi * dh,
-                    rs: d,
-                    cs: 1,
-                };
-                // k_hᵀ: (dh, Nk), columns hi·dh… of the keys.
-                let k_t = MatRef {
-                    data: kvs,
-                    offset: bi * nk * 2 * d + hi * dh,
-                    rs: 1,
-                    cs: 2 * d,
-                };
-                let serial = gemm::Parallelism::None;
-                gemm((nq, nk, dh), &mut p, nk, false, q_h, k_t, 0.0, 1.0, serial);
-                let bias_row = bs.map(|bs| &bs[bi * nk..(bi + 1) * nk]);
-                for row in p.chunks_exact_mut(nk.max(1)) {
-                    softmax_in_place(row, bias_row);
-                }
-                let mut out = vec![0f32; nq * dh];
-                let probs = MatRef {
-                    data: &p,
-                    offset: 0,
-                    rs: nk,
-                    cs: 1,
-                };
-                // v_h: (Nk, dh), columns d + hi·dh… .
-                let v_h = MatRef {
-                    data: kvs,
-                    offset: bi * nk * 2 * d + d + hi * dh,
-                    rs: 2 * d,
-                    cs: 1,
-                };
-                gemm(
-                    (nq, dh, nk),
-                    &mut out,
-                    dh,
-                    false,
-                    probs,
-                    v_h,
-                    0.0,
-                    1.0,
-                    serial,
-                );
-                out
+                SCORES.with_borrow_mut(|p| {
+                    // Reused across calls: gemm overwrites it (no read), so no zeroing needed.
+                    p.resize(p.len().max(nq * nk), 0.0);
+                    let p = &mut p[..nq * nk];
+                    let q_h = MatRef {
+                        data: qs,
+                        offset: bi * nq * d + hi * dh,
+                        rs: d,
+                        cs: 1,
+                    };
+                    // k_hᵀ: (dh, Nk), columns hi·dh… of the keys.
+                    let k_t = MatRef {
+                        data: kvs,
+                        offset: bi * nk * 2 * d + hi * dh,
+                        rs: 1,
+                        cs: 2 * d,
+                    };
+                    let serial = gemm::Parallelism::None;
+                    gemm((nq, nk, dh), p, nk, false, q_h, k_t, 0.0, 1.0, serial);
+                    let bias_row = bs.map(|bs| &bs[bi * nk..(bi + 1) * nk]);
+                    for row in p.chunks_exact_mut(nk.max(1)) {
+                        softmax_in_place(row, bias_row);
+                    }
+                    let probs = MatRef {
+                        data: p,
+                        offset: 0,
+                        rs: nk,
+                        cs: 1,
+                    };
+                    // v_h: (Nk, dh), columns d + hi·dh… .
+                    let v_h = MatRef {
+                        data: kvs,
+                        offset: bi * nk * 2 * d + d + hi * dh,
+                        rs: 2 * d,
+                        cs: 1,
+                    };
+                    head_product(dst, (bi, hi), (nq, nk, d, dh), probs, v_h);
+                });
             };
-            let parallel = kernel_threads() > 1;
-            Ok(if parallel {
+            if kernel_threads() > 1 {
                 use rayon::prelude::*;
-                (0..b * h).into_par_iter().map(head).collect::<Vec<_>>()
+                (0..b * h).into_par_iter().for_each(head);
             } else {
-                (0..b * h).map(head).collect::<Vec<_>>()
-            })
+                (0..b * h).for_each(head);
+            }
+            Ok(())
         })
     })?;
-    // Heads side by side: row i of batch element bi holds head hi at columns hi·dh….
-    let mut out = vec![0f32; b * nq * d];
-    for (t, head) in heads.iter().enumerate() {
-        let (bi, hi) = (t / h, t % h);
-        for (i, row) in head.chunks_exact(dh.max(1)).enumerate() {
-            let at = bi * nq * d + i * d + hi * dh;
-            out[at..at + dh].copy_from_slice(row);
-        }
-    }
     Tensor::from_vec(out, (b, nq, d), q.device())
+}
+
+thread_local! {
+    /// The attention scores of one head, kept between calls.
+    static SCORES: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Writes `probs · v_h` (Nq × dh) into columns hi·dh… of batch element bi of the (B, Nq, d)
+/// output behind `dst`, which holds B · Nq · d elements.
+#[allow(unsafe_code)]
+fn head_product(
+    dst: SharedDst,
+    (bi, hi): (usize, usize),
+    (nq, nk, d, dh): (usize, usize, usize, usize),
+    probs: MatRef,
+    v_h: MatRef,
+) {
+    if nq == 0 || dh == 0 {
+        return;
+    }
+    assert!(
+        probs.fits(nq, nk) && v_h.fits(nk, dh),
+        "operand out of bounds"
+    );
+    assert!(hi * dh + dh <= d, "head outside the row");
+    // SAFETY: the block (nq × dh at column hi·dh of batch element bi, row stride d) lies inside
+    // the B · Nq · d output; each (bi, hi) is written by exactly one task, and the blocks of
+    // different tasks are disjoint. The operands fit their slices (asserted).
+    unsafe {
+        gemm::gemm(
+            nq,
+            dh,
+            nk,
+            dst.at(bi * nq * d + hi * dh),
+            1,
+            d as isize,
+            false,
+            probs.data.as_ptr().wrapping_add(probs.offset),
+            probs.cs as isize,
+            probs.rs as isize,
+            v_h.data.as_ptr().wrapping_add(v_h.offset),
+            v_h.cs as isize,
+            v_h.rs as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
 }
 
 /// `row := softmax(row + bias)`, max-subtracted as Candle's kernel.
@@ -527,14 +560,44 @@ fn softmax_in_place(row: &mut [f32], bias: Option<&[f32]>) {
         }
     }
     let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut sum = 0f32;
     for x in row.iter_mut() {
-        *x = (*x - max).exp();
-        sum += *x;
+        *x = exp_nonpositive(*x - max);
     }
-    let inv = 1.0 / sum;
+    let inv = 1.0 / row.iter().sum::<f32>();
     for x in row.iter_mut() {
         *x *= inv;
+    }
+}
+
+/// `eˣ` for x ≤ 0 (softmax after max subtraction), branch-free so that the loops around it
+/// vectorize, where `f32::exp` is a libm call per element. x = n·ln 2 + r with |r| ≤ ln 2 / 2,
+/// `eʳ` by its degree-6 Taylor polynomial (truncation error below 2e-8 relative), `2ⁿ` by building
+/// the exponent bits. Within 4 ulp of `f32::exp` (a test checks); 0 below ln of f32's smallest
+/// normal (about -87.34), NaN stays NaN.
+fn exp_nonpositive(x: f32) -> f32 {
+    // ln(f32::MIN_POSITIVE): from here down, 2ⁿ would leave the normal range.
+    const MIN_X: f32 = -87.336_54;
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // ln 2 split so that n · LN2_HI is exact for the n that occur (|n| ≤ 126).
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // 1.5 · 2²³: adding and subtracting it rounds to the nearest integer.
+    const ROUND: f32 = 12_582_912.0;
+    let xc = x.max(MIN_X);
+    let n = (xc * LOG2E + ROUND) - ROUND;
+    let r = (xc - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    let y = p * scale;
+    if x < MIN_X {
+        0.0
+    } else if x.is_nan() {
+        x
+    } else {
+        y
     }
 }
 
@@ -542,6 +605,26 @@ fn softmax_in_place(row: &mut [f32], bias: Option<&[f32]>) {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// The polynomial exponential against libm's on a dense sweep of [-90, 0].
+    #[test]
+    fn exp_nonpositive_matches_libm() {
+        let mut worst = 0f32;
+        for i in 0..=900_000 {
+            let x = -(i as f32) * 1e-4;
+            let (got, want) = (exp_nonpositive(x), x.exp());
+            if want > f32::MIN_POSITIVE {
+                let ulp = (got.to_bits() as i64 - want.to_bits() as i64).abs() as f32;
+                worst = worst.max(ulp);
+            } else {
+                assert!(got <= f32::MIN_POSITIVE * 2.0, "e^{x} = {got}, want {want}");
+            }
+        }
+        assert!(worst <= 4.0, "worst error {worst} ulp");
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        assert_eq!(exp_nonpositive(f32::NEG_INFINITY), 0.0);
+        assert!(exp_nonpositive(f32::NAN).is_nan());
+    }
 
     proptest! {
         /// The column blocks tile 0..n in order, in at most `threads` blocks, each a multiple
@@ -591,11 +674,7 @@ mod tests {
                     scale: 0.5,
                     relu,
                 };
-                let mut dst = vec![f32::NAN; m * n];
-                if !residual && !bias {
-                    dst.fill(0.0);
-                }
-                parts.compute_blocks(&mut dst, (m, n, k), threads);
+                let dst = parts.compute_blocks((m, n, k), threads);
                 for i in 0..m {
                     for j in 0..n {
                         let dot: f32 = (0..k).map(|l| x[i * k + l] * wt[l * n + j]).sum();
