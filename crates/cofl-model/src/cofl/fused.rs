@@ -235,32 +235,32 @@ impl LinearParts<'_> {
         let out = SharedDst(dst.as_mut_ptr());
         let run = |&(c0, nc): &(usize, usize)| {
             if k > 0 {
+                let x = MatRef {
+                    data: self.x,
+                    offset: 0,
+                    rs: k,
+                    cs: 1,
+                };
+                let wt = MatRef {
+                    offset: self.wt.offset + c0 * self.wt.cs,
+                    ..self.wt
+                };
                 // SAFETY: dst block (m × nc at column c0, row stride n) lies inside `dst`; x is
                 // m × k row-major inside its slice and Wᵀ's columns c0..c0 + nc inside its own
                 // (both asserted above). Blocks write disjoint columns and read only their own.
                 unsafe {
-                    gemm::gemm(
-                        m,
-                        nc,
-                        k,
+                    gemm_raw(
+                        (m, nc, k),
                         out.at(c0),
-                        1,
-                        n as isize,
+                        n,
                         true,
-                        self.x.as_ptr(),
-                        1,
-                        k as isize,
-                        self.wt.data.as_ptr().add(self.wt.offset + c0 * self.wt.cs),
-                        self.wt.cs as isize,
-                        self.wt.rs as isize,
+                        x,
+                        wt,
                         1.0,
                         self.scale,
-                        false,
-                        false,
-                        false,
                         gemm_par,
-                    );
-                }
+                    )
+                };
             }
             if self.relu {
                 for i in 0..m {
@@ -377,11 +377,46 @@ pub(crate) fn gemm(
     // SAFETY: the asserts above keep every element the kernel reads or writes inside its slice
     // (k = 0 reads no operand); dst is borrowed mutably, so it aliases neither operand.
     unsafe {
+        gemm_raw(
+            (m, n, k),
+            dst.as_mut_ptr(),
+            dst_rs,
+            read_dst,
+            lhs,
+            rhs,
+            alpha,
+            beta,
+            parallelism,
+        )
+    }
+}
+
+/// `gemm::gemm` on row-major-destination views: dst (m × n, row stride `dst_rs`, column stride
+/// 1) `:= α·dst + β·lhs·rhs`.
+///
+/// # Safety
+/// Every element of the m × n destination block must be valid for reads and writes and touched
+/// by no one else during the call, and lhs (m × k) and rhs (k × n) must fit their slices.
+#[allow(unsafe_code)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_raw(
+    (m, n, k): (usize, usize, usize),
+    dst: *mut f32,
+    dst_rs: usize,
+    read_dst: bool,
+    lhs: MatRef,
+    rhs: MatRef,
+    alpha: f32,
+    beta: f32,
+    parallelism: gemm::Parallelism,
+) {
+    // SAFETY: the caller's contract.
+    unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst,
             1,
             dst_rs as isize,
             read_dst,
@@ -527,29 +562,9 @@ fn head_product(
     // SAFETY: the block (nq × dh at column hi·dh of batch element bi, row stride d) lies inside
     // the B · Nq · d output; each (bi, hi) is written by exactly one task, and the blocks of
     // different tasks are disjoint. The operands fit their slices (asserted).
-    unsafe {
-        gemm::gemm(
-            nq,
-            dh,
-            nk,
-            dst.at(bi * nq * d + hi * dh),
-            1,
-            d as isize,
-            false,
-            probs.data.as_ptr().wrapping_add(probs.offset),
-            probs.cs as isize,
-            probs.rs as isize,
-            v_h.data.as_ptr().wrapping_add(v_h.offset),
-            v_h.cs as isize,
-            v_h.rs as isize,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
+    let serial = gemm::Parallelism::None;
+    let at = dst.at(bi * nq * d + hi * dh);
+    unsafe { gemm_raw((nq, dh, nk), at, d, false, probs, v_h, 0.0, 1.0, serial) }
 }
 
 /// `row := softmax(row + bias)`, max-subtracted as Candle's kernel.
