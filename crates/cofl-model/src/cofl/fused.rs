@@ -1,4 +1,6 @@
-//! A fused CPU inference kernel for linear layers:
+//! Fused CPU inference kernels.
+//!
+//! **Linear layers** compute
 //!
 //! ```text
 //! out = act(α · (x · Wᵀ + b) + r)
@@ -6,15 +8,23 @@
 //!
 //! in one output buffer. Candle computes `x.matmul(w.t())` into a fresh zeroed buffer and then
 //! adds the bias, the residual and the activation as three more passes, each with a buffer of its
-//! own. Here the buffer is first filled with `r + α·b` (one pass that also faults its pages in)
-//! and the GEMM accumulates `α · x · Wᵀ` into it (`gemm`'s `dst := dst + β·lhs·rhs`). ReLU is then
-//! applied in place. The weight is read through its own strides, so `W` (out, in) as stored in a
-//! checkpoint is used without a transposed copy.
+//! own. Here the buffer is written once with `r + α·b`, the GEMM accumulates `α · x · Wᵀ` into
+//! it (`gemm`'s `dst := dst + β·lhs·rhs`), and ReLU is applied in place. The weight is read
+//! through its strides (frozen weights are stored transposed, see [`super::layers::Dense`]). With
+//! several threads the output columns are split into one block per thread.
 //!
-//! This is an inference-only path: it has no backward pass, so [`super::layers::Dense`] takes it
-//! only when nothing involved tracks gradients, everything is f32 on the CPU and `x` is
-//! contiguous. Everything else goes through Candle's differentiable operations, which compute the
-//! same function (a test in `layers.rs` checks that they agree).
+//! **Attention** ([`attention`]) runs head by head on packed keys and values, reading every
+//! operand in place and writing each head's output straight into its columns.
+//!
+//! **Threads.** The kernels use Candle's thread count, except inside [`serial`] (a caller that
+//! already spreads independent work over rayon's pool, as the query decoder does with its
+//! chunks). [`on_pool`] moves a whole forward pass onto the pool, so that the kernels' parallel
+//! parts are handed between workers that are already awake.
+//!
+//! This is an inference-only path: it has no backward pass, so the layers take it only when
+//! nothing involved tracks gradients, everything is f32 on the CPU and the inputs are contiguous.
+//! Everything else goes through Candle's differentiable operations, which compute the same
+//! function (tests in `layers.rs` and `tests/cofl.rs` check that they agree).
 
 use std::cell::Cell;
 
