@@ -149,7 +149,9 @@ impl Predictor for TinyPredictor {
 /// The paper's configuration: SigLIP 2 towers (frozen encoders) and the CoFL head
 /// ([`CoflConfig::paper`], d = 768).
 pub struct PaperPredictor {
-    _varmap: VarMap,
+    /// Scalars in the variables the predictor was built from (the variables themselves are
+    /// dropped: the frozen model holds its own, transposed, copies of the linear weights).
+    param_count: usize,
     siglip: SiglipModel,
     head: CoflModel,
     device: Device,
@@ -179,7 +181,7 @@ impl PaperPredictor {
         Ok(Self {
             siglip: SiglipModel::new(siglip, vb.pp("siglip"))?,
             head: CoflModel::new(head, vb.pp("head"))?,
-            _varmap: varmap,
+            param_count: var_count(&varmap),
             device,
         })
     }
@@ -211,7 +213,7 @@ impl PaperPredictor {
         }
         let head = CoflModel::new(head, frozen_var_builder(&varmap, DType::F32, &device)?)?;
         Ok(Self {
-            _varmap: varmap,
+            param_count: var_count(&varmap),
             siglip,
             head,
             device,
@@ -280,8 +282,13 @@ impl Predictor for PaperPredictor {
     }
 
     fn param_count(&self) -> usize {
-        self._varmap.all_vars().iter().map(|v| v.elem_count()).sum()
+        self.param_count
     }
+}
+
+/// Scalars in every variable of `varmap`.
+fn var_count(varmap: &VarMap) -> usize {
+    varmap.all_vars().iter().map(|v| v.elem_count()).sum()
 }
 
 #[cfg(test)]
