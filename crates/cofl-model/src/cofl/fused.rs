@@ -457,20 +457,24 @@ fn with_slice<T>(t: &Tensor, what: &str, f: impl FnOnce(&[f32]) -> Result<T>) ->
 /// place through their strides (no head split copies), the scores and probabilities share one
 /// buffer per head, and the heads run in parallel on rayon's pool with single-threaded GEMMs.
 ///
-/// q: (B, Nq, d) contiguous, already scaled; kv: (B, Nk, 2d) contiguous, keys in columns 0..d and
-/// values in d..2d; bias: optional additive (B, 1, 1, Nk) → (B, Nq, d)
+/// q: (B, Nq, Wq) contiguous, the (already scaled) queries in columns `q_col..q_col + dim`;
+/// kv: (B, Nk, Wkv) contiguous, the keys in columns `k_col..k_col + dim` and the values in
+/// `v_col..v_col + dim` (q and kv may be the same packed tensor); bias: optional additive
+/// (B, 1, 1, Nk) → (B, Nq, dim)
 pub(crate) fn attention(
-    q: &Tensor,
-    kv: &Tensor,
+    (q, q_col): (&Tensor, usize),
+    (kv, k_col, v_col): (&Tensor, usize, usize),
+    dim: usize,
     num_heads: usize,
     bias: Option<&Tensor>,
 ) -> Result<Tensor> {
-    let (b, nq, d) = q.dims3()?;
-    let (kb, nk, d2) = kv.dims3()?;
-    let h = num_heads;
-    if kb != b || d2 != 2 * d || h == 0 || d % h != 0 {
+    let (b, nq, wq) = q.dims3()?;
+    let (kb, nk, wkv) = kv.dims3()?;
+    let (h, d) = (num_heads, dim);
+    let fits = q_col + d <= wq && k_col + d <= wkv && v_col + d <= wkv;
+    if kb != b || !fits || h == 0 || d % h != 0 {
         candle_core::bail!(
-            "fused attention: q {:?}, kv {:?} and {h} heads do not match",
+            "fused attention: q {:?}, kv {:?}, width {d} and {h} heads do not match",
             q.dims(),
             kv.dims()
         );
@@ -501,16 +505,16 @@ pub(crate) fn attention(
                     let p = &mut p[..nq * nk];
                     let q_h = MatRef {
                         data: qs,
-                        offset: bi * nq * d + hi * dh,
-                        rs: d,
+                        offset: bi * nq * wq + q_col + hi * dh,
+                        rs: wq,
                         cs: 1,
                     };
                     // k_hᵀ: (dh, Nk), columns hi·dh… of the keys.
                     let k_t = MatRef {
                         data: kvs,
-                        offset: bi * nk * 2 * d + hi * dh,
+                        offset: bi * nk * wkv + k_col + hi * dh,
                         rs: 1,
-                        cs: 2 * d,
+                        cs: wkv,
                     };
                     let serial = gemm::Parallelism::None;
                     gemm((nq, nk, dh), p, nk, false, q_h, k_t, 0.0, 1.0, serial);
@@ -527,8 +531,8 @@ pub(crate) fn attention(
                     // v_h: (Nk, dh), columns d + hi·dh… .
                     let v_h = MatRef {
                         data: kvs,
-                        offset: bi * nk * 2 * d + d + hi * dh,
-                        rs: 2 * d,
+                        offset: bi * nk * wkv + v_col + hi * dh,
+                        rs: wkv,
                         cs: 1,
                     };
                     head_product(dst, (bi, hi), (nq, nk, d, dh), probs, v_h);

@@ -250,6 +250,9 @@ enum KvProj {
     /// One layer of weight `[W_k; W_v]` (2d, d) and bias `[b_k; b_v]`: frozen CPU f32 weights,
     /// projected in one GEMM for the fused attention.
     Packed(Dense),
+    /// Self-attention with frozen CPU f32 weights: one layer `[W_q/√(d/h); W_k; W_v]` (3d, d)
+    /// projecting the queries (scaled), keys and values in one GEMM.
+    PackedSelf(Dense),
 }
 
 /// Projected keys and values of one key/value sequence, reusable across query batches.
@@ -264,6 +267,16 @@ pub(crate) enum KeysValues {
 
 impl Attention {
     pub(crate) fn new(dim: usize, num_heads: usize, vb: VarBuilder) -> Result<Self> {
+        Self::build(dim, num_heads, false, vb)
+    }
+
+    /// An attention used only as self-attention ([`Self::self_residual`]): with frozen weights
+    /// its three input projections are packed into one.
+    pub(crate) fn new_self(dim: usize, num_heads: usize, vb: VarBuilder) -> Result<Self> {
+        Self::build(dim, num_heads, true, vb)
+    }
+
+    fn build(dim: usize, num_heads: usize, self_only: bool, vb: VarBuilder) -> Result<Self> {
         if num_heads == 0 || dim % num_heads != 0 {
             candle_core::bail!("hidden size {dim} is not divisible by {num_heads} heads");
         }
@@ -273,21 +286,37 @@ impl Attention {
             xavier_linear(dim, dim, vb.pp("v_proj"))?,
             linear(dim, dim, vb.pp("out_proj"))?,
             num_heads,
+            self_only,
         )
     }
 
-    /// From the four projections; frozen CPU f32 key and value weights are packed into one.
-    fn from_parts(q: Dense, k: Dense, v: Dense, out: Dense, num_heads: usize) -> Result<Self> {
+    /// From the four projections. Frozen CPU f32 key and value weights are packed into one layer,
+    /// and for a self-only attention the (scaled) query weights with them.
+    fn from_parts(
+        q: Dense,
+        k: Dense,
+        v: Dense,
+        out: Dense,
+        num_heads: usize,
+        self_only: bool,
+    ) -> Result<Self> {
         let dim = q.inner.weight().dim(0)?;
-        let frozen = [&k, &v].iter().all(|l| {
+        let head_dim = dim / num_heads;
+        let frozen = [&q, &k, &v].iter().all(|l| {
             let w = l.inner.weight();
             w.device().is_cpu()
                 && w.dtype() == DType::F32
                 && !w.track_op()
                 && l.inner.bias().is_some_and(|b| !b.track_op())
         });
-        let kv_proj = match (frozen, k.inner.bias(), v.inner.bias()) {
-            (true, Some(bk), Some(bv)) => {
+        let kv_proj = match (frozen, q.inner.bias(), k.inner.bias(), v.inner.bias()) {
+            (true, Some(bq), Some(bk), Some(bv)) if self_only => {
+                let s = 1.0 / (head_dim as f64).sqrt();
+                let (wq, bq) = ((q.inner.weight() * s)?, (bq * s)?);
+                let w = Tensor::cat(&[&wq, k.inner.weight(), v.inner.weight()], 0)?;
+                KvProj::PackedSelf(Dense::new(w, Some(Tensor::cat(&[&bq, bk, bv], 0)?))?)
+            }
+            (true, _, Some(bk), Some(bv)) => {
                 let w = Tensor::cat(&[k.inner.weight(), v.inner.weight()], 0)?;
                 KvProj::Packed(Dense::new(w, Some(Tensor::cat(&[bk, bv], 0)?))?)
             }
@@ -298,16 +327,45 @@ impl Attention {
             kv_proj,
             out_proj: out,
             num_heads,
-            head_dim: dim / num_heads,
+            head_dim,
         })
     }
 
-    pub(crate) fn param_count(&self) -> usize {
-        let kv = match &self.kv_proj {
-            KvProj::Separate { k, v } => k.param_count() + v.param_count(),
-            KvProj::Packed(kv) => kv.param_count(),
+    /// `x + attn(x, x)`: the fused path projects queries, keys and values in one GEMM and
+    /// reads all three in place. x: (B, N, d), bias: optional additive (B, 1, 1, N) → (B, N, d)
+    pub(crate) fn self_residual(&self, x: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        let KvProj::PackedSelf(p) = &self.kv_proj else {
+            return self.forward_residual(x, x, bias);
         };
-        self.q_proj.param_count() + kv + self.out_proj.param_count()
+        let d = self.num_heads * self.head_dim;
+        let qkv = p.forward(x)?;
+        if !(cpu_inference(&[&qkv]) && bias.is_none_or(|b| cpu_inference(&[b]))) {
+            return self.forward_residual(x, x, bias);
+        }
+        let out = super::fused::attention((&qkv, 0), (&qkv, d, 2 * d), d, self.num_heads, bias)?;
+        self.out_proj.forward_with(
+            &out,
+            Epilogue {
+                residual: Some(x),
+                ..Epilogue::NONE
+            },
+        )
+    }
+
+    pub(crate) fn param_count(&self) -> usize {
+        match &self.kv_proj {
+            KvProj::Separate { k, v } => {
+                self.q_proj.param_count()
+                    + k.param_count()
+                    + v.param_count()
+                    + self.out_proj.param_count()
+            }
+            KvProj::Packed(kv) => {
+                self.q_proj.param_count() + kv.param_count() + self.out_proj.param_count()
+            }
+            // The packed layer holds (a scaled copy of) the query weights.
+            KvProj::PackedSelf(qkv) => qkv.param_count() + self.out_proj.param_count(),
+        }
     }
 
     fn split_heads(&self, x: &Tensor) -> Result<Tensor> {
@@ -325,6 +383,10 @@ impl Attention {
                 self.split_heads(&v.forward(kv)?)?,
             ),
             KvProj::Packed(p) => KeysValues::Packed(p.forward(kv)?),
+            KvProj::PackedSelf(p) => {
+                let d = self.num_heads * self.head_dim;
+                KeysValues::Packed(p.forward(kv)?.narrow(2, d, 2 * d)?.contiguous()?)
+            }
         })
     }
 
@@ -363,7 +425,14 @@ impl Attention {
             KeysValues::Packed(kv)
                 if cpu_inference(&[&q, kv]) && bias.is_none_or(|b| cpu_inference(&[b])) =>
             {
-                Some(super::fused::attention(&q, kv, self.num_heads, bias)?)
+                let d = self.num_heads * self.head_dim;
+                Some(super::fused::attention(
+                    (&q, 0),
+                    (kv, 0, d),
+                    d,
+                    self.num_heads,
+                    bias,
+                )?)
             }
             _ => None,
         };
@@ -464,7 +533,7 @@ impl EncoderLayer {
         vb: VarBuilder,
     ) -> Result<Self> {
         Ok(Self {
-            self_attn: Attention::new(dim, heads, vb.pp("self_attn"))?,
+            self_attn: Attention::new_self(dim, heads, vb.pp("self_attn"))?,
             norm1: LayerNorm::new(dim, eps, vb.pp("norm1"))?,
             ffn: FeedForward::new(dim, ffn, act, vb.pp("ffn"))?,
             norm2: LayerNorm::new(dim, eps, vb.pp("norm2"))?,
@@ -482,7 +551,7 @@ impl EncoderLayer {
     pub(crate) fn forward(&self, x: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let x = self
             .norm1
-            .forward(&self.self_attn.forward_residual(x, x, bias)?)?;
+            .forward(&self.self_attn.self_residual(x, bias)?)?;
         self.norm2.forward(&self.ffn.forward_residual(&x)?)
     }
 }
@@ -594,6 +663,7 @@ mod tests {
             detached(v),
             detached(&attn.out_proj),
             attn.num_heads,
+            false,
         )?;
         assert!(matches!(detached_attn.kv_proj, KvProj::Packed(_)));
         assert_eq!(detached_attn.param_count(), attn.param_count());
@@ -613,6 +683,29 @@ mod tests {
         let tracked = detached_attn.forward_residual(fused_x.as_tensor(), &kv, Some(&bias))?;
         let d = max_diff(&attn.forward_residual(&x, &kv, Some(&bias))?, &tracked)?;
         assert!(d < 1e-5, "packed composed attention differs by {d}");
+        // Self-attention with queries, keys and values packed into one projection.
+        let self_attn = Attention::from_parts(
+            detached(&attn.q_proj),
+            detached(k),
+            detached(v),
+            detached(&attn.out_proj),
+            attn.num_heads,
+            true,
+        )?;
+        assert!(matches!(self_attn.kv_proj, KvProj::PackedSelf(_)));
+        assert_eq!(self_attn.param_count(), attn.param_count());
+        let mask7 = Tensor::new(&[[1f32; 7], [1., 1., 1., 1., 1., 0., 0.]], &dev)?;
+        let bias7 = key_padding_bias(&mask7, DType::F32)?;
+        for b in [None, Some(&bias7)] {
+            let want = attn.self_residual(&x, b)?;
+            let d = max_diff(&want, &self_attn.self_residual(&x, b)?)?;
+            assert!(d < 1e-5, "packed self-attention differs by {d}");
+            let d = max_diff(&want, &self_attn.self_residual(fused_x.as_tensor(), b)?)?;
+            assert!(
+                d < 1e-5,
+                "packed self-attention, composed path, differs by {d}"
+            );
+        }
         // FFN with ReLU and residual fused, and an MLP with ReLU fused into its hidden layers.
         let detached_ffn = FeedForward {
             fc1: detached(&ffn.fc1),

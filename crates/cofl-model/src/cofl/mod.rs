@@ -196,7 +196,7 @@ impl FusionLayer {
     fn new(cfg: &CoflConfig, vb: VarBuilder) -> Result<Self> {
         let (d, h, eps) = (cfg.hidden_size, cfg.num_attention_heads, cfg.layer_norm_eps);
         Ok(Self {
-            self_attn: Attention::new(d, h, vb.pp("self_attn"))?,
+            self_attn: Attention::new_self(d, h, vb.pp("self_attn"))?,
             norm1: LayerNorm::new(d, eps, vb.pp("norm1"))?,
             cross_attn: Attention::new(d, h, vb.pp("cross_attn"))?,
             norm2: LayerNorm::new(d, eps, vb.pp("norm2"))?,
@@ -218,7 +218,7 @@ impl FusionLayer {
     fn forward(&self, h: &Tensor, text: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
         let h = self
             .norm1
-            .forward(&self.self_attn.forward_residual(h, h, None)?)?;
+            .forward(&self.self_attn.self_residual(h, None)?)?;
         let h = self
             .norm2
             .forward(&self.cross_attn.forward_residual(&h, text, bias)?)?;
