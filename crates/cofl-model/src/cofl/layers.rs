@@ -657,14 +657,18 @@ mod tests {
         let KvProj::Separate { k, v } = &attn.kv_proj else {
             panic!("trainable key/value weights are packed");
         };
-        let detached_attn = Attention::from_parts(
-            detached(&attn.q_proj),
-            detached(k),
-            detached(v),
-            detached(&attn.out_proj),
-            attn.num_heads,
-            false,
-        )?;
+        // Frozen copies of the same weights, packed for cross- or self-attention.
+        let frozen_attn = |self_only: bool| {
+            Attention::from_parts(
+                detached(&attn.q_proj),
+                detached(k),
+                detached(v),
+                detached(&attn.out_proj),
+                attn.num_heads,
+                self_only,
+            )
+        };
+        let detached_attn = frozen_attn(false)?;
         assert!(matches!(detached_attn.kv_proj, KvProj::Packed(_)));
         assert_eq!(detached_attn.param_count(), attn.param_count());
         assert!(detached_attn.q_proj.fused(&x, &Epilogue::NONE));
@@ -684,14 +688,7 @@ mod tests {
         let d = max_diff(&attn.forward_residual(&x, &kv, Some(&bias))?, &tracked)?;
         assert!(d < 1e-5, "packed composed attention differs by {d}");
         // Self-attention with queries, keys and values packed into one projection.
-        let self_attn = Attention::from_parts(
-            detached(&attn.q_proj),
-            detached(k),
-            detached(v),
-            detached(&attn.out_proj),
-            attn.num_heads,
-            true,
-        )?;
+        let self_attn = frozen_attn(true)?;
         assert!(matches!(self_attn.kv_proj, KvProj::PackedSelf(_)));
         assert_eq!(self_attn.param_count(), attn.param_count());
         let mask7 = Tensor::new(&[[1f32; 7], [1., 1., 1., 1., 1., 0., 0.]], &dev)?;
