@@ -359,21 +359,16 @@ pub(crate) fn gemm_parallelism() -> gemm::Parallelism {
     }
 }
 
-/// `dst := α·dst + β·lhs·rhs` (with `read_dst`; `dst := β·lhs·rhs` without) for an m × n
-/// destination of row stride `dst_rs` (column stride 1), lhs m × k and rhs k × n. Panics if any
-/// view does not fit its slice: the bounds that make the raw GEMM call sound.
+/// `dst := lhs·rhs` on this thread, for an m × n destination of row stride `dst_rs` (column
+/// stride 1), lhs m × k and rhs k × n. Panics if any view does not fit its slice: the bounds that
+/// make the raw GEMM call sound.
 #[allow(unsafe_code)]
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn gemm(
+fn gemm_into(
     (m, n, k): (usize, usize, usize),
     dst: &mut [f32],
     dst_rs: usize,
-    read_dst: bool,
     lhs: MatRef,
     rhs: MatRef,
-    alpha: f32,
-    beta: f32,
-    parallelism: gemm::Parallelism,
 ) {
     if m == 0 || n == 0 {
         return;
@@ -384,6 +379,7 @@ pub(crate) fn gemm(
         "destination out of bounds"
     );
     assert!(lhs.fits(m, k) && rhs.fits(k, n), "operand out of bounds");
+    let serial = gemm::Parallelism::None;
     // SAFETY: the asserts above keep every element the kernel reads or writes inside its slice
     // (k = 0 reads no operand); dst is borrowed mutably, so it aliases neither operand.
     unsafe {
@@ -391,12 +387,12 @@ pub(crate) fn gemm(
             (m, n, k),
             dst.as_mut_ptr(),
             dst_rs,
-            read_dst,
+            false,
             lhs,
             rhs,
-            alpha,
-            beta,
-            parallelism,
+            0.0,
+            1.0,
+            serial,
         )
     }
 }
@@ -516,8 +512,7 @@ pub(crate) fn attention(
                         rs: 1,
                         cs: wkv,
                     };
-                    let serial = gemm::Parallelism::None;
-                    gemm((nq, nk, dh), p, nk, false, q_h, k_t, 0.0, 1.0, serial);
+                    gemm_into((nq, nk, dh), p, nk, q_h, k_t);
                     let bias_row = bs.map(|bs| &bs[bi * nk..(bi + 1) * nk]);
                     for row in p.chunks_exact_mut(nk.max(1)) {
                         softmax_in_place(row, bias_row);
