@@ -513,10 +513,7 @@ pub(crate) fn attention(
                         cs: wkv,
                     };
                     gemm_into((nq, nk, dh), p, nk, q_h, k_t);
-                    let bias_row = bs.map(|bs| &bs[bi * nk..(bi + 1) * nk]);
-                    for row in p.chunks_exact_mut(nk.max(1)) {
-                        softmax_in_place(row, bias_row);
-                    }
+                    softmax_rows(p, nk, bs.map(|bs| &bs[bi * nk..(bi + 1) * nk]));
                     let probs = MatRef {
                         data: p,
                         offset: 0,
@@ -576,18 +573,84 @@ fn head_product(
     unsafe { gemm_raw((nq, dh, nk), at, d, false, probs, v_h, 0.0, 1.0, serial) }
 }
 
-/// `row := softmax(row + bias)`, max-subtracted as Candle's kernel.
+/// `row := softmax(row + bias)` for every `nk`-long row of `p`, on the widest vector unit the
+/// CPU has: the crate is compiled for baseline x86-64 (SSE2), so the loops are compiled again
+/// with AVX-512 or AVX2 enabled and picked at run time.
+#[allow(unsafe_code)]
+fn softmax_rows(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F, checked just above.
+            return unsafe { softmax_rows_avx512(p, nk, bias) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA, checked just above.
+            return unsafe { softmax_rows_avx2(p, nk, bias) };
+        }
+    }
+    softmax_rows_portable(p, nk, bias);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn softmax_rows_avx512(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
+    softmax_rows_portable(p, nk, bias);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn softmax_rows_avx2(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
+    softmax_rows_portable(p, nk, bias);
+}
+
+#[inline(always)]
+fn softmax_rows_portable(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
+    for row in p.chunks_exact_mut(nk.max(1)) {
+        softmax_in_place(row, bias);
+    }
+}
+
+/// Lanes of the reductions in [`softmax_in_place`]: one AVX-512 register of f32.
+const LANES: usize = 16;
+
+/// `row := softmax(row + bias)`, max-subtracted as Candle's kernel. The max and the sum are
+/// reduced in [`LANES`] independent accumulators, so that they vectorize (a single running sum is
+/// a chain the compiler must keep in order).
+#[inline(always)]
 fn softmax_in_place(row: &mut [f32], bias: Option<&[f32]>) {
     if let Some(bias) = bias {
         for (x, b) in row.iter_mut().zip(bias) {
             *x += b;
         }
     }
-    let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    for x in row.iter_mut() {
-        *x = exp_nonpositive(*x - max);
+    let mut lanes = [f32::NEG_INFINITY; LANES];
+    let (chunks, tail) = row.as_chunks::<LANES>();
+    for chunk in chunks {
+        for (m, &x) in lanes.iter_mut().zip(chunk) {
+            *m = if x > *m { x } else { *m };
+        }
     }
-    let inv = 1.0 / row.iter().sum::<f32>();
+    let max = lanes
+        .iter()
+        .chain(tail)
+        .copied()
+        .fold(f32::NEG_INFINITY, f32::max);
+    let mut sums = [0f32; LANES];
+    let (chunks, tail) = row.as_chunks_mut::<LANES>();
+    for chunk in chunks {
+        for (s, x) in sums.iter_mut().zip(chunk) {
+            *x = exp_nonpositive(*x - max);
+            *s += *x;
+        }
+    }
+    let mut sum = 0.0;
+    for x in tail {
+        *x = exp_nonpositive(*x - max);
+        sum += *x;
+    }
+    let inv = 1.0 / (sums.iter().sum::<f32>() + sum);
     for x in row.iter_mut() {
         *x *= inv;
     }
@@ -598,6 +661,7 @@ fn softmax_in_place(row: &mut [f32], bias: Option<&[f32]>) {
 /// `eʳ` by its degree-6 Taylor polynomial (truncation error below 2e-8 relative), `2ⁿ` by building
 /// the exponent bits. Within 4 ulp of `f32::exp` (a test checks); 0 below ln of f32's smallest
 /// normal (about -87.34), NaN stays NaN.
+#[inline(always)]
 fn exp_nonpositive(x: f32) -> f32 {
     // ln(f32::MIN_POSITIVE): from here down, 2ⁿ would leave the normal range.
     const MIN_X: f32 = -87.336_54;
@@ -607,22 +671,25 @@ fn exp_nonpositive(x: f32) -> f32 {
     const LN2_LO: f32 = 1.428_606_8e-6;
     // 1.5 · 2²³: adding and subtracting it rounds to the nearest integer.
     const ROUND: f32 = 12_582_912.0;
-    let xc = x.max(MIN_X);
-    let n = (xc * LOG2E + ROUND) - ROUND;
+    // Comparisons and selects only (no saturating float-to-int cast), so that every step maps
+    // to a vector instruction. A NaN x takes MIN_X here and is put back at the end.
+    let xc = if x > MIN_X { x } else { MIN_X };
+    let shifted = xc * LOG2E + ROUND;
+    let n = shifted - ROUND;
     let r = (xc - n * LN2_HI) - n * LN2_LO;
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
-    let y = p * scale;
-    if x < MIN_X {
-        0.0
-    } else if x.is_nan() {
-        x
-    } else {
-        y
-    }
+    // `shifted` holds n + 1.5·2²³, so its low mantissa bits are n (two's complement, n ≥ -126):
+    // adding 127 gives 2ⁿ's biased exponent.
+    let biased = shifted
+        .to_bits()
+        .wrapping_sub(ROUND.to_bits())
+        .wrapping_add(127);
+    let y = p * f32::from_bits(biased << 23);
+    let y = if x < MIN_X { 0.0 } else { y };
+    if x.is_nan() { x } else { y }
 }
 
 #[cfg(test)]
@@ -648,6 +715,42 @@ mod tests {
         assert_eq!(exp_nonpositive(0.0), 1.0);
         assert_eq!(exp_nonpositive(f32::NEG_INFINITY), 0.0);
         assert!(exp_nonpositive(f32::NAN).is_nan());
+    }
+
+    /// The dispatched softmax (widest vector unit of this CPU) and the portable one against an
+    /// f64 reference, on rows shorter than, equal to and longer than the lane count, with and
+    /// without a padding bias.
+    #[test]
+    fn softmax_rows_match_f64_reference() {
+        for nk in [1, 5, 16, 17, 40, 196] {
+            let rows = 3;
+            let p: Vec<f32> = (0..rows * nk)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) * 0.21)
+                .collect();
+            let bias: Vec<f32> = (0..nk)
+                .map(|j| if j % 3 == 2 { -1e9 } else { 0.0 })
+                .collect();
+            for with_bias in [false, true] {
+                let b = with_bias.then_some(&bias[..]);
+                let (mut got, mut portable) = (p.clone(), p.clone());
+                softmax_rows(&mut got, nk, b);
+                softmax_rows_portable(&mut portable, nk, b);
+                got.extend(portable);
+                for (row, out) in p.chunks_exact(nk).cycle().zip(got.chunks_exact(nk)) {
+                    let z: Vec<f64> = row
+                        .iter()
+                        .zip(&bias)
+                        .map(|(&x, &bj)| f64::from(x) + if with_bias { f64::from(bj) } else { 0.0 })
+                        .collect();
+                    let max = z.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                    let sum: f64 = z.iter().map(|v| (v - max).exp()).sum();
+                    for (v, &o) in z.iter().zip(out) {
+                        let want = (v - max).exp() / sum;
+                        assert!((f64::from(o) - want).abs() < 1e-6, "nk {nk}: {o} vs {want}");
+                    }
+                }
+            }
+        }
     }
 
     proptest! {
