@@ -595,13 +595,15 @@ fn softmax_rows(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
-fn softmax_rows_avx512(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
+#[allow(unsafe_code)]
+unsafe fn softmax_rows_avx512(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
     softmax_rows_portable(p, nk, bias);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn softmax_rows_avx2(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
+#[allow(unsafe_code)]
+unsafe fn softmax_rows_avx2(p: &mut [f32], nk: usize, bias: Option<&[f32]>) {
     softmax_rows_portable(p, nk, bias);
 }
 
@@ -626,27 +628,27 @@ fn softmax_in_place(row: &mut [f32], bias: Option<&[f32]>) {
         }
     }
     let mut lanes = [f32::NEG_INFINITY; LANES];
-    let (chunks, tail) = row.as_chunks::<LANES>();
-    for chunk in chunks {
+    let mut chunks = row.chunks_exact(LANES);
+    for chunk in &mut chunks {
         for (m, &x) in lanes.iter_mut().zip(chunk) {
             *m = if x > *m { x } else { *m };
         }
     }
     let max = lanes
         .iter()
-        .chain(tail)
+        .chain(chunks.remainder())
         .copied()
         .fold(f32::NEG_INFINITY, f32::max);
     let mut sums = [0f32; LANES];
-    let (chunks, tail) = row.as_chunks_mut::<LANES>();
-    for chunk in chunks {
+    let mut chunks = row.chunks_exact_mut(LANES);
+    for chunk in &mut chunks {
         for (s, x) in sums.iter_mut().zip(chunk) {
             *x = exp_nonpositive(*x - max);
             *s += *x;
         }
     }
     let mut sum = 0.0;
-    for x in tail {
+    for x in chunks.into_remainder() {
         *x = exp_nonpositive(*x - max);
         sum += *x;
     }
