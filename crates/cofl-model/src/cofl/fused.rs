@@ -10,8 +10,10 @@
 //! adds the bias, the residual and the activation as three more passes, each with a buffer of its
 //! own. Here the buffer is written once with `r + α·b`, the GEMM accumulates `α · x · Wᵀ` into
 //! it (`gemm`'s `dst := dst + β·lhs·rhs`), and ReLU is applied in place. The weight is read
-//! through its strides (frozen weights are stored transposed, see [`super::layers::Dense`]). With
-//! several threads the output columns are split into one block per thread.
+//! through its strides (frozen weights are stored transposed, see [`super::layers::Dense`]), or
+//! from [`Panels`]: Wᵀ cut into contiguous, aligned 64-column blocks, for the layers that see few
+//! rows per call and read their weights from memory every time (the fusion stack). With several
+//! threads the output columns are split into one block per thread.
 //!
 //! **Attention** ([`attention`]) runs head by head on packed keys and values, reading every
 //! operand in place and writing each head's output straight into its columns.
@@ -50,9 +52,18 @@ impl Epilogue<'_> {
     };
 }
 
+/// A frozen weight W (N, K) as the fused kernel reads it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum WeightRef<'a> {
+    /// A CPU f32 tensor in any layout (read through its strides).
+    Strided(&'a Tensor),
+    /// Column panels of Wᵀ.
+    Panels(&'a Panels),
+}
+
 /// The custom op: applied to `x` (…, K), it holds `W` (N, K) and `b` (N).
 pub(crate) struct LinearOp<'a> {
-    pub weight: &'a Tensor,
+    pub weight: WeightRef<'a>,
     pub bias: Option<&'a Tensor>,
     pub epilogue: Epilogue<'a>,
 }
@@ -89,14 +100,29 @@ impl CustomOp1 for LinearOp<'_> {
         };
         let m: usize = rows.iter().product();
 
-        let (w_storage, w_layout) = self.weight.storage_and_layout();
-        let w = cpu_f32(&w_storage, "the weight")?;
-        let (n, wk) = w_layout.shape().dims2()?;
+        let w_guard = match self.weight {
+            WeightRef::Strided(w) => Some(w.storage_and_layout()),
+            WeightRef::Panels(_) => None,
+        };
+        let (w, (n, wk)) = match (&w_guard, self.weight) {
+            (Some((storage, layout)), _) => {
+                let data = cpu_f32(storage, "the weight")?;
+                let (n, wk) = layout.shape().dims2()?;
+                // Wᵀ (k × n): row stride = W's column stride, column stride = its row stride.
+                let wt = MatRef {
+                    data,
+                    offset: layout.start_offset(),
+                    rs: layout.stride()[1],
+                    cs: layout.stride()[0],
+                };
+                (Weights::Strided(wt), (n, wk))
+            }
+            (None, WeightRef::Panels(p)) => (Weights::Panels(p), p.dims()),
+            (None, WeightRef::Strided(_)) => unreachable!("a strided weight has its guard"),
+        };
         if wk != k {
             candle_core::bail!("fused linear: input has {k} features, weight expects {wk}");
         }
-        let (w_rs, w_cs) = (w_layout.stride()[0], w_layout.stride()[1]);
-        let w_off = w_layout.start_offset();
 
         let mut out_dims = rows.to_vec();
         out_dims.push(n);
@@ -132,16 +158,9 @@ impl CustomOp1 for LinearOp<'_> {
             None => None,
         };
 
-        // Wᵀ (k × n): row stride w_cs, column stride w_rs.
-        let wt = MatRef {
-            data: w,
-            offset: w_off,
-            rs: w_cs,
-            cs: w_rs,
-        };
         let parts = LinearParts {
             x,
-            wt,
+            w,
             bias,
             residual,
             scale,
@@ -152,21 +171,111 @@ impl CustomOp1 for LinearOp<'_> {
     }
 }
 
-/// The operands of one fused linear layer: x (m × k) row-major, Wᵀ (k × n) strided, b (n),
-/// r (m × n) row-major.
+/// Wᵀ (k × n) as [`LinearParts`] reads it.
+#[derive(Clone, Copy)]
+enum Weights<'a> {
+    Strided(MatRef<'a>),
+    Panels(&'a Panels),
+}
+
+/// The operands of one fused linear layer: x (m × k) row-major, Wᵀ (k × n), b (n), r (m × n)
+/// row-major.
 struct LinearParts<'a> {
     x: &'a [f32],
-    wt: MatRef<'a>,
+    w: Weights<'a>,
     bias: Option<&'a [f32]>,
     residual: Option<&'a [f32]>,
     scale: f32,
     relu: bool,
 }
 
-/// The column blocks the output is split into, one per thread, each a multiple of 64 columns
-/// (the AVX-512 micro-kernel's tile) except the last.
+/// Columns of Wᵀ per panel: the AVX-512 micro-kernel's 64-row tile (of the transposed product
+/// `gemm` computes), so that a panel is exactly one block of what `gemm` packs.
+pub(crate) const PANEL: usize = 64;
+
+/// A frozen weight W (n × k), stored as Wᵀ cut into column panels: panel p holds columns
+/// p·[`PANEL`] … of Wᵀ (rows of W) as one k × width row-major block, 64-byte aligned.
+///
+/// `gemm` packs a strided weight into such blocks on every call, reading one cache line per row
+/// of the (k × n) matrix; from panels the packing reads contiguous memory, which the hardware
+/// prefetcher streams. That matters where a weight is read from memory on every call for few
+/// rows (the fusion stack: 196 rows, 156 MB of weights); for thousands of rows (the query
+/// decoder) the strided layout measured faster.
+pub(crate) struct Panels {
+    data: Vec<f32>,
+    /// Index of the first element: the 64-byte aligned one.
+    start: usize,
+    n: usize,
+    k: usize,
+}
+
+impl std::fmt::Debug for Panels {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Panels({} x {})", self.n, self.k)
+    }
+}
+
+impl Panels {
+    /// Elements per cache line: panels start on one.
+    const ALIGN: usize = 64 / size_of::<f32>();
+
+    /// The panels of `weight` (n, k): f32, any layout, any device.
+    pub(crate) fn new(weight: &Tensor) -> Result<Self> {
+        let (n, k) = weight.dims2()?;
+        let w = weight
+            .to_device(&candle_core::Device::Cpu)?
+            .to_dtype(candle_core::DType::F32)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        let mut data = vec![0f32; n * k + Self::ALIGN];
+        // Moving the Vec later does not move its heap buffer, so `start` stays aligned.
+        let start = data.as_ptr().align_offset(64).min(Self::ALIGN);
+        let panels = data[start..start + n * k].chunks_mut((PANEL * k).max(1));
+        for (p, panel) in panels.enumerate().filter(|_| k > 0) {
+            let width = panel.len() / k;
+            for (i, row) in panel.chunks_exact_mut(width).enumerate() {
+                for (j, v) in row.iter_mut().enumerate() {
+                    *v = w[(p * PANEL + j) * k + i];
+                }
+            }
+        }
+        Ok(Self { data, start, n, k })
+    }
+
+    /// (n, k): outputs, inputs.
+    pub(crate) fn dims(&self) -> (usize, usize) {
+        (self.n, self.k)
+    }
+
+    /// W (n, k) as a tensor again.
+    pub(crate) fn to_weight(&self, device: &candle_core::Device) -> Result<Tensor> {
+        let (n, k) = (self.n, self.k);
+        let mut w = vec![0f32; n * k];
+        for c in 0..n {
+            let panel = self.panel(c / PANEL);
+            for i in 0..k {
+                w[c * k + i] = panel.data[panel.offset + i * panel.rs + c % PANEL];
+            }
+        }
+        Tensor::from_vec(w, (n, k), device)
+    }
+
+    /// Panel p: a k × width view (width = PANEL except for the last).
+    fn panel(&self, p: usize) -> MatRef<'_> {
+        let c0 = p * PANEL;
+        MatRef {
+            data: &self.data,
+            offset: self.start + c0 * self.k,
+            rs: PANEL.min(self.n - c0),
+            cs: 1,
+        }
+    }
+}
+
+/// The column blocks the output is split into, one per thread, each a whole number of panels
+/// (multiples of [`PANEL`] columns, the AVX-512 micro-kernel's tile) except the last.
 fn column_blocks(n: usize, threads: usize) -> Vec<(usize, usize)> {
-    const TILE: usize = 64;
+    const TILE: usize = PANEL;
     let blocks = threads.clamp(1, n.div_ceil(TILE).max(1));
     let width = n.div_ceil(blocks).div_ceil(TILE) * TILE;
     (0..n)
@@ -207,8 +316,12 @@ impl LinearParts<'_> {
     /// [`Self::compute`] in `threads` column blocks.
     #[allow(unsafe_code)]
     fn compute_blocks(&self, (m, n, k): (usize, usize, usize), threads: usize) -> Vec<f32> {
+        let weight_fits = match self.w {
+            Weights::Strided(wt) => wt.fits(k, n),
+            Weights::Panels(p) => p.dims() == (n, k),
+        };
         assert!(
-            self.x.len() >= m * k && self.wt.fits(k, n),
+            self.x.len() >= m * k && weight_fits,
             "operand out of bounds"
         );
         assert!(self.bias.is_none_or(|b| b.len() == n), "bias size");
@@ -251,26 +364,43 @@ impl LinearParts<'_> {
                     rs: k,
                     cs: 1,
                 };
-                let wt = MatRef {
-                    offset: self.wt.offset + c0 * self.wt.cs,
-                    ..self.wt
+                // (first column, Wᵀ's columns there) of each GEMM of this block.
+                let products: Vec<(usize, MatRef)> = match self.w {
+                    Weights::Strided(wt) => vec![(
+                        c0,
+                        MatRef {
+                            offset: wt.offset + c0 * wt.cs,
+                            ..wt
+                        },
+                    )],
+                    Weights::Panels(panels) => (c0 / PANEL..(c0 + nc).div_ceil(PANEL))
+                        .map(|p| (p * PANEL, panels.panel(p)))
+                        .collect(),
                 };
-                // SAFETY: dst block (m × nc at column c0, row stride n) lies inside `dst`; x is
-                // m × k row-major inside its slice and Wᵀ's columns c0..c0 + nc inside its own
-                // (both asserted above). Blocks write disjoint columns and read only their own.
-                unsafe {
-                    gemm_raw(
-                        (m, nc, k),
-                        out.at(c0),
-                        n,
-                        true,
-                        x,
-                        wt,
-                        1.0,
-                        self.scale,
-                        gemm_par,
-                    )
-                };
+                for (col, wt) in products {
+                    let width = match self.w {
+                        Weights::Strided(_) => nc,
+                        Weights::Panels(_) => wt.rs,
+                    };
+                    // SAFETY: the destination (m × width at column `col`, row stride n) lies
+                    // inside `dst` (m · n elements; the columns are inside this block, inside
+                    // 0..n); x is m × k row-major inside its slice and Wᵀ's columns col..col +
+                    // width inside their buffer (both asserted above, panels by construction).
+                    // Blocks write disjoint columns and read only their own.
+                    unsafe {
+                        gemm_raw(
+                            (m, width, k),
+                            out.at(col),
+                            n,
+                            true,
+                            x,
+                            wt,
+                            1.0,
+                            self.scale,
+                            gemm_par,
+                        )
+                    };
+                }
             }
             if self.relu {
                 for i in 0..m {
@@ -777,14 +907,30 @@ mod tests {
 
     /// Every epilogue, in 1 to 4 column blocks, against a brute-force loop.
     #[test]
-    fn blocks_match_brute_force() {
+    fn blocks_match_brute_force() -> Result<()> {
         let (m, k, n) = (5, 7, 200);
         let val = |i: usize, s: usize| ((i * 37 + s * 11) % 17) as f32 / 8.0 - 1.0;
         let x: Vec<f32> = (0..m * k).map(|i| val(i, 1)).collect();
         let wt: Vec<f32> = (0..k * n).map(|i| val(i, 2)).collect(); // (k, n) row-major
+        let dev = candle_core::Device::Cpu;
+        let w = Tensor::from_vec(wt.clone(), (k, n), &dev)?.t()?; // W (n, k), strided
+        let panels = Panels::new(&w)?;
+        assert_eq!(panels.dims(), (n, k));
+        assert_eq!(
+            panels.data.as_ptr().wrapping_add(panels.start) as usize % 64,
+            0
+        );
+        let back = panels.to_weight(&dev)?;
+        assert_eq!(back.to_vec2::<f32>()?, w.to_vec2::<f32>()?);
+        let strided = Weights::Strided(MatRef {
+            data: &wt,
+            offset: 0,
+            rs: n,
+            cs: 1,
+        });
         let b: Vec<f32> = (0..n).map(|i| val(i, 3)).collect();
         let r: Vec<f32> = (0..m * n).map(|i| val(i, 4)).collect();
-        for threads in 1..=4 {
+        for (threads, w) in (1..=4).flat_map(|t| [(t, strided), (t, Weights::Panels(&panels))]) {
             for (bias, residual, relu) in [
                 (false, false, false),
                 (true, true, true),
@@ -792,12 +938,7 @@ mod tests {
             ] {
                 let parts = LinearParts {
                     x: &x,
-                    wt: MatRef {
-                        data: &wt,
-                        offset: 0,
-                        rs: n,
-                        cs: 1,
-                    },
+                    w,
                     bias: bias.then_some(&b[..]),
                     residual: residual.then_some(&r[..]),
                     scale: 0.5,
@@ -823,5 +964,6 @@ mod tests {
                 }
             }
         }
+        Ok(())
     }
 }

@@ -8,11 +8,13 @@
 //! ([`inference_fast_path`]). Otherwise they are composed from elementary (differentiable,
 //! f64-capable) operations. Both paths compute the same function.
 
-use candle_core::{D, DType, Module, Result, Tensor};
+use std::sync::Arc;
+
+use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
 
 use super::Activation;
-use super::fused::{Epilogue, LinearOp};
+use super::fused::{Epilogue, LinearOp, Panels, WeightRef};
 
 /// A linear layer `x · Wᵀ + b` (keys `weight` (out, in), `bias` (out)) with an optional epilogue
 /// (scale, residual, ReLU). For inference on the CPU it runs as one fused kernel
@@ -20,14 +22,24 @@ use super::fused::{Epilogue, LinearOp};
 /// element-wise ops.
 #[derive(Debug, Clone)]
 pub(crate) struct Dense {
-    inner: Linear,
+    weight: DenseWeight,
+    bias: Option<Tensor>,
+}
+
+/// How [`Dense`] holds W.
+#[derive(Debug, Clone)]
+enum DenseWeight {
+    /// A tensor: trainable weights as they are; a frozen CPU weight stored transposed,
+    /// (in, out) row-major, and used through a transposed view (the same matrix, in the order
+    /// the GEMM's packing reads fastest: measured up to 1.5× on the (196, 3072) · (3072, 768)
+    /// product of the fusion stack's FFN).
+    Tensor(Tensor),
+    /// A frozen CPU f32 weight as the fused kernel's column panels only ([`Dense::into_panels`]).
+    Panels(Arc<Panels>),
 }
 
 impl Dense {
-    /// A layer over `weight` (out, in) and `bias` (out). A frozen CPU weight (one that tracks no
-    /// gradients) is stored transposed, (in, out) row-major, and used through a transposed view:
-    /// the same matrix, in the order the GEMM's packing reads fastest (measured up to 1.5× on the
-    /// (196, 3072) · (3072, 768) product of the fusion stack's FFN).
+    /// A layer over `weight` (out, in) and `bias` (out).
     pub(crate) fn new(weight: Tensor, bias: Option<Tensor>) -> Result<Self> {
         let weight = if !weight.track_op() && weight.device().is_cpu() && weight.rank() == 2 {
             weight.t()?.contiguous()?.t()?
@@ -35,36 +47,88 @@ impl Dense {
             weight
         };
         Ok(Self {
-            inner: Linear::new(weight, bias),
+            weight: DenseWeight::Tensor(weight),
+            bias,
         })
+    }
+
+    /// The same layer with a frozen CPU f32 weight stored as [`Panels`] (and not otherwise): for
+    /// layers that see few rows per call (the fusion stack's 196 tokens). Other weights are kept.
+    pub(crate) fn into_panels(self) -> Result<Self> {
+        match &self.weight {
+            DenseWeight::Tensor(w) if self.frozen_cpu_f32() => Ok(Self {
+                weight: DenseWeight::Panels(Arc::new(Panels::new(w)?)),
+                bias: self.bias,
+            }),
+            _ => Ok(self),
+        }
+    }
+
+    /// W (out, in): the tensor itself, or rebuilt from the panels (a copy).
+    pub(crate) fn weight(&self) -> Result<Tensor> {
+        match &self.weight {
+            DenseWeight::Tensor(w) => Ok(w.clone()),
+            DenseWeight::Panels(p) => p.to_weight(&Device::Cpu),
+        }
+    }
+
+    /// b (out), if the layer has one.
+    pub(crate) fn bias(&self) -> Option<&Tensor> {
+        self.bias.as_ref()
+    }
+
+    /// (out, in).
+    fn dims(&self) -> Result<(usize, usize)> {
+        match &self.weight {
+            DenseWeight::Tensor(w) => w.dims2(),
+            DenseWeight::Panels(p) => Ok(p.dims()),
+        }
+    }
+
+    /// Whether W is a CPU f32 matrix that tracks no gradients: what the fused kernel reads.
+    fn frozen_cpu_f32(&self) -> bool {
+        match &self.weight {
+            DenseWeight::Tensor(w) => {
+                w.device().is_cpu() && w.dtype() == DType::F32 && !w.track_op() && w.rank() == 2
+            }
+            DenseWeight::Panels(_) => true,
+        }
     }
 
     /// Number of scalars.
     pub(crate) fn param_count(&self) -> usize {
-        self.inner.weight().elem_count() + self.inner.bias().map_or(0, Tensor::elem_count)
+        let (out, inp) = self.dims().unwrap_or((0, 0));
+        out * inp + self.bias.as_ref().map_or(0, Tensor::elem_count)
     }
 
     /// Whether [`Self::forward_with`] takes the fused kernel for these arguments.
     fn fused(&self, x: &Tensor, epilogue: &Epilogue) -> bool {
-        // The weight may be strided (the fused kernel reads it through its strides).
-        let w = self.inner.weight();
-        let frozen_w = w.device().is_cpu() && w.dtype() == DType::F32 && !w.track_op();
-        frozen_w
+        self.frozen_cpu_f32()
             && cpu_inference(&[x])
-            && self.inner.bias().is_none_or(|b| cpu_inference(&[b]))
+            && self.bias.as_ref().is_none_or(|b| cpu_inference(&[b]))
             && epilogue.residual.is_none_or(|r| cpu_inference(&[r]))
     }
 
     /// `act(α · (x · Wᵀ + b) + r)` for the epilogue's α, r and act. x: (…, in) → (…, out)
     pub(crate) fn forward_with(&self, x: &Tensor, epilogue: Epilogue) -> Result<Tensor> {
         if self.fused(x, &epilogue) {
+            let weight = match &self.weight {
+                DenseWeight::Tensor(w) => WeightRef::Strided(w),
+                DenseWeight::Panels(p) => WeightRef::Panels(p),
+            };
             return x.apply_op1_no_bwd(&LinearOp {
-                weight: self.inner.weight(),
-                bias: self.inner.bias(),
+                weight,
+                bias: self.bias.as_ref(),
                 epilogue,
             });
         }
-        let mut y = self.inner.forward(x)?;
+        // Off the fused path (an input that tracks gradients, another dtype, a strided view),
+        // panels are turned back into a matrix for Candle's Linear.
+        let weight = match &self.weight {
+            DenseWeight::Tensor(w) => w.clone(),
+            DenseWeight::Panels(p) => p.to_weight(x.device())?,
+        };
+        let mut y = Linear::new(weight, self.bias.clone()).forward(x)?;
         if epilogue.scale != 1.0 {
             y = (y * f64::from(epilogue.scale))?;
         }
@@ -180,6 +244,14 @@ impl LinearNorm {
         Ok(Self {
             linear: linear(in_dim, out_dim, vb.pp("linear"))?,
             norm: LayerNorm::new(out_dim, eps, vb.pp("norm"))?,
+        })
+    }
+
+    /// The same layer with its weight as [`Panels`] if frozen ([`Dense::into_panels`]).
+    pub(crate) fn into_panels(self) -> Result<Self> {
+        Ok(Self {
+            linear: self.linear.into_panels()?,
+            norm: self.norm,
         })
     }
 
@@ -300,24 +372,20 @@ impl Attention {
         num_heads: usize,
         self_only: bool,
     ) -> Result<Self> {
-        let dim = q.inner.weight().dim(0)?;
+        let dim = q.dims()?.0;
         let head_dim = dim / num_heads;
-        let frozen = [&q, &k, &v].iter().all(|l| {
-            let w = l.inner.weight();
-            w.device().is_cpu()
-                && w.dtype() == DType::F32
-                && !w.track_op()
-                && l.inner.bias().is_some_and(|b| !b.track_op())
-        });
-        let kv_proj = match (frozen, q.inner.bias(), k.inner.bias(), v.inner.bias()) {
+        let frozen = [&q, &k, &v]
+            .iter()
+            .all(|l| l.frozen_cpu_f32() && l.bias().is_some_and(|b| !b.track_op()));
+        let kv_proj = match (frozen, q.bias(), k.bias(), v.bias()) {
             (true, Some(bq), Some(bk), Some(bv)) if self_only => {
                 let s = 1.0 / (head_dim as f64).sqrt();
-                let (wq, bq) = ((q.inner.weight() * s)?, (bq * s)?);
-                let w = Tensor::cat(&[&wq, k.inner.weight(), v.inner.weight()], 0)?;
+                let (wq, bq) = ((q.weight()? * s)?, (bq * s)?);
+                let w = Tensor::cat(&[&wq, &k.weight()?, &v.weight()?], 0)?;
                 KvProj::PackedSelf(Dense::new(w, Some(Tensor::cat(&[&bq, bk, bv], 0)?))?)
             }
             (true, _, Some(bk), Some(bv)) => {
-                let w = Tensor::cat(&[k.inner.weight(), v.inner.weight()], 0)?;
+                let w = Tensor::cat(&[&k.weight()?, &v.weight()?], 0)?;
                 KvProj::Packed(Dense::new(w, Some(Tensor::cat(&[bk, bv], 0)?))?)
             }
             _ => KvProj::Separate { k, v },
@@ -328,6 +396,24 @@ impl Attention {
             out_proj: out,
             num_heads,
             head_dim,
+        })
+    }
+
+    /// The same attention with its frozen weights as [`Panels`] ([`Dense::into_panels`]).
+    pub(crate) fn into_panels(self) -> Result<Self> {
+        let kv_proj = match self.kv_proj {
+            KvProj::Separate { k, v } => KvProj::Separate {
+                k: k.into_panels()?,
+                v: v.into_panels()?,
+            },
+            KvProj::Packed(kv) => KvProj::Packed(kv.into_panels()?),
+            KvProj::PackedSelf(qkv) => KvProj::PackedSelf(qkv.into_panels()?),
+        };
+        Ok(Self {
+            q_proj: self.q_proj.into_panels()?,
+            kv_proj,
+            out_proj: self.out_proj.into_panels()?,
+            ..self
         })
     }
 
@@ -484,6 +570,15 @@ impl FeedForward {
         })
     }
 
+    /// The same FFN with its frozen weights as [`Panels`] ([`Dense::into_panels`]).
+    pub(crate) fn into_panels(self) -> Result<Self> {
+        Ok(Self {
+            fc1: self.fc1.into_panels()?,
+            fc2: self.fc2.into_panels()?,
+            act: self.act,
+        })
+    }
+
     pub(crate) fn param_count(&self) -> usize {
         self.fc1.param_count() + self.fc2.param_count()
     }
@@ -614,11 +709,7 @@ mod tests {
 
     /// A copy of `d` whose parameters track no gradients (the fused path).
     fn detached(d: &Dense) -> Dense {
-        Dense::new(
-            d.inner.weight().detach(),
-            d.inner.bias().map(Tensor::detach),
-        )
-        .unwrap()
+        Dense::new(d.weight().unwrap().detach(), d.bias().map(Tensor::detach)).unwrap()
     }
 
     /// The fused inference kernels and the differentiable composition compute the same function.
@@ -688,11 +779,19 @@ mod tests {
         let d = max_diff(&attn.forward_residual(&x, &kv, Some(&bias))?, &tracked)?;
         assert!(d < 1e-5, "packed composed attention differs by {d}");
         // Self-attention with queries, keys and values packed into one projection.
+        let mask7 = Tensor::new(&[[1f32; 7], [1., 1., 1., 1., 1., 0., 0.]], &dev)?;
+        let bias7 = key_padding_bias(&mask7, DType::F32)?;
         let self_attn = frozen_attn(true)?;
         assert!(matches!(self_attn.kv_proj, KvProj::PackedSelf(_)));
         assert_eq!(self_attn.param_count(), attn.param_count());
-        let mask7 = Tensor::new(&[[1f32; 7], [1., 1., 1., 1., 1., 0., 0.]], &dev)?;
-        let bias7 = key_padding_bias(&mask7, DType::F32)?;
+        // The same with every weight as panels (the fusion stack's layout).
+        let panel_attn = frozen_attn(true)?.into_panels()?;
+        assert_eq!(panel_attn.param_count(), attn.param_count());
+        let d = max_diff(
+            &attn.self_residual(&x, Some(&bias7))?,
+            &panel_attn.self_residual(&x, Some(&bias7))?,
+        )?;
+        assert!(d < 1e-5, "self-attention from panels differs by {d}");
         for b in [None, Some(&bias7)] {
             let want = attn.self_residual(&x, b)?;
             let d = max_diff(&want, &self_attn.self_residual(&x, b)?)?;
@@ -714,6 +813,11 @@ mod tests {
             &detached_ffn.forward_residual(&x)?,
         )?;
         assert!(d < 1e-5, "FFN paths differ by {d}");
+        let d = max_diff(
+            &ffn.forward_residual(&x)?,
+            &detached_ffn.into_panels()?.forward_residual(&x)?,
+        )?;
+        assert!(d < 1e-5, "FFN from panels differs by {d}");
         let detached_mlp = Mlp {
             layers: mlp.layers.iter().map(detached).collect(),
             act: mlp.act,
@@ -736,19 +840,31 @@ mod tests {
         // The same matrix W, (n, k) row-major as a Var (kept as it is) and frozen (stored
         // transposed by `Dense::new`).
         let w_var = Var::from_tensor(&w)?;
-        assert!(
-            Dense::new(w_var.as_tensor().clone(), None)?
-                .inner
-                .weight()
-                .is_contiguous()
+        let stored = |d: &Dense| match &d.weight {
+            DenseWeight::Tensor(w) => Some(w.is_contiguous()),
+            DenseWeight::Panels(_) => None,
+        };
+        assert_eq!(
+            stored(&Dense::new(w_var.as_tensor().clone(), None)?),
+            Some(true)
         );
-        assert!(!Dense::new(w.clone(), None)?.inner.weight().is_contiguous());
+        assert_eq!(stored(&Dense::new(w.clone(), None)?), Some(false));
+        assert_eq!(stored(&Dense::new(w.clone(), None)?.into_panels()?), None);
+        // A trainable weight stays as it is.
+        let var_layer = Dense::new(w_var.as_tensor().clone(), None)?.into_panels()?;
+        assert_eq!(stored(&var_layer), Some(true));
         let w_strided = w.t()?.contiguous()?.t()?;
         let xs = x.flatten_to(1)?.to_vec2::<f32>()?;
         let ws = w.to_vec2::<f32>()?;
         let bs = b.to_vec1::<f32>()?;
         let rs = r.flatten_to(1)?.to_vec2::<f32>()?;
-        for weight in [&w, &w_strided] {
+        let layouts = [
+            (&w, false),
+            (&w_strided, false),
+            (&w, true),
+            (&w_strided, true),
+        ];
+        for (weight, panels) in layouts {
             for bias in [None, Some(&b)] {
                 for (scale, residual, relu) in [
                     (1.0, false, false),
@@ -757,6 +873,7 @@ mod tests {
                     (0.5, true, true),
                 ] {
                     let layer = Dense::new(weight.clone(), bias.cloned())?;
+                    let layer = if panels { layer.into_panels()? } else { layer };
                     let epilogue = Epilogue {
                         scale,
                         residual: residual.then_some(&r),

@@ -205,6 +205,16 @@ impl FusionLayer {
         })
     }
 
+    /// The same layer with its frozen weights as panels (see [`FusionStack::new`]).
+    fn into_panels(self) -> Result<Self> {
+        Ok(Self {
+            self_attn: self.self_attn.into_panels()?,
+            cross_attn: self.cross_attn.into_panels()?,
+            ffn: self.ffn.into_panels()?,
+            ..self
+        })
+    }
+
     fn param_count(&self) -> usize {
         self.self_attn.param_count()
             + self.cross_attn.param_count()
@@ -237,14 +247,22 @@ pub struct FusionStack {
 
 impl FusionStack {
     /// Builds the stack; `vb` is its key prefix (`fusion` inside [`CoflModel`]).
+    ///
+    /// Frozen CPU weights are stored as the fused kernel's column panels: the stack runs once per
+    /// image and instruction on a few hundred tokens, so each forward pass reads every weight
+    /// (156 MB in the paper configuration) from memory, and contiguous panels stream faster than
+    /// a strided matrix. (The query decoder, with thousands of rows per GEMM, keeps the strided
+    /// layout, measured faster there.)
     pub fn new(cfg: &CoflConfig, vb: VarBuilder) -> Result<Self> {
         cfg.validate()?;
         let (d, eps) = (cfg.hidden_size, cfg.layer_norm_eps);
+        let vision_proj = LinearNorm::new(cfg.vision_hidden_size, d, eps, vb.pp("vision_proj"))?;
+        let text_proj = LinearNorm::new(cfg.text_hidden_size, d, eps, vb.pp("text_proj"))?;
         Ok(Self {
-            vision_proj: LinearNorm::new(cfg.vision_hidden_size, d, eps, vb.pp("vision_proj"))?,
-            text_proj: LinearNorm::new(cfg.text_hidden_size, d, eps, vb.pp("text_proj"))?,
+            vision_proj: vision_proj.into_panels()?,
+            text_proj: text_proj.into_panels()?,
             layers: (0..cfg.num_fusion_layers)
-                .map(|l| FusionLayer::new(cfg, vb.pp(format!("layers.{l}"))))
+                .map(|l| FusionLayer::new(cfg, vb.pp(format!("layers.{l}")))?.into_panels())
                 .collect::<Result<Vec<_>>>()?,
         })
     }
