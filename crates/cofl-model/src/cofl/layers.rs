@@ -364,7 +364,7 @@ impl Attention {
 
     /// From the four projections. Frozen CPU f32 key and value weights are packed into one layer,
     /// and for a self-only attention the (scaled) query weights with them.
-    fn from_parts(
+    pub(crate) fn from_parts(
         q: Dense,
         k: Dense,
         v: Dense,
@@ -420,19 +420,30 @@ impl Attention {
     /// `x + attn(x, x)`: the fused path projects queries, keys and values in one GEMM and
     /// reads all three in place. x: (B, N, d), bias: optional additive (B, 1, 1, N) → (B, N, d)
     pub(crate) fn self_residual(&self, x: &Tensor, bias: Option<&Tensor>) -> Result<Tensor> {
+        self.self_attention(x, bias, Some(x))
+    }
+
+    /// `r + attn(x, x)` with r = `residual` (none: `attn(x, x)`), e.g. a pre-norm block's
+    /// `h + attn(LN(h))`. x: (B, N, d), bias: optional additive (B, 1, 1, N) → (B, N, d)
+    pub(crate) fn self_attention(
+        &self,
+        x: &Tensor,
+        bias: Option<&Tensor>,
+        residual: Option<&Tensor>,
+    ) -> Result<Tensor> {
         let KvProj::PackedSelf(p) = &self.kv_proj else {
-            return self.forward_residual(x, x, bias);
+            return self.attend(x, &self.keys_values(x)?, bias, residual);
         };
         let d = self.num_heads * self.head_dim;
         let qkv = p.forward(x)?;
         if !(cpu_inference(&[&qkv]) && bias.is_none_or(|b| cpu_inference(&[b]))) {
-            return self.forward_residual(x, x, bias);
+            return self.attend(x, &self.keys_values(x)?, bias, residual);
         }
         let out = super::fused::attention((&qkv, 0), (&qkv, d, 2 * d), d, self.num_heads, bias)?;
         self.out_proj.forward_with(
             &out,
             Epilogue {
-                residual: Some(x),
+                residual,
                 ..Epilogue::NONE
             },
         )
@@ -484,17 +495,18 @@ impl Attention {
         kv: &Tensor,
         bias: Option<&Tensor>,
     ) -> Result<Tensor> {
-        self.attend(x, &self.keys_values(kv)?, bias, true)
+        self.attend(x, &self.keys_values(kv)?, bias, Some(x))
     }
 
     /// Attention of x: (B, Nq, d) to projected keys/values from [`Self::keys_values`] → (B, Nq, d);
-    /// with `residual`, x is added to the output (`x + attn(x)`, as the post-norm blocks need).
+    /// `residual` is added to the output (x itself for `x + attn(x)`, as the post-norm blocks
+    /// need).
     pub(crate) fn attend(
         &self,
         x: &Tensor,
         kv: &KeysValues,
         bias: Option<&Tensor>,
-        residual: bool,
+        residual: Option<&Tensor>,
     ) -> Result<Tensor> {
         let (b, nq, d) = x.dims3()?;
         // Scaling the queries (Nq·d/h per head) is cheaper than scaling the scores (Nq·Nk); the
@@ -546,7 +558,7 @@ impl Attention {
         self.out_proj.forward_with(
             &out,
             Epilogue {
-                residual: residual.then_some(x),
+                residual,
                 ..Epilogue::NONE
             },
         )

@@ -27,9 +27,9 @@
 //! d = 512 / 1024 rows agree as well) and a fusion stack of 38,991,360 (the paper's encoder column,
 //! 414.18 M, minus SigLIP 2 B/16's 375.19 M).
 
-mod fused;
+pub(crate) mod fused;
 mod init;
-mod layers;
+pub(crate) mod layers;
 mod tiny;
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
@@ -358,7 +358,7 @@ impl QueryLayer {
     fn forward(&self, q: &Tensor, kv: &KeysValues) -> Result<Tensor> {
         let q = self
             .norm1
-            .forward(&self.cross_attn.attend(q, kv, None, true)?)?;
+            .forward(&self.cross_attn.attend(q, kv, None, Some(q))?)?;
         self.norm2.forward(&self.ffn.forward_residual(&q)?)
     }
 }

@@ -1,9 +1,11 @@
 //! The pre-LayerNorm transformer encoder shared by both towers (`encoder.layers.N.*`).
 
 use candle_core::{Module, Result, Tensor};
-use candle_nn::{LayerNorm, Linear, VarBuilder};
+use candle_nn::{LayerNorm, VarBuilder};
 
 use super::config::HiddenAct;
+use crate::cofl::fused::{self, Epilogue};
+use crate::cofl::layers::{Attention, Dense};
 
 /// Scaled dot-product attention over already projected `q` `[b, sq, d]`, `k`/`v` `[b, sk, d]`
 /// with `heads` heads; returns `[b, sq, d]` (before the output projection).
@@ -35,42 +37,58 @@ pub(crate) fn multi_head_attention(
 }
 
 /// `self_attn`: multi-head self-attention with `q_proj`, `k_proj`, `v_proj`, `out_proj`.
+///
+/// Built on the CoFL network's attention layer: with frozen CPU weights (a loaded checkpoint)
+/// it runs the fused inference kernels (`cofl::fused`: queries, keys and values in one packed
+/// GEMM, per-head attention read in place, the residual added by the output projection); with
+/// trainable weights, Candle's differentiable operations.
 #[derive(Debug, Clone)]
 pub struct SiglipAttention {
-    q_proj: Linear,
-    k_proj: Linear,
-    v_proj: Linear,
-    out_proj: Linear,
-    num_heads: usize,
+    attn: Attention,
+}
+
+/// `weight` (out, in) and `bias` (out) under `vb`, as a linear layer stored as panels when frozen
+/// (the towers see at most a few hundred tokens per call, as the fusion stack does).
+fn dense(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Dense> {
+    let weight = vb.get((out_dim, in_dim), "weight")?;
+    let bias = vb.get(out_dim, "bias")?;
+    Dense::new(weight, Some(bias))?.into_panels()
 }
 
 impl SiglipAttention {
     /// Loads the projections under `vb` (`…self_attn`).
     pub fn new(hidden: usize, num_heads: usize, vb: VarBuilder) -> Result<Self> {
-        Ok(Self {
-            q_proj: candle_nn::linear(hidden, hidden, vb.pp("q_proj"))?,
-            k_proj: candle_nn::linear(hidden, hidden, vb.pp("k_proj"))?,
-            v_proj: candle_nn::linear(hidden, hidden, vb.pp("v_proj"))?,
-            out_proj: candle_nn::linear(hidden, hidden, vb.pp("out_proj"))?,
+        if num_heads == 0 || hidden % num_heads != 0 {
+            candle_core::bail!("hidden size {hidden} is not divisible by {num_heads} heads");
+        }
+        let attn = Attention::from_parts(
+            dense(hidden, hidden, vb.pp("q_proj"))?,
+            dense(hidden, hidden, vb.pp("k_proj"))?,
+            dense(hidden, hidden, vb.pp("v_proj"))?,
+            dense(hidden, hidden, vb.pp("out_proj"))?,
             num_heads,
-        })
+            true,
+        )?
+        .into_panels()?;
+        Ok(Self { attn })
     }
 
     /// Self-attention over `xs` `[b, s, hidden]` (no mask: SigLIP attends to every token).
     pub fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let q = self.q_proj.forward(xs)?;
-        let k = self.k_proj.forward(xs)?;
-        let v = self.v_proj.forward(xs)?;
-        let attended = multi_head_attention(&q, &k, &v, self.num_heads)?;
-        self.out_proj.forward(&attended)
+        self.attn.self_attention(xs, None, None)
+    }
+
+    /// `residual + self_attn(xs)`, the residual added in the output projection's pass.
+    fn forward_residual(&self, xs: &Tensor, residual: &Tensor) -> Result<Tensor> {
+        self.attn.self_attention(xs, None, Some(residual))
     }
 }
 
 /// `mlp`: `fc1` → activation → `fc2`.
 #[derive(Debug, Clone)]
 pub struct SiglipMlp {
-    fc1: Linear,
-    fc2: Linear,
+    fc1: Dense,
+    fc2: Dense,
     act: HiddenAct,
 }
 
@@ -78,17 +96,28 @@ impl SiglipMlp {
     /// Loads `fc1` and `fc2` under `vb` (`…mlp`).
     pub fn new(hidden: usize, intermediate: usize, act: HiddenAct, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            fc1: candle_nn::linear(hidden, intermediate, vb.pp("fc1"))?,
-            fc2: candle_nn::linear(intermediate, hidden, vb.pp("fc2"))?,
+            fc1: dense(hidden, intermediate, vb.pp("fc1"))?,
+            fc2: dense(intermediate, hidden, vb.pp("fc2"))?,
             act,
         })
+    }
+
+    /// `fc2(act(fc1(xs))) + residual`, if any, added in fc2's pass.
+    fn forward_epilogue(&self, xs: &Tensor, residual: Option<&Tensor>) -> Result<Tensor> {
+        let h = self.act.apply(&self.fc1.forward(xs)?)?;
+        self.fc2.forward_with(
+            &h,
+            Epilogue {
+                residual,
+                ..Epilogue::NONE
+            },
+        )
     }
 }
 
 impl Module for SiglipMlp {
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let h = self.act.apply(&self.fc1.forward(xs)?)?;
-        self.fc2.forward(&h)
+        self.forward_epilogue(xs, None)
     }
 }
 
@@ -133,10 +162,11 @@ impl SiglipEncoderLayer {
 
 impl Module for SiglipEncoderLayer {
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let h = self.self_attn.forward(&self.layer_norm1.forward(xs)?)?;
-        let xs = (xs + h)?;
-        let h = self.mlp.forward(&self.layer_norm2.forward(&xs)?)?;
-        xs + h
+        let xs = self
+            .self_attn
+            .forward_residual(&self.layer_norm1.forward(xs)?, xs)?;
+        self.mlp
+            .forward_epilogue(&self.layer_norm2.forward(&xs)?, Some(&xs))
     }
 }
 
@@ -164,10 +194,18 @@ impl SiglipEncoder {
 
 impl Module for SiglipEncoder {
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
-        let mut xs = xs.clone();
-        for layer in &self.layers {
-            xs = layer.forward(&xs)?;
+        let run = || -> Result<Tensor> {
+            let mut xs = xs.clone();
+            for layer in &self.layers {
+                xs = layer.forward(&xs)?;
+            }
+            Ok(xs)
+        };
+        // As the fusion stack: one hand-off to rayon's pool per forward pass, not one per kernel.
+        if xs.device().is_cpu() && !xs.track_op() {
+            fused::on_pool(run)
+        } else {
+            run()
         }
-        Ok(xs)
     }
 }
