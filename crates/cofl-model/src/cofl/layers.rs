@@ -14,7 +14,7 @@ use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Init, Linear, VarBuilder};
 
 use super::Activation;
-use super::fused::{Epilogue, LinearOp, Panels, WeightRef};
+use super::fused::{Act, Epilogue, LinearOp, Panels, WeightRef};
 
 /// A linear layer `x · Wᵀ + b` (keys `weight` (out, in), `bias` (out)) with an optional epilogue
 /// (scale, residual, ReLU). For inference on the CPU it runs as one fused kernel
@@ -135,8 +135,10 @@ impl Dense {
         if let Some(r) = epilogue.residual {
             y = (y + r)?;
         }
-        if epilogue.relu {
-            y = y.relu()?;
+        match epilogue.act {
+            Act::Identity => {}
+            Act::Relu => y = y.relu()?,
+            Act::GeluTanh => y = y.gelu()?,
         }
         Ok(y)
     }
@@ -282,7 +284,7 @@ impl Activation {
             Activation::Relu => layer.forward_with(
                 x,
                 Epilogue {
-                    relu: true,
+                    act: Act::Relu,
                     ..Epilogue::NONE
                 },
             ),
@@ -878,18 +880,19 @@ mod tests {
         ];
         for (weight, panels) in layouts {
             for bias in [None, Some(&b)] {
-                for (scale, residual, relu) in [
-                    (1.0, false, false),
-                    (0.25, true, false),
-                    (-2.0, false, true),
-                    (0.5, true, true),
+                for (scale, residual, act) in [
+                    (1.0, false, Act::Identity),
+                    (0.25, true, Act::Identity),
+                    (-2.0, false, Act::Relu),
+                    (0.5, true, Act::Relu),
+                    (0.5, true, Act::GeluTanh),
                 ] {
                     let layer = Dense::new(weight.clone(), bias.cloned())?;
                     let layer = if panels { layer.into_panels()? } else { layer };
                     let epilogue = Epilogue {
                         scale,
                         residual: residual.then_some(&r),
-                        relu,
+                        act,
                     };
                     assert!(layer.fused(&x, &epilogue));
                     let got = layer.forward_with(&x, epilogue)?;
@@ -902,8 +905,14 @@ mod tests {
                             if residual {
                                 want += rs[i][j];
                             }
-                            if relu {
-                                want = want.max(0.0);
+                            match act {
+                                Act::Identity => {}
+                                Act::Relu => want = want.max(0.0),
+                                Act::GeluTanh => {
+                                    let c = (2.0 / std::f32::consts::PI).sqrt();
+                                    let u = c * (want + 0.044715 * want.powi(3));
+                                    want = 0.5 * want * (1.0 + u.tanh());
+                                }
                             }
                             let e = (got[i][j] - want).abs();
                             assert!(e < 1e-4, "({i}, {j}): {} vs {want}", got[i][j]);

@@ -4,7 +4,7 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
 
 use super::config::HiddenAct;
-use crate::cofl::fused::{self, Epilogue};
+use crate::cofl::fused::{self, Act, Epilogue};
 use crate::cofl::layers::{Attention, Dense};
 
 /// Scaled dot-product attention over already projected `q` `[b, sq, d]`, `k`/`v` `[b, sk, d]`
@@ -47,12 +47,13 @@ pub struct SiglipAttention {
     attn: Attention,
 }
 
-/// `weight` (out, in) and `bias` (out) under `vb`, as a linear layer stored as panels when frozen
-/// (the towers see at most a few hundred tokens per call, as the fusion stack does).
+/// `weight` (out, in) and `bias` (out) under `vb`, as a linear layer. The callers store frozen
+/// weights as panels (the towers see at most a few hundred tokens per call, as the fusion stack
+/// does); the attention does so after packing its projections.
 fn dense(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Dense> {
     let weight = vb.get((out_dim, in_dim), "weight")?;
     let bias = vb.get(out_dim, "bias")?;
-    Dense::new(weight, Some(bias))?.into_panels()
+    Dense::new(weight, Some(bias))
 }
 
 impl SiglipAttention {
@@ -96,15 +97,30 @@ impl SiglipMlp {
     /// Loads `fc1` and `fc2` under `vb` (`…mlp`).
     pub fn new(hidden: usize, intermediate: usize, act: HiddenAct, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
-            fc1: dense(hidden, intermediate, vb.pp("fc1"))?,
-            fc2: dense(intermediate, hidden, vb.pp("fc2"))?,
+            fc1: dense(hidden, intermediate, vb.pp("fc1"))?.into_panels()?,
+            fc2: dense(intermediate, hidden, vb.pp("fc2"))?.into_panels()?,
             act,
         })
     }
 
-    /// `fc2(act(fc1(xs))) + residual`, if any, added in fc2's pass.
+    /// `fc2(act(fc1(xs))) + residual`, if any, added in fc2's pass; the tanh GELU of SigLIP 2
+    /// (and ReLU) are applied in fc1's pass.
     fn forward_epilogue(&self, xs: &Tensor, residual: Option<&Tensor>) -> Result<Tensor> {
-        let h = self.act.apply(&self.fc1.forward(xs)?)?;
+        let fused_act = match self.act {
+            HiddenAct::GeluPytorchTanh => Some(Act::GeluTanh),
+            HiddenAct::Relu => Some(Act::Relu),
+            _ => None,
+        };
+        let h = match fused_act {
+            Some(act) => self.fc1.forward_with(
+                xs,
+                Epilogue {
+                    act,
+                    ..Epilogue::NONE
+                },
+            )?,
+            None => self.act.apply(&self.fc1.forward(xs)?)?,
+        };
         self.fc2.forward_with(
             &h,
             Epilogue {
