@@ -43,7 +43,10 @@ pub struct FrozenSiglip {
 impl FrozenSiglip {
     /// Load a Hugging Face SigLIP / SigLIP 2 directory; it must hold `tokenizer.json`.
     pub fn from_dir(dir: &Path) -> std::result::Result<Self, SiglipError> {
-        let device = Device::Cpu;
+        let device = crate::device::select().map_err(|e| SiglipError::Compute {
+            path: dir.to_path_buf(),
+            message: e.to_string(),
+        })?;
         let model = SiglipModel::from_dir(dir, &device)?;
         if model.tokenizer().is_none() {
             return Err(SiglipError::Tokenizer {
@@ -148,7 +151,7 @@ impl HeadTrainer {
     /// A fresh head from `seed`.
     pub fn new(cfg: &CoflConfig, optim: AdamWConfig, seed: u64) -> Result<Self> {
         cfg.validate()?;
-        let device = Device::Cpu;
+        let device = crate::device::select()?;
         let varmap = VarMap::new();
         let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
         let model = CoflModel::new(cfg, vb)?;

@@ -2,6 +2,7 @@
 //! query decoder with magnitude and direction heads, the loss, training and checkpoints.
 
 pub mod cofl;
+pub mod device;
 pub mod features;
 pub mod predictor;
 pub mod siglip;

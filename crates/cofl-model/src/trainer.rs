@@ -108,7 +108,7 @@ impl TinyTrainer {
         optim: AdamWConfig,
         seed: u64,
     ) -> Result<Self> {
-        let device = Device::Cpu;
+        let device = crate::device::select()?;
         let varmap = VarMap::new();
         let vb = seeded_var_builder(&varmap, seed, DType::F32, &device);
         let model = TinyCofl::new(cfg, enc, vb)?;
