@@ -20,7 +20,8 @@ pub fn from_name(name: Option<&str>) -> Result<Device> {
     let name = name.map(str::trim).unwrap_or("");
     if name.is_empty() {
         if candle_core::utils::cuda_is_available() {
-            // A CUDA build on a machine without a usable GPU still trains, on the CPU.
+            // A CUDA build whose driver finds no usable GPU still trains, on the CPU. (Candle
+            // links the driver library itself: without it such a build does not start.)
             return Ok(Device::new_cuda(0).unwrap_or(Device::Cpu));
         }
         return Ok(Device::Cpu);
