@@ -351,9 +351,6 @@ impl Attention {
     }
 
     fn build(dim: usize, num_heads: usize, self_only: bool, vb: VarBuilder) -> Result<Self> {
-        if num_heads == 0 || dim % num_heads != 0 {
-            candle_core::bail!("hidden size {dim} is not divisible by {num_heads} heads");
-        }
         Self::from_parts(
             xavier_linear(dim, dim, vb.pp("q_proj"))?,
             xavier_linear(dim, dim, vb.pp("k_proj"))?,
@@ -375,6 +372,9 @@ impl Attention {
         self_only: bool,
     ) -> Result<Self> {
         let dim = q.dims()?.0;
+        if num_heads == 0 || dim % num_heads != 0 {
+            candle_core::bail!("hidden size {dim} is not divisible by {num_heads} heads");
+        }
         let head_dim = dim / num_heads;
         let frozen = [&q, &k, &v]
             .iter()

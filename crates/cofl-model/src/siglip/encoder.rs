@@ -59,9 +59,6 @@ fn dense(in_dim: usize, out_dim: usize, vb: VarBuilder) -> Result<Dense> {
 impl SiglipAttention {
     /// Loads the projections under `vb` (`…self_attn`).
     pub fn new(hidden: usize, num_heads: usize, vb: VarBuilder) -> Result<Self> {
-        if num_heads == 0 || hidden % num_heads != 0 {
-            candle_core::bail!("hidden size {hidden} is not divisible by {num_heads} heads");
-        }
         let attn = Attention::from_parts(
             dense(hidden, hidden, vb.pp("q_proj"))?,
             dense(hidden, hidden, vb.pp("k_proj"))?,
