@@ -376,24 +376,24 @@ impl LinearParts<'_> {
                     rs: k,
                     cs: 1,
                 };
-                // (first column, Wᵀ's columns there) of each GEMM of this block.
-                let products: Vec<(usize, MatRef)> = match self.w {
+                // (first column, width, Wᵀ's columns there) of each GEMM of this block.
+                let products: Vec<(usize, usize, MatRef)> = match self.w {
                     Weights::Strided(wt) => vec![(
                         c0,
+                        nc,
                         MatRef {
                             offset: wt.offset + c0 * wt.cs,
                             ..wt
                         },
                     )],
                     Weights::Panels(panels) => (c0 / PANEL..(c0 + nc).div_ceil(PANEL))
-                        .map(|p| (p * PANEL, panels.panel(p)))
+                        .map(|p| {
+                            let panel = panels.panel(p);
+                            (p * PANEL, panel.rs, panel)
+                        })
                         .collect(),
                 };
-                for (col, wt) in products {
-                    let width = match self.w {
-                        Weights::Strided(_) => nc,
-                        Weights::Panels(_) => wt.rs,
-                    };
+                for (col, width, wt) in products {
                     // SAFETY: the destination (m × width at column `col`, row stride n) lies
                     // inside `dst` (m · n elements; the columns are inside this block, inside
                     // 0..n); x is m × k row-major inside its slice and Wᵀ's columns col..col +
