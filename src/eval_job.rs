@@ -17,6 +17,7 @@ use cofl_metrics::{
 };
 
 use crate::checkpoint::Checkpoint;
+use crate::eval_regions::{RegionMasks, RegionScores, region_scores};
 use crate::io::{write_atomic, write_png};
 use crate::methods::{Episode, Method, MethodOutput, MethodSettings, method_by_name};
 use crate::render::{FlowStyle, Overlay, render};
@@ -70,6 +71,14 @@ pub struct MethodSummary {
     pub success_01: f64,
     /// Median FGE.
     pub fge_median: f64,
+    /// Mean AE inside obstacles (degrees), for methods with a field (see [`crate::eval_regions`]).
+    pub ae_obstacle: Option<f64>,
+    /// Mean AE in free space along the reference path.
+    pub ae_path: Option<f64>,
+    /// Mean AE in free space within 0.1 of the goal.
+    pub ae_goal: Option<f64>,
+    /// Mean distance from the goal to where the predicted field comes to rest.
+    pub goal_loc: Option<f64>,
     /// Fraction of episodes per [`Outcome`] (`success`, `short`, `elsewhere`, `unsettled`):
     /// what limits FGE.
     pub outcomes: BTreeMap<String, f64>,
@@ -97,9 +106,21 @@ fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
     (n > 0).then(|| s / n as f64)
 }
 
-/// Means per method name (the JSON summary); `outcomes` is aligned with `records`.
-pub fn summarize(records: &[EpisodeRecord], outcomes: &[Outcome], name: &str) -> MethodSummary {
+/// Means per method name (the JSON summary); `outcomes` and `regions` are aligned with
+/// `records` (`regions` may be empty: no region scores).
+pub fn summarize(
+    records: &[EpisodeRecord],
+    outcomes: &[Outcome],
+    regions: &[Option<RegionScores>],
+    name: &str,
+) -> MethodSummary {
     let rs: Vec<&EpisodeRecord> = records.iter().filter(|r| r.method == name).collect();
+    let reg: Vec<RegionScores> = records
+        .iter()
+        .zip(regions)
+        .filter(|(r, _)| r.method == name)
+        .filter_map(|(_, s)| *s)
+        .collect();
     let mine: Vec<Outcome> = records
         .iter()
         .zip(outcomes)
@@ -127,6 +148,10 @@ pub fn summarize(records: &[EpisodeRecord], outcomes: &[Outcome], name: &str) ->
         success_01: mean(rs.iter().map(|r| f64::from(u8::from(r.metrics.fge <= 0.1))))
             .unwrap_or(f64::NAN),
         fge_median: fges.get(fges.len() / 2).copied().unwrap_or(f64::NAN),
+        ae_obstacle: mean(reg.iter().filter_map(|s| s.ae_obstacle)),
+        ae_path: mean(reg.iter().filter_map(|s| s.ae_path)),
+        ae_goal: mean(reg.iter().filter_map(|s| s.ae_goal)),
+        goal_loc: mean(reg.iter().filter_map(|s| s.goal_loc)),
         outcomes: outcome_shares,
     }
 }
@@ -173,12 +198,15 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     let g = job.settings.grid;
     let mut records = Vec::new();
     let mut outcomes = Vec::new();
+    let mut regions: Vec<Option<RegionScores>> = Vec::new();
     let mut lines = String::new();
     let mut gallery_rows: Vec<Vec<RgbImage>> = Vec::new();
     for (k, &i) in chosen.iter().enumerate() {
         let rec = recs[i];
         let ep = Episode::from_record(&ds, rec)?;
         let reference_grid = ep.reference_grid(g)?;
+        let masks = RegionMasks::new(&ep, g);
+        let goal = ep.reference.last().copied().unwrap_or(ep.start);
         let mut outputs: Vec<MethodOutput> = Vec::with_capacity(methods.len());
         for m in methods.iter_mut() {
             let out = m
@@ -207,6 +235,12 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
                 &OutcomeThresholds::default(),
             )
             .with_context(|| format!("{}: classifying {}", rec.id, m.name()))?;
+            let region = out
+                .field
+                .as_ref()
+                .map(|f| region_scores(f, &reference_grid, &masks, goal))
+                .transpose()
+                .with_context(|| format!("{}: region scores of {}", rec.id, m.name()))?;
             if job.episodes.is_some() {
                 let line = json!({
                     "id": rec.id,
@@ -219,11 +253,13 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
                     "end": out.trajectory.last(),
                     "goal": ep.reference.last(),
                     "latency_ms": out.latency_ms,
+                    "regions": region,
                 });
                 lines.push_str(&serde_json::to_string(&line)?);
                 lines.push('\n');
             }
             outcomes.push(outcome);
+            regions.push(region);
             records.push(EpisodeRecord {
                 dataset: dataset_name.clone(),
                 section: ep.section.clone(),
@@ -264,7 +300,7 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
         .map(|m| {
             (
                 m.name().to_string(),
-                summarize(&records, &outcomes, m.name()),
+                summarize(&records, &outcomes, &regions, m.name()),
             )
         })
         .collect();

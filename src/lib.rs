@@ -19,6 +19,7 @@ pub mod checkpoint;
 pub mod data_job;
 pub mod demo_job;
 pub mod eval_job;
+pub mod eval_regions;
 pub mod gt_eval;
 pub mod io;
 pub mod methods;

@@ -288,6 +288,7 @@ pub fn run_train_paper(
         warmup_steps: cfg.warmup_steps,
         min_lr_ratio: cfg.min_lr_ratio,
         clip: cfg.clip,
+        budget_s: None,
         loader: LoaderConfig {
             // The loader's copy of the image is not used: features come from the original view.
             image_size: 8,

@@ -59,6 +59,14 @@ pub struct TrainConfig {
     /// goal logits against the share of the goal in each token's cell; needs
     /// `encoders.goal_head`). 0 = off; the validation loss never includes it.
     pub goal_weight: f64,
+    /// Weight of the pixel path's dense goal loss (cross-entropy of one goal logit per stride-4
+    /// cell against the share of the goal band in it; needs `encoders.pixel_channels > 0`).
+    /// 0 = off; the validation loss never includes it.
+    pub dense_goal_weight: f64,
+    /// Wall-clock budget of the run in seconds (`--budget`): the run ends when its training time
+    /// (summed over invocations) reaches it, and the cosine schedule runs over that time instead
+    /// of over `epochs`. `None`: `epochs` epochs.
+    pub budget_s: Option<f64>,
 }
 
 impl Default for TrainConfig {
@@ -80,6 +88,8 @@ impl Default for TrainConfig {
             clip: 1.0,
             seed: 0,
             goal_weight: 0.0,
+            dense_goal_weight: 0.0,
+            budget_s: None,
         }
     }
 }
@@ -95,6 +105,12 @@ pub struct TrainState {
     pub best_val_loss: Option<f64>,
     /// Validation loss per completed epoch (`null` when the val split is empty).
     pub val_losses: Vec<Option<f64>>,
+    /// Training wall-clock so far, seconds, summed over invocations (validation excluded).
+    #[serde(default)]
+    pub elapsed_s: f64,
+    /// Examples trained on so far.
+    #[serde(default)]
+    pub samples: usize,
 }
 
 /// One line of `log.jsonl`.
@@ -110,6 +126,10 @@ struct LogLine {
     samples_per_s: f64,
     #[serde(default)]
     loss_goal: f64,
+    #[serde(default)]
+    loss_dense_goal: f64,
+    #[serde(default)]
+    elapsed_s: f64,
 }
 
 /// What a run reports.
@@ -125,11 +145,24 @@ pub struct TrainReport {
     pub parameters: usize,
 }
 
+/// Sums a row-major `g4 × g4` grid into `g × g` cells (`g4` a multiple of `g`).
+fn pool_grid(fine: &[f32], g4: usize, g: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; g * g];
+    for (i, v) in fine.iter().enumerate() {
+        let (r, c) = (i / g4, i % g4);
+        out[(r * g / g4) * g + c * g / g4] += v;
+    }
+    out
+}
+
+/// Host batch of `examples`. With `cfg.dense_goal_weight > 0` the examples carry stride-4 goal
+/// grids, which also give the token grid of the goal head by summing.
 fn to_batch(
     examples: &[Example],
     tok: &tokenizers::Tokenizer,
-    goal_weight: f64,
+    cfg: &TrainConfig,
 ) -> Result<HostBatch> {
+    let goal_weight = cfg.goal_weight;
     let b = examples.len();
     let s = examples[0].image.width() as usize;
     let mut pixels = Vec::with_capacity(b * 3 * s * s);
@@ -161,11 +194,30 @@ fn to_batch(
         num_queries: examples[0].queries.len(),
         queries: flat(&|e| &e.queries),
         targets: flat(&|e| &e.targets),
-        goal_grid: examples
-            .iter()
-            .flat_map(|e| e.goal_grid.iter().copied())
-            .collect(),
+        goal_grid: if cfg.dense_goal_weight > 0.0 && goal_weight > 0.0 {
+            let g4 = cfg.image_size / 4;
+            examples
+                .iter()
+                .flat_map(|e| pool_grid(&e.goal_grid, g4, cfg.encoders.grid_size))
+                .collect()
+        } else if goal_weight > 0.0 {
+            examples
+                .iter()
+                .flat_map(|e| e.goal_grid.iter().copied())
+                .collect()
+        } else {
+            Vec::new()
+        },
         goal_weight,
+        dense_goal: if cfg.dense_goal_weight > 0.0 {
+            examples
+                .iter()
+                .flat_map(|e| e.goal_grid.iter().copied())
+                .collect()
+        } else {
+            Vec::new()
+        },
+        dense_goal_weight: cfg.dense_goal_weight,
     })
 }
 
@@ -202,6 +254,8 @@ pub(crate) struct LoopSettings {
     pub(crate) min_lr_ratio: f64,
     pub(crate) clip: f64,
     pub(crate) loader: LoaderConfig,
+    /// Wall-clock budget in seconds (see [`TrainConfig::budget_s`]).
+    pub(crate) budget_s: Option<f64>,
 }
 
 /// Read `out/state.json` when `out` holds a run whose `config.json` equals `cfg` up to the
@@ -259,9 +313,26 @@ pub(crate) fn train_loop(
         .open(out.join("log.jsonl"))
         .with_context(|| format!("{}: cannot open the log", out.display()))?;
     let (t0, mut seen) = (Instant::now(), 0usize);
-    let last = stop_after.map_or(s.epochs, |k| (state.epoch + k).min(s.epochs));
+    let last = match s.budget_s {
+        // A budget run goes over as many epochs as its time allows.
+        Some(_) => stop_after.map_or(usize::MAX, |k| state.epoch.saturating_add(k)),
+        None => stop_after.map_or(s.epochs, |k| (state.epoch + k).min(s.epochs)),
+    };
+    // Warm-up by steps, then the cosine by the share of the budget spent (or of the steps).
+    let lr_factor = |step: usize, elapsed: f64| match s.budget_s {
+        Some(budget) if step >= s.warmup_steps => {
+            let p = (elapsed / budget).clamp(0.0, 1.0);
+            s.min_lr_ratio + (1.0 - s.min_lr_ratio) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
+        }
+        _ => schedule.factor(step),
+    };
+    let out_of_time = |st: &TrainState| s.budget_s.is_some_and(|b| st.elapsed_s >= b);
     for epoch in state.epoch..last {
+        if out_of_time(&state) {
+            break;
+        }
         let mut it = ds.loader(Split::Train, &s.loader, epoch as u64);
+        let mut waited = Instant::now();
         loop {
             let chunk: Vec<Example> = it
                 .by_ref()
@@ -271,10 +342,14 @@ pub(crate) fn train_loop(
                 break;
             }
             let t = Instant::now();
-            let lr = s.lr * schedule.factor(state.step);
+            let lr = s.lr * lr_factor(state.step, state.elapsed_s);
             let st = preset.step(&chunk, lr, s.clip)?;
             state.step += 1;
             seen += chunk.len();
+            state.samples += chunk.len();
+            // Training time includes waiting for the loader (it is part of the step's cost).
+            state.elapsed_s += waited.elapsed().as_secs_f64();
+            waited = Instant::now();
             let line = LogLine {
                 step: state.step,
                 epoch,
@@ -285,11 +360,16 @@ pub(crate) fn train_loop(
                 grad_norm: st.grad_norm,
                 samples_per_s: chunk.len() as f64 / t.elapsed().as_secs_f64().max(1e-9),
                 loss_goal: st.loss_goal,
+                loss_dense_goal: st.loss_dense_goal,
+                elapsed_s: state.elapsed_s,
             };
             use std::io::Write;
             writeln!(log, "{}", serde_json::to_string(&line)?)?;
             pb.set_message(format!("loss {:.4}", line.loss));
             pb.inc(1);
+            if out_of_time(&state) {
+                break;
+            }
         }
         // Validation (the whole val split, fixed queries).
         let val_cfg = LoaderConfig {
@@ -340,13 +420,13 @@ struct TinyPreset {
 
 impl Preset for TinyPreset {
     fn step(&mut self, examples: &[Example], lr: f64, clip: f64) -> Result<StepStats> {
-        let batch = to_batch(examples, &self.tok, self.cfg.goal_weight)?;
+        let batch = to_batch(examples, &self.tok, &self.cfg)?;
         Ok(self.trainer.train_step(&batch, lr, clip)?)
     }
     fn eval(&mut self, examples: &[Example]) -> Result<StepStats> {
         Ok(self
             .trainer
-            .eval(&to_batch(examples, &self.tok, self.cfg.goal_weight)?)?)
+            .eval(&to_batch(examples, &self.tok, &self.cfg)?)?)
     }
     fn save(&self, dir: &Path, with_optimizer: bool) -> Result<()> {
         save_run_files(dir, &self.cfg, &self.tok)?;
@@ -381,10 +461,28 @@ pub fn run_train(
     if cfg.goal_weight > 0.0 && !cfg.encoders.goal_head {
         bail!("goal_weight > 0 needs encoders.goal_head = true");
     }
+    if cfg.dense_goal_weight > 0.0 {
+        if cfg.encoders.pixel_channels == 0 {
+            bail!("dense_goal_weight > 0 needs encoders.pixel_channels > 0");
+        }
+        let g4 = cfg.image_size / 4;
+        if cfg.goal_weight > 0.0 && (g4 == 0 || g4 % cfg.encoders.grid_size != 0) {
+            bail!(
+                "goal_weight and dense_goal_weight together need image_size/4 = {g4} to be a multiple of encoders.grid_size = {}",
+                cfg.encoders.grid_size
+            );
+        }
+    }
+    if let Some(b) = cfg.budget_s
+        && !(b.is_finite() && b > 0.0 && b <= 1e7)
+    {
+        bail!("budget_s {b}: expected a positive number of seconds up to 1e7");
+    }
     let mut trainer = TinyTrainer::new(&cfg.model, &cfg.encoders, cfg.optim, cfg.seed)?;
     let resumed = resume_state(out, &cfg, |a, b| {
         *a == TrainConfig {
             epochs: a.epochs,
+            budget_s: a.budget_s,
             ..b.clone()
         }
     })?;
@@ -399,6 +497,7 @@ pub fn run_train(
         warmup_steps: cfg.warmup_steps,
         min_lr_ratio: cfg.min_lr_ratio,
         clip: cfg.clip,
+        budget_s: cfg.budget_s,
         loader: LoaderConfig {
             image_size: cfg.image_size,
             queries: cfg.queries,
@@ -406,7 +505,9 @@ pub fn run_train(
             seed: cfg.seed,
             shuffle: true,
             prefetch: cfg.batch_size * 2,
-            goal_grid: if cfg.goal_weight > 0.0 {
+            goal_grid: if cfg.dense_goal_weight > 0.0 {
+                cfg.image_size / 4
+            } else if cfg.goal_weight > 0.0 {
                 cfg.encoders.grid_size
             } else {
                 0

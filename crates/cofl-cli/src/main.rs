@@ -274,9 +274,34 @@ struct TrainArgs {
     /// Stop this invocation after K epochs (rerun the same command to continue exactly).
     #[arg(long, value_name = "K")]
     stop_after: Option<usize>,
+    /// Wall-clock training budget (e.g. 90s, 30m, 2h; tiny preset): the cosine schedule runs over
+    /// this time and the run ends when it is spent (summed over resumed invocations).
+    #[arg(long, value_name = "TIME", value_parser = parse_duration)]
+    budget: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+/// `90s`, `30m`, `2h` or a plain number of seconds → seconds (positive, at most 1e7).
+fn parse_duration(text: &str) -> std::result::Result<f64, String> {
+    let t = text.trim();
+    let (num, unit) = match t.char_indices().last() {
+        Some((i, 's')) => (&t[..i], 1.0),
+        Some((i, 'm')) => (&t[..i], 60.0),
+        Some((i, 'h')) => (&t[..i], 3600.0),
+        _ => (t, 1.0),
+    };
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("{text:?} is not a duration (e.g. 90s, 30m, 2h)"))?;
+    let secs = v * unit;
+    if !(secs.is_finite() && secs > 0.0 && secs <= 1e7) {
+        return Err(format!(
+            "{text:?}: expected a positive duration up to 1e7 s"
+        ));
+    }
+    Ok(secs)
 }
 
 #[derive(Debug, Subcommand)]
@@ -806,6 +831,7 @@ fn train(a: TrainArgs) -> Result<()> {
         anyhow::ensure!(b >= 1, "--batch-size must be at least 1");
     }
     if matches!(a.preset, PresetArg::Paper) {
+        anyhow::ensure!(a.budget.is_none(), "--budget applies only to --preset tiny");
         let mut cfg: PaperTrainConfig = read_toml(a.config.as_deref())?;
         if let Some(d) = a.siglip.clone() {
             cfg.siglip = d;
@@ -820,6 +846,9 @@ fn train(a: TrainArgs) -> Result<()> {
     );
     let mut cfg: TrainConfig = read_toml(a.config.as_deref())?;
     a.override_loop(&mut cfg.epochs, &mut cfg.batch_size, &mut cfg.seed);
+    if a.budget.is_some() {
+        cfg.budget_s = a.budget;
+    }
     let r = run_train(&a.data, &cfg, &a.out, !a.quiet, a.stop_after)?;
     report_training(&r)
 }
@@ -897,6 +926,16 @@ fn eval(a: EvalArgs) -> Result<()> {
             s.latency_ms.map_or("--".into(), |v| format!("{v:.2}"))
         );
         println!("  {}", outcome_line(s));
+        if s.ae.is_some() {
+            let deg = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}°"));
+            println!(
+                "  AE by region: obstacles {}, along the path {}, near the goal {}; goal localisation {}",
+                deg(s.ae_obstacle),
+                deg(s.ae_path),
+                deg(s.ae_goal),
+                s.goal_loc.map_or("--".into(), |v| format!("{v:.3}"))
+            );
+        }
     }
     for p in job.json.iter().chain(&job.episodes) {
         println!("wrote {}", p.display());

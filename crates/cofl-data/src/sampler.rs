@@ -23,6 +23,17 @@ pub enum QuerySampler {
     },
     /// Uniform in arc length on the reference polyline (trajectory-only supervision).
     OnTrajectory,
+    /// Full coverage with extra supervision where navigation is decided: `⌊tube_share · N_s⌋`
+    /// points in the tube of `half_width` around the reference path (which ends at the goal), the
+    /// rest stratified over `grid × grid` cells.
+    Mixed {
+        /// Cells per side of the stratified part.
+        grid: usize,
+        /// Half width of the tube.
+        half_width: f64,
+        /// Share of the queries in the tube, in `[0, 1]`.
+        tube_share: f64,
+    },
 }
 
 impl Default for QuerySampler {
@@ -43,6 +54,16 @@ impl QuerySampler {
             QuerySampler::Stratified { grid } => stratified(n, grid.max(1), rng),
             QuerySampler::Tube { half_width } => tube(n, reference, half_width, rng),
             QuerySampler::OnTrajectory => on_trajectory(n, reference, rng),
+            QuerySampler::Mixed {
+                grid,
+                half_width,
+                tube_share,
+            } => {
+                let k = ((n as f64 * tube_share.clamp(0.0, 1.0)).floor() as usize).min(n);
+                let mut out = stratified(n - k, grid.max(1), rng);
+                out.extend(tube(k, reference, half_width, rng));
+                out
+            }
         }
     }
 }
@@ -106,6 +127,10 @@ pub fn tube<R: Rng + ?Sized>(
 ) -> Vec<[f32; 2]> {
     if reference.is_empty() {
         return stratified(n, 1, rng);
+    }
+    if !(half_width > 0.0) {
+        // A tube of no width is the path itself (rejection would never accept a point).
+        return on_trajectory(n, reference, rng);
     }
     let (mut x0, mut y0, mut x1, mut y1) = (
         f64::INFINITY,
@@ -213,6 +238,39 @@ mod tests {
         assert!(
             pts.iter()
                 .any(|p| distance_to_polyline([f64::from(p[0]), f64::from(p[1])], &path) > 0.1)
+        );
+    }
+
+    #[test]
+    fn mixed_puts_its_share_in_the_tube_and_covers_the_rest() {
+        let path = [[0.1f32, 0.1], [0.5, 0.1], [0.5, 0.8]];
+        let s = QuerySampler::Mixed {
+            grid: 8,
+            half_width: 0.05,
+            tube_share: 0.5,
+        };
+        let pts = s.sample(256, &path, &mut rng(6));
+        assert_eq!(pts.len(), 256);
+        let near = |p: &[f32; 2]| {
+            distance_to_polyline([f64::from(p[0]), f64::from(p[1])], &path) <= 0.05 + 1e-6
+        };
+        // The tube half: all 128 within the tube; the stratified half: one point in each of the
+        // 64 cells first, so far from the path too.
+        assert!(pts[128..].iter().all(near));
+        assert!(pts[..128].iter().filter(|p| !near(p)).count() > 64);
+        assert_eq!(
+            s.sample(256, &path, &mut rng(6)),
+            pts,
+            "deterministic by seed"
+        );
+        let none = QuerySampler::Mixed {
+            grid: 8,
+            half_width: 0.05,
+            tube_share: 0.0,
+        };
+        assert_eq!(
+            none.sample(100, &path, &mut rng(7)),
+            stratified(100, 8, &mut rng(7))
         );
     }
 

@@ -91,6 +91,38 @@ pub fn angular_error_deg(pred: ArrayView3<'_, f32>, reference: ArrayView3<'_, f3
     Ok(sum / (h * w) as f64)
 }
 
+/// [`angular_error_deg`] over the cells where `mask` is `true` only (`None` when there are
+/// none): the AE of one region of the grid, e.g. obstacles, free space along the path or near the
+/// goal.
+///
+/// Errors: those of [`angular_error_deg`], and a mask of another `[H, W]`.
+pub fn angular_error_masked_deg(
+    pred: ArrayView3<'_, f32>,
+    reference: ArrayView3<'_, f32>,
+    mask: ndarray::ArrayView2<'_, bool>,
+) -> Result<Option<f64>> {
+    check_fields(&pred, &reference)?;
+    let (h, w, _) = pred.dim();
+    if mask.dim() != (h, w) {
+        let (mh, mw) = mask.dim();
+        return Err(MetricsError::FieldShapeMismatch {
+            pred: [h, w, 2],
+            reference: [mh, mw, 2],
+        });
+    }
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for ((p, r), &m) in pairs(&pred, &reference).zip(mask.iter()) {
+        if m {
+            let np = p[0].hypot(p[1]) + FIELD_EPS;
+            let nr = r[0].hypot(r[1]) + FIELD_EPS;
+            let c = ((p[0] / np) * (r[0] / nr) + (p[1] / np) * (r[1] / nr)).clamp(-1.0, 1.0);
+            sum += c.acos().to_degrees();
+            n += 1;
+        }
+    }
+    Ok((n > 0).then(|| sum / n as f64))
+}
+
 /// Mean magnitude error (eq. ME) over every cell of the grid: `(1/N) Σ |‖V̂_n‖₂ − ‖V*_n‖₂|`, in
 /// the fields' normalized units, computed in f64.
 ///

@@ -67,7 +67,7 @@ mod trajectory;
 
 pub use episode::{EpisodeMetrics, episode_metrics};
 pub use error::{MetricsError, Result};
-pub use field::{FIELD_EPS, angular_error_deg, magnitude_error};
+pub use field::{FIELD_EPS, angular_error_deg, angular_error_masked_deg, magnitude_error};
 pub use outcome::{Outcome, OutcomeThresholds, classify, classify_path, distance_to_polyline};
 pub use table::{DatasetBlock, EpisodeRecord, MethodRow, SectionInfo, SectionStats, Stats, Table};
 pub use trajectory::{

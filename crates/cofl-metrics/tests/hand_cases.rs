@@ -387,3 +387,44 @@ fn errors() {
     let msg = e(&ok, &[[0.1, 0.1], [12.0, 3.0]]).unwrap_err().to_string();
     assert!(msg.starts_with("reference trajectory point 1") && !msg.contains('\n'));
 }
+
+/// Masked AE: a right angle in the masked cells and agreement elsewhere gives 90° (up to the
+/// normalisation ε); an all-true mask equals the full-grid AE; an empty mask gives `None`.
+#[test]
+fn masked_angular_error_averages_only_the_masked_cells() {
+    use cofl_metrics::angular_error_masked_deg;
+    let mut pred = Array3::<f32>::zeros((2, 3, 2));
+    let mut reference = Array3::<f32>::zeros((2, 3, 2));
+    for r in 0..2 {
+        for c in 0..3 {
+            reference[[r, c, 0]] = 1.0;
+            pred[[r, c, if c == 1 { 1 } else { 0 }]] = 1.0;
+        }
+    }
+    let mut mask = Array2::from_elem((2, 3), false);
+    mask[[0, 1]] = true;
+    mask[[1, 1]] = true;
+    let got = angular_error_masked_deg(pred.view(), reference.view(), mask.view())
+        .unwrap()
+        .unwrap();
+    assert!((got - 90.0).abs() < 1e-9, "{got}");
+    let all = Array2::from_elem((2, 3), true);
+    let full = angular_error_deg(pred.view(), reference.view()).unwrap();
+    let masked = angular_error_masked_deg(pred.view(), reference.view(), all.view())
+        .unwrap()
+        .unwrap();
+    assert!(close(masked, full));
+    let none = Array2::from_elem((2, 3), false);
+    assert_eq!(
+        angular_error_masked_deg(pred.view(), reference.view(), none.view()).unwrap(),
+        None
+    );
+    assert!(
+        angular_error_masked_deg(
+            pred.view(),
+            reference.view(),
+            Array2::from_elem((3, 2), true).view()
+        )
+        .is_err()
+    );
+}

@@ -129,8 +129,8 @@ impl TinyPredictor {
 impl Predictor for TinyPredictor {
     fn field(&self, input: &HostInput<'_>) -> Result<ContextField> {
         let (img, ids, mask) = input.tensors(&self.device)?;
-        let c = self.model.context(&img, &ids, mask.as_ref())?;
-        self.model.model().context_field(&c)
+        let encoded = self.model.encode(&img, &ids, mask.as_ref())?;
+        self.model.context_field(&encoded)
     }
 
     fn image_size(&self) -> usize {

@@ -8,6 +8,7 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
+use crate::cofl::pixel::soft_cross_entropy;
 use crate::cofl::{CoflConfig, TinyCofl, TinyEncoderConfig, seeded_var_builder};
 use crate::train::{AdamW, AdamWConfig};
 
@@ -36,6 +37,11 @@ pub struct HostBatch {
     pub goal_grid: Vec<f32>,
     /// Weight of the goal loss in the optimised total.
     pub goal_weight: f64,
+    /// `[B, (S/4)²]` share of the goal in each stride-4 cell, for the pixel path's dense goal
+    /// head (empty: no dense goal loss).
+    pub dense_goal: Vec<f32>,
+    /// Weight of the dense goal loss in the optimised total.
+    pub dense_goal_weight: f64,
 }
 
 /// Losses of one batch.
@@ -52,6 +58,9 @@ pub struct StepStats {
     /// Auxiliary goal-localisation cross-entropy (0 when not trained with it).
     #[serde(default)]
     pub loss_goal: f64,
+    /// Dense (stride-4) goal cross-entropy of the pixel path (0 when not trained with it).
+    #[serde(default)]
+    pub loss_dense_goal: f64,
 }
 
 impl StepStats {
@@ -63,6 +72,7 @@ impl StepStats {
             loss_mag: f64::from(loss.magnitude.to_scalar::<f32>()?),
             grad_norm,
             loss_goal: 0.0,
+            loss_dense_goal: 0.0,
         })
     }
 }
@@ -90,6 +100,13 @@ pub fn load_state(varmap: &mut VarMap, opt: &mut AdamW, dir: &Path) -> Result<()
         opt.load(&p)?;
     }
     Ok(())
+}
+
+/// The flow loss and the optional auxiliary losses of one batch.
+struct Losses {
+    flow: crate::cofl::FlowLoss,
+    goal: Option<Tensor>,
+    dense: Option<Tensor>,
 }
 
 /// The tiny model with its variables and optimiser.
@@ -142,49 +159,69 @@ impl TinyTrainer {
         ])
     }
 
-    /// The flow loss and, when the batch has goal grids and the model a goal head, the goal
-    /// cross-entropy `−Σ p·log softmax(logits)` averaged over the batch.
-    fn losses(&self, b: &HostBatch) -> Result<(crate::cofl::FlowLoss, Option<Tensor>)> {
+    /// The flow loss and the auxiliary goal cross-entropies `−Σ p·log softmax(logits)` averaged
+    /// over the batch: of the context tokens (when the batch has goal grids and the model a goal
+    /// head) and of the pixel path's dense goal head (when the batch has dense goal grids).
+    fn losses(&self, b: &HostBatch) -> Result<Losses> {
         let [img, ids, mask, q, t] = self.tensors(b)?;
-        let context = self.model.context(&img, &ids, Some(&mask))?;
-        let out = self.model.model().decode(&q, &context)?;
+        let encoded = self.model.encode(&img, &ids, Some(&mask))?;
+        let out = self.model.decode(&q, &encoded)?;
         let flow = self.model.model().loss(&out.velocity, &t)?;
-        let goal = match self.model.goal_logits(&context)? {
+        let goal = match self.model.goal_logits(&encoded.context)? {
             Some(logits) if !b.goal_grid.is_empty() => {
                 let n = logits.dim(1)?;
                 let p = Tensor::from_slice(&b.goal_grid, (b.batch, n), &self.device)?;
-                let logp = candle_nn::ops::log_softmax(&logits, candle_core::D::Minus1)?;
-                Some(((p * logp)?.sum_all()? * (-1.0 / b.batch as f64))?)
+                Some(soft_cross_entropy(&logits, &p)?)
             }
             _ => None,
         };
-        Ok((flow, goal))
+        let dense = match &encoded.pixel {
+            Some(px) if !b.dense_goal.is_empty() => {
+                let n = px.goal_logits.dim(1)?;
+                if b.dense_goal.len() != b.batch * n {
+                    candle_core::bail!(
+                        "dense goal grids of {} values for {} samples of {n} cells",
+                        b.dense_goal.len(),
+                        b.batch
+                    );
+                }
+                let p = Tensor::from_slice(&b.dense_goal, (b.batch, n), &self.device)?;
+                Some(soft_cross_entropy(&px.goal_logits, &p)?)
+            }
+            _ => None,
+        };
+        Ok(Losses { flow, goal, dense })
+    }
+
+    fn stats(l: &Losses, grad_norm: f64) -> Result<StepStats> {
+        let mut st = StepStats::from_loss(&l.flow, grad_norm)?;
+        if let Some(g) = &l.goal {
+            st.loss_goal = f64::from(g.to_scalar::<f32>()?);
+        }
+        if let Some(g) = &l.dense {
+            st.loss_dense_goal = f64::from(g.to_scalar::<f32>()?);
+        }
+        Ok(st)
     }
 
     /// Forward, backward and one AdamW step at learning rate `lr`, clipping the gradient norm.
     pub fn train_step(&mut self, b: &HostBatch, lr: f64, clip: f64) -> Result<StepStats> {
-        let (l, goal) = self.losses(b)?;
-        let total = match &goal {
-            Some(g) => (&l.total + (g * b.goal_weight)?)?,
-            None => l.total.clone(),
-        };
+        let l = self.losses(b)?;
+        let mut total = l.flow.total.clone();
+        if let Some(g) = &l.goal {
+            total = (total + (g * b.goal_weight)?)?;
+        }
+        if let Some(g) = &l.dense {
+            total = (total + (g * b.dense_goal_weight)?)?;
+        }
         let grads = total.backward()?;
         let grad_norm = self.opt.step(&grads, lr, Some(clip))?;
-        let mut st = StepStats::from_loss(&l, grad_norm)?;
-        if let Some(g) = goal {
-            st.loss_goal = f64::from(g.to_scalar::<f32>()?);
-        }
-        Ok(st)
+        Self::stats(&l, grad_norm)
     }
 
     /// Losses without an update.
     pub fn eval(&self, b: &HostBatch) -> Result<StepStats> {
-        let (l, goal) = self.losses(b)?;
-        let mut st = StepStats::from_loss(&l, 0.0)?;
-        if let Some(g) = goal {
-            st.loss_goal = f64::from(g.to_scalar::<f32>()?);
-        }
-        Ok(st)
+        Self::stats(&self.losses(b)?, 0.0)
     }
 
     /// Write `model.safetensors` (and, with `with_optimizer`, `optimizer.safetensors`) into

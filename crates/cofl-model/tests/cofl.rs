@@ -589,3 +589,136 @@ fn frozen_inference_matches_trainable_model() {
         assert!(d < 1e-4, "outputs differ by {d}");
     }
 }
+
+/// The pixel path (dense map, dense goal head, pixel-aligned query features) and FiLM: autograd
+/// against finite differences in f64, through the flow loss and the dense goal cross-entropy.
+#[test]
+fn pixel_path_and_film_gradients_match_finite_differences_f64() {
+    use cofl_model::cofl::pixel::soft_cross_entropy;
+    let cfg = CoflConfig {
+        vision_hidden_size: 8,
+        text_hidden_size: 8,
+        ..grad_check_config()
+    };
+    let enc = TinyEncoderConfig {
+        cnn_channels: vec![4, 6],
+        grid_size: 2,
+        vocab_size: 11,
+        max_text_len: 5,
+        num_text_layers: 1,
+        num_text_heads: 2,
+        text_intermediate_size: 16,
+        film: true,
+        pixel_channels: 5,
+        ..TinyEncoderConfig::tiny()
+    };
+    let varmap = VarMap::new();
+    let tiny = TinyCofl::new(&cfg, &enc, seeded_var_builder(&varmap, 6, DType::F64, &CPU)).unwrap();
+    // FiLM starts at the identity (zero weights); move it off zero so its input gradients count.
+    for name in ["film.0.weight", "film.1.bias"] {
+        let v = varmap.data().lock().unwrap()[name].clone();
+        let shape = v.as_tensor().dims().to_vec();
+        v.set(
+            &pseudo_random(&shape, 30, DType::F64)
+                .affine(0.3, 0.0)
+                .unwrap(),
+        )
+        .unwrap();
+    }
+    let img = pseudo_random(&[2, 3, 32, 32], 1, DType::F64); // stem 8×8, tokens 2×2
+    let ids = Tensor::new(&[[1u32, 5, 9, 0], [3, 4, 10, 0]], &CPU).unwrap();
+    let mask = text_mask(&[3, 2], 4, DType::F64);
+    let pts = points(2, 5, 3, DType::F64);
+    let target = pseudo_random(&[2, 5, 2], 2, DType::F64);
+    let goal = {
+        let raw = pseudo_random(&[2, 64], 4, DType::F64).abs().unwrap();
+        raw.broadcast_div(&raw.sum_keepdim(1).unwrap()).unwrap()
+    };
+    let loss = || {
+        let enc = tiny.encode(&img, &ids, Some(&mask)).unwrap();
+        let out = tiny.decode(&pts, &enc).unwrap();
+        let flow = tiny.model().loss(&out.velocity, &target).unwrap().total;
+        let px = enc.pixel.as_ref().unwrap();
+        assert_eq!(px.goal_logits.dims(), &[2, 64]);
+        (flow + soft_cross_entropy(&px.goal_logits, &goal).unwrap()).unwrap()
+    };
+    let names = [
+        "film.0.weight",
+        "film.1.bias",
+        "image_encoder.convs.0.weight",
+        "pixel.lateral.weight",
+        "pixel.context.weight",
+        "pixel.mix.bias",
+        "pixel.goal.weight",
+        "pixel.query.weight",
+        "fusion.layers.0.self_attn.q_proj.weight",
+        "text_encoder.token_embed",
+    ];
+    let worst = check_gradients(&varmap, &names, &loss);
+    println!("worst relative error (pixel path + FiLM, f64): {worst:.2e}");
+    assert!(worst < 1e-5, "{worst}");
+}
+
+/// With a pixel path, the field a predictor answers (frozen weights, chunked decoding) is the
+/// trainable model's decoder output at the same points.
+#[test]
+fn pixel_path_field_matches_the_trainable_model() {
+    use cofl_model::predictor::{HostInput, Predictor, TinyPredictor};
+    use cofl_rollout::FlowField;
+    let cfg = CoflConfig::tiny();
+    let enc = TinyEncoderConfig {
+        film: true,
+        pixel_channels: 8,
+        ..TinyEncoderConfig::tiny()
+    };
+    let dir = std::env::temp_dir().join(format!("cofl-pixel-field-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let varmap = VarMap::new();
+    let tiny = TinyCofl::new(&cfg, &enc, seeded_var_builder(&varmap, 8, DType::F32, &CPU)).unwrap();
+    varmap.save(dir.join("model.safetensors")).unwrap();
+    let s = 64;
+    let img = pseudo_random(&[1, 3, s, s], 3, DType::F32);
+    let ids = [7u32, 8, 9, 0];
+    let mask = [1f32, 1.0, 1.0, 0.0];
+    let q = 300;
+    let pts = points(1, q, 4, DType::F32);
+    let want = tiny
+        .forward(
+            &img,
+            &Tensor::new(&[ids], &CPU).unwrap(),
+            Some(&Tensor::new(&[mask], &CPU).unwrap()),
+            &pts,
+        )
+        .unwrap()
+        .velocity
+        .squeeze(0)
+        .unwrap()
+        .to_vec2::<f32>()
+        .unwrap();
+    let p = TinyPredictor::load(&dir.join("model.safetensors"), &cfg, &enc, s).unwrap();
+    let pixels = img.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let mut field = p
+        .field(&HostInput {
+            size: s,
+            pixels: &pixels,
+            ids: &ids,
+            mask: &mask,
+        })
+        .unwrap();
+    let qs: Vec<[f64; 2]> = pts
+        .squeeze(0)
+        .unwrap()
+        .to_vec2::<f32>()
+        .unwrap()
+        .iter()
+        .map(|r| [f64::from(r[0]), f64::from(r[1])])
+        .collect();
+    let mut got = vec![[0.0; 2]; q];
+    field.query(&qs, &mut got).unwrap();
+    for (g, w) in got.iter().zip(&want) {
+        for k in 0..2 {
+            assert!((g[k] - f64::from(w[k])).abs() < 1e-4, "{g:?} vs {w:?}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -30,6 +30,7 @@
 pub(crate) mod fused;
 mod init;
 pub(crate) mod layers;
+pub mod pixel;
 mod tiny;
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
@@ -38,7 +39,7 @@ use cofl_rollout::{FlowField, RolloutError};
 use serde::{Deserialize, Serialize};
 
 pub use init::{frozen_var_builder, seeded_var_builder};
-pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoderConfig, TinyTextEncoder};
+pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoded, TinyEncoderConfig, TinyTextEncoder};
 
 use layers::{Attention, FeedForward, KeysValues, LayerNorm, LinearNorm, Mlp};
 
@@ -369,6 +370,9 @@ impl QueryLayer {
 pub struct PreparedContext {
     context: Tensor,
     keys_values: Vec<KeysValues>,
+    /// A map (B, H, W, d) sampled bilinearly at every query and added to its embedding (the tiny
+    /// preset's pixel-aligned features), when the model has one.
+    pixels: Option<Tensor>,
 }
 
 impl PreparedContext {
@@ -482,12 +486,32 @@ impl QueryDecoder {
 
     /// Projects the keys and values of every decoder layer. context: (B, Nv, d).
     pub fn prepare(&self, context: &Tensor) -> Result<PreparedContext> {
-        let (_, _, d) = context.dims3()?;
+        self.prepare_with_pixels(context, None)
+    }
+
+    /// [`Self::prepare`] with a pixel-aligned feature map (B, H, W, d) that every query samples
+    /// bilinearly at its position and adds to its embedding.
+    pub fn prepare_with_pixels(
+        &self,
+        context: &Tensor,
+        pixels: Option<&Tensor>,
+    ) -> Result<PreparedContext> {
+        let (b, _, d) = context.dims3()?;
         let expected = self.hidden_size;
         if d != expected {
             candle_core::bail!("context width {d}, expected {expected}");
         }
+        if let Some(p) = pixels {
+            let (bp, _, _, dp) = p.dims4()?;
+            if bp != b || dp != expected {
+                candle_core::bail!(
+                    "pixel map {:?} does not match a context of batch {b}, width {expected}",
+                    p.shape()
+                );
+            }
+        }
         Ok(PreparedContext {
+            pixels: pixels.cloned(),
             context: context.clone(),
             keys_values: self
                 .layers
@@ -564,6 +588,9 @@ impl QueryDecoder {
 
     fn forward_chunk(&self, points: &Tensor, prepared: &PreparedContext) -> Result<FlowOutput> {
         let mut h = self.query_proj.forward(&self.fourier_features(points)?)?;
+        if let Some(p) = &prepared.pixels {
+            h = (h + pixel::bilinear_sample(p, points)?)?;
+        }
         for (layer, kv) in self.layers.iter().zip(&prepared.keys_values) {
             h = layer.forward(&h, kv)?;
         }
@@ -751,6 +778,16 @@ impl ContextField {
 
     /// context: (1, Nv, d) or (Nv, d).
     pub fn new(decoder: QueryDecoder, context: &Tensor) -> Result<Self> {
+        Self::with_pixels(decoder, context, None)
+    }
+
+    /// [`Self::new`] with a pixel-aligned feature map (1, H, W, d) (see
+    /// [`QueryDecoder::prepare_with_pixels`]).
+    pub fn with_pixels(
+        decoder: QueryDecoder,
+        context: &Tensor,
+        pixels: Option<&Tensor>,
+    ) -> Result<Self> {
         let context = match context.rank() {
             2 => context.unsqueeze(0)?,
             3 if context.dim(0)? == 1 => context.clone(),
@@ -759,7 +796,7 @@ impl ContextField {
                 context.shape()
             ),
         };
-        let prepared = decoder.prepare(&context)?;
+        let prepared = decoder.prepare_with_pixels(&context, pixels)?;
         Ok(Self {
             decoder,
             prepared,

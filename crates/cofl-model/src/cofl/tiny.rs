@@ -8,7 +8,8 @@ use candle_nn::{Conv2d, Conv2dConfig, Embedding, Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use super::layers::{EncoderLayer, LayerNorm, key_padding_bias};
-use super::{Activation, CoflConfig, CoflModel, FlowOutput};
+use super::pixel::{Film, PixelHead, PixelOutput};
+use super::{Activation, CoflConfig, CoflModel, ContextField, FlowOutput};
 
 /// Hyper-parameters of the tiny image and text encoders. Their token widths are the
 /// `vision_hidden_size` and `text_hidden_size` of the [`CoflConfig`] they feed.
@@ -41,6 +42,14 @@ pub struct TinyEncoderConfig {
     /// An auxiliary linear head on the context tokens (key `goal_head`) giving one goal logit per
     /// token, for a goal-localisation loss during training; inference does not use it.
     pub goal_head: bool,
+    /// FiLM of the pooled instruction embedding on the output of every CNN stage but the last
+    /// (keys `film.{i}`, zero-initialised), so the instruction modulates what the encoder looks
+    /// for. Off by default (the shipped checkpoint has none).
+    pub film: bool,
+    /// Channels of the stride-4 pixel path (keys `pixel.*`, see [`super::pixel`]): a dense map
+    /// from the stem features and the fused context with a dense goal head, sampled bilinearly at
+    /// every query. 0 (the default) = off.
+    pub pixel_channels: usize,
 }
 
 impl Default for TinyEncoderConfig {
@@ -65,6 +74,8 @@ impl TinyEncoderConfig {
             hidden_act: Activation::Gelu,
             layer_norm_eps: 1e-5,
             goal_head: false,
+            film: false,
+            pixel_channels: 0,
         }
     }
 }
@@ -115,6 +126,7 @@ fn adaptive_pool_matrix(n_in: usize, n_out: usize, dtype: DType, dev: &Device) -
 pub struct TinyCnnEncoder {
     convs: Vec<Conv2d>,
     blocks: Vec<Vec<Conv2d>>,
+    films: Vec<Film>,
     pos_embed: Tensor,
     norm: LayerNorm,
     grid_size: usize,
@@ -122,8 +134,15 @@ pub struct TinyCnnEncoder {
 }
 
 impl TinyCnnEncoder {
-    /// Builds the encoder with `out_dim`-wide tokens.
-    pub fn new(cfg: &TinyEncoderConfig, out_dim: usize, vb: VarBuilder) -> Result<Self> {
+    /// Builds the encoder with `out_dim`-wide tokens (FiLM from `text_dim`-wide pooled text when
+    /// `cfg.film`; keys `film.{i}` outside the encoder's prefix, in `film_vb`).
+    pub fn new(
+        cfg: &TinyEncoderConfig,
+        out_dim: usize,
+        text_dim: usize,
+        vb: VarBuilder,
+        film_vb: VarBuilder,
+    ) -> Result<Self> {
         if cfg.cnn_channels.is_empty() || cfg.grid_size == 0 || out_dim == 0 {
             candle_core::bail!("TinyEncoderConfig needs cnn_channels, a grid size and a width");
         }
@@ -149,6 +168,15 @@ impl TinyCnnEncoder {
             );
             c_in = c;
         }
+        let films = if cfg.film {
+            cfg.cnn_channels
+                .iter()
+                .enumerate()
+                .map(|(i, &c)| Film::new(text_dim, c, film_vb.pp(format!("film.{i}"))))
+                .collect::<Result<Vec<_>>>()?
+        } else {
+            Vec::new()
+        };
         let tokens = cfg.grid_size * cfg.grid_size;
         let pos_embed = vb.get_with_hints(
             (tokens, out_dim),
@@ -161,6 +189,7 @@ impl TinyCnnEncoder {
         Ok(Self {
             convs,
             blocks,
+            films,
             pos_embed,
             norm: LayerNorm::new(out_dim, cfg.layer_norm_eps, vb.pp("norm"))?,
             grid_size: cfg.grid_size,
@@ -175,6 +204,7 @@ impl TinyCnnEncoder {
             .chain(self.blocks.iter().flatten())
             .map(|c| c.weight().elem_count() + c.bias().map_or(0, Tensor::elem_count))
             .sum::<usize>()
+            + self.films.iter().map(Film::param_count).sum::<usize>()
             + self.pos_embed.elem_count()
             + self.norm.param_count()
     }
@@ -182,7 +212,21 @@ impl TinyCnnEncoder {
     /// images: (B, 3, H, W), H and W at least 4·2^len(cnn_channels) → tokens (B, grid², D_v),
     /// row-major over the grid (token `i·grid + j` covers row band i, column band j).
     pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
+        Ok(self.forward_stages(images, None)?.0)
+    }
+
+    /// [`Self::forward`] with FiLM by `text` (pooled instruction, (B, D_t); needed when the
+    /// encoder has FiLM layers), also returning the stem's stride-4 features (B, C0, S/4, S/4).
+    pub fn forward_stages(
+        &self,
+        images: &Tensor,
+        text: Option<&Tensor>,
+    ) -> Result<(Tensor, Tensor)> {
+        if !self.films.is_empty() && text.is_none() {
+            candle_core::bail!("this image encoder has FiLM layers and needs the pooled text");
+        }
         let mut x = images.clone();
+        let mut stem = None;
         for (i, c) in self.convs.iter().enumerate() {
             x = c.forward(&x)?;
             if i + 1 < self.convs.len() {
@@ -191,7 +235,14 @@ impl TinyCnnEncoder {
             for b in &self.blocks[i] {
                 x = (&x + self.act.apply(&b.forward(&x)?)?)?;
             }
+            if let (Some(f), Some(t)) = (self.films.get(i), text) {
+                x = f.forward(&x, t)?;
+            }
+            if i == 0 {
+                stem = Some(x.clone());
+            }
         }
+        let stem = stem.unwrap_or_else(|| x.clone());
         let (b, c, h, w) = x.dims4()?;
         let g = self.grid_size;
         if h != g || w != g {
@@ -210,7 +261,10 @@ impl TinyCnnEncoder {
             x = x2.transpose(2, 3)?;
         }
         let tokens = x.flatten_from(2)?.transpose(1, 2)?.contiguous()?; // (B, g², C)
-        self.norm.forward(&tokens.broadcast_add(&self.pos_embed)?)
+        Ok((
+            self.norm.forward(&tokens.broadcast_add(&self.pos_embed)?)?,
+            stem,
+        ))
     }
 }
 
@@ -295,26 +349,39 @@ impl TinyTextEncoder {
     }
 }
 
-/// The tiny CoFL trained end to end: [`TinyCnnEncoder`] (keys `image_encoder.*`) and
-/// [`TinyTextEncoder`] (keys `text_encoder.*`) feeding a [`CoflModel`] (keys `fusion.*`,
-/// `decoder.*`, as in the SigLIP-based model).
+/// The tiny CoFL trained end to end: [`TinyCnnEncoder`] (keys `image_encoder.*`, FiLM `film.*`)
+/// and [`TinyTextEncoder`] (keys `text_encoder.*`) feeding a [`CoflModel`] (keys `fusion.*`,
+/// `decoder.*`, as in the SigLIP-based model), with an optional stride-4 pixel path (`pixel.*`).
 #[derive(Debug, Clone)]
 pub struct TinyCofl {
     image_encoder: TinyCnnEncoder,
     text_encoder: TinyTextEncoder,
     model: CoflModel,
     goal_head: Option<super::layers::Dense>,
+    pixel: Option<PixelHead>,
     encoder_config: TinyEncoderConfig,
+}
+
+/// What [`TinyCofl::encode`] computes for a batch.
+#[derive(Debug, Clone)]
+pub struct TinyEncoded {
+    /// The context C (B, grid², d).
+    pub context: Tensor,
+    /// The pixel path's outputs, when the model has one.
+    pub pixel: Option<PixelOutput>,
 }
 
 impl TinyCofl {
     /// Builds the encoders and the model.
     pub fn new(cfg: &CoflConfig, encoders: &TinyEncoderConfig, vb: VarBuilder) -> Result<Self> {
+        let stem_channels = encoders.cnn_channels.first().copied().unwrap_or(0);
         Ok(Self {
             image_encoder: TinyCnnEncoder::new(
                 encoders,
                 cfg.vision_hidden_size,
+                cfg.text_hidden_size,
                 vb.pp("image_encoder"),
+                vb.clone(),
             )?,
             text_encoder: TinyTextEncoder::new(
                 encoders,
@@ -326,6 +393,17 @@ impl TinyCofl {
                     cfg.hidden_size,
                     1,
                     vb.pp("goal_head"),
+                )?)
+            } else {
+                None
+            },
+            pixel: if encoders.pixel_channels > 0 {
+                Some(PixelHead::new(
+                    stem_channels,
+                    cfg.hidden_size,
+                    encoders.pixel_channels,
+                    encoders.hidden_act,
+                    vb.pp("pixel"),
                 )?)
             } else {
                 None
@@ -363,25 +441,52 @@ impl TinyCofl {
             .transpose()
     }
 
-    /// Trainable scalars of both encoders, the fusion stack and the head.
+    /// Trainable scalars of both encoders, the fusion stack, the pixel path and the head.
     pub fn param_count(&self) -> usize {
         self.goal_head
             .as_ref()
             .map_or(0, super::layers::Dense::param_count)
+            + self.pixel.as_ref().map_or(0, PixelHead::param_count)
             + self.image_encoder.param_count()
             + self.text_encoder.param_count()
             + self.model.fusion_param_count()
             + self.model.head_param_count()
     }
 
-    /// images: (B, 3, H, W), ids: (B, Nt) u32, mask: optional (B, Nt) → context C (B, grid², d).
-    pub fn context(&self, images: &Tensor, ids: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
-        let zv = self.image_encoder.forward(images)?;
+    /// images: (B, 3, H, W), ids: (B, Nt) u32, mask: optional (B, Nt) → context C (B, grid², d)
+    /// and, with a pixel path, its dense map and goal logits.
+    pub fn encode(
+        &self,
+        images: &Tensor,
+        ids: &Tensor,
+        mask: Option<&Tensor>,
+    ) -> Result<TinyEncoded> {
         let (zc, pooled) = self.text_encoder.forward(ids, mask)?;
-        self.model.context(&zv, &zc, &pooled, mask)
+        let (zv, stem) = self.image_encoder.forward_stages(images, Some(&pooled))?;
+        let context = self.model.context(&zv, &zc, &pooled, mask)?;
+        let pixel = self
+            .pixel
+            .as_ref()
+            .map(|p| p.forward(&stem, &context))
+            .transpose()?;
+        Ok(TinyEncoded { context, pixel })
     }
 
-    /// [`Self::context`] then the decoder at points: (B, Q, 2).
+    /// The context C (B, grid², d) alone (see [`Self::encode`]).
+    pub fn context(&self, images: &Tensor, ids: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
+        Ok(self.encode(images, ids, mask)?.context)
+    }
+
+    /// Decodes points (B, Q, 2) against what [`Self::encode`] computed.
+    pub fn decode(&self, points: &Tensor, encoded: &TinyEncoded) -> Result<FlowOutput> {
+        let prepared = self.model.decoder().prepare_with_pixels(
+            &encoded.context,
+            encoded.pixel.as_ref().map(|p| &p.query_map),
+        )?;
+        self.model.decoder().forward_prepared(points, &prepared)
+    }
+
+    /// [`Self::encode`] then the decoder at points: (B, Q, 2).
     pub fn forward(
         &self,
         images: &Tensor,
@@ -389,17 +494,27 @@ impl TinyCofl {
         mask: Option<&Tensor>,
         points: &Tensor,
     ) -> Result<FlowOutput> {
-        let context = self.context(images, ids, mask)?;
-        self.model.decode(points, &context)
+        let encoded = self.encode(images, ids, mask)?;
+        self.decode(points, &encoded)
+    }
+
+    /// A flow field over one sample's encoding (batch 1).
+    pub fn context_field(&self, encoded: &TinyEncoded) -> Result<ContextField> {
+        ContextField::with_pixels(
+            self.model.decoder().clone(),
+            &encoded.context,
+            encoded.pixel.as_ref().map(|p| &p.query_map),
+        )
     }
 
     /// Encoders and model summary.
     pub fn summary(&self) -> String {
         format!(
-            "{}\nimage encoder: {:>11} parameters\ntext encoder:  {:>11} parameters\nall:          {:>12} parameters",
+            "{}\nimage encoder: {:>11} parameters\ntext encoder:  {:>11} parameters\npixel path:    {:>11} parameters\nall:          {:>12} parameters",
             self.model.summary(),
             self.image_encoder.param_count(),
             self.text_encoder.param_count(),
+            self.pixel.as_ref().map_or(0, PixelHead::param_count),
             self.param_count()
         )
     }
