@@ -289,6 +289,7 @@ pub fn run_train_paper(
         min_lr_ratio: cfg.min_lr_ratio,
         clip: cfg.clip,
         budget_s: None,
+        val_queries: None,
         loader: LoaderConfig {
             // The loader's copy of the image is not used: features come from the original view.
             image_size: 8,

@@ -67,6 +67,12 @@ pub struct TrainConfig {
     /// (summed over invocations) reaches it, and the cosine schedule runs over that time instead
     /// of over `epochs`. `None`: `epochs` epochs.
     pub budget_s: Option<f64>,
+    /// Query sampler of the validation loss (`None`: the training `sampler`). A fixed validation
+    /// sampler keeps the validation loss comparable between runs that train on different query
+    /// distributions.
+    pub val_sampler: Option<QuerySampler>,
+    /// Queries per validation example (`None`: `queries`).
+    pub val_queries: Option<usize>,
 }
 
 impl Default for TrainConfig {
@@ -90,6 +96,8 @@ impl Default for TrainConfig {
             goal_weight: 0.0,
             dense_goal_weight: 0.0,
             budget_s: None,
+            val_sampler: None,
+            val_queries: None,
         }
     }
 }
@@ -256,6 +264,9 @@ pub(crate) struct LoopSettings {
     pub(crate) loader: LoaderConfig,
     /// Wall-clock budget in seconds (see [`TrainConfig::budget_s`]).
     pub(crate) budget_s: Option<f64>,
+    /// Validation queries, when they differ from the training ones (see
+    /// [`TrainConfig::val_sampler`]).
+    pub(crate) val_queries: Option<(QuerySampler, usize)>,
 }
 
 /// Read `out/state.json` when `out` holds a run whose `config.json` equals `cfg` up to the
@@ -372,10 +383,14 @@ pub(crate) fn train_loop(
             }
         }
         // Validation (the whole val split, fixed queries).
-        let val_cfg = LoaderConfig {
+        let mut val_cfg = LoaderConfig {
             shuffle: false,
             ..s.loader.clone()
         };
+        if let Some((sampler, queries)) = s.val_queries {
+            val_cfg.sampler = sampler;
+            val_cfg.queries = queries;
+        }
         let mut vit = ds.loader(Split::Val, &val_cfg, 0);
         let (mut sum, mut n) = (0.0, 0usize);
         loop {
@@ -498,6 +513,12 @@ pub fn run_train(
         min_lr_ratio: cfg.min_lr_ratio,
         clip: cfg.clip,
         budget_s: cfg.budget_s,
+        val_queries: (cfg.val_sampler.is_some() || cfg.val_queries.is_some()).then(|| {
+            (
+                cfg.val_sampler.unwrap_or(cfg.sampler),
+                cfg.val_queries.unwrap_or(cfg.queries),
+            )
+        }),
         loader: LoaderConfig {
             image_size: cfg.image_size,
             queries: cfg.queries,

@@ -30,7 +30,7 @@ done
 for name in "$@"; do
     RAYON_NUM_THREADS=1 "$cofl" eval --data "$data" --split val --limit 300 --quiet \
         --checkpoint "$out/$name/best" --methods cofl --json "$out/$name.val.json" >/dev/null
-    RAYON_NUM_THREADS=1 "$cofl" eval --data "$fresh" --split all --quiet \
+    RAYON_NUM_THREADS=1 "$cofl" eval --data "$fresh" --split all --limit 300 --quiet \
         --checkpoint "$out/$name/best" --methods cofl --json "$out/$name.fresh.json" >/dev/null
 done
 python3 - "$out" "$@" <<'PY'
