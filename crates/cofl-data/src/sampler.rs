@@ -128,7 +128,7 @@ pub fn tube<R: Rng + ?Sized>(
     if reference.is_empty() {
         return stratified(n, 1, rng);
     }
-    if !(half_width > 0.0) {
+    if half_width.is_nan() || half_width <= 0.0 {
         // A tube of no width is the path itself (rejection would never accept a point).
         return on_trajectory(n, reference, rng);
     }

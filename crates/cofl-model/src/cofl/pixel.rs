@@ -267,17 +267,14 @@ mod tests {
         let out = bilinear_sample(&map, &pts)?.to_vec3::<f64>()?;
         let (fx, fy) = (x * w as f64 - 0.5, y * h as f64 - 0.5);
         let (tx, ty) = (fx - 0.0, fy - 0.0);
+        let (centre, between) = (&out[0][0], &out[1][0]);
         for k in 0..c {
-            assert!((out[0][0][k] - at(0, 1, 2, k)).abs() < 1e-9);
+            assert!((centre[k] - at(0, 1, 2, k)).abs() < 1e-9);
             let want = at(1, 0, 0, k) * (1.0 - tx) * (1.0 - ty)
                 + at(1, 0, 1, k) * tx * (1.0 - ty)
                 + at(1, 1, 0, k) * (1.0 - tx) * ty
                 + at(1, 1, 1, k) * tx * ty;
-            assert!(
-                (out[1][0][k] - want).abs() < 1e-9,
-                "{} vs {want}",
-                out[1][0][k]
-            );
+            assert!((between[k] - want).abs() < 1e-9, "{} vs {want}", between[k]);
         }
         // Beyond the border: clamped to the edge cell.
         let far = Tensor::from_vec(vec![2.0f64, -1.0], (1, 1, 2), &dev)?;
