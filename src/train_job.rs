@@ -73,6 +73,11 @@ pub struct TrainConfig {
     pub val_sampler: Option<QuerySampler>,
     /// Queries per validation example (`None`: `queries`).
     pub val_queries: Option<usize>,
+    /// Warm start: a tiny checkpoint directory (or its `model.safetensors`) whose tensors are
+    /// copied into the fresh model where names and shapes match (new parts such as FiLM and the
+    /// pixel path keep their initialisation, which leaves the loaded model's output unchanged).
+    /// Used once, when the run starts; a resumed run loads its own weights.
+    pub init_from: Option<PathBuf>,
 }
 
 impl Default for TrainConfig {
@@ -98,6 +103,7 @@ impl Default for TrainConfig {
             budget_s: None,
             val_sampler: None,
             val_queries: None,
+            init_from: None,
         }
     }
 }
@@ -503,6 +509,19 @@ pub fn run_train(
     })?;
     if resumed.is_some() {
         trainer.load(out)?;
+    } else if let Some(init) = &cfg.init_from {
+        let file = if init.is_dir() {
+            init.join("model.safetensors")
+        } else {
+            init.clone()
+        };
+        let (copied, total) = trainer
+            .init_from(&file)
+            .with_context(|| format!("init_from {}", file.display()))?;
+        eprintln!(
+            "warm start from {}: {copied} of {total} tensors copied",
+            file.display()
+        );
     }
     let state = resumed.unwrap_or_default();
     let settings = LoopSettings {

@@ -642,6 +642,43 @@ fn training_resumes_exactly_and_keeps_the_best_checkpoint() {
         &mut train(&d.join("p"), &["--preset", "paper"]),
         "needs --siglip",
     );
+    // A wall-clock budget: the run ends once its training time reaches it, whatever `epochs`
+    // says, and validates; here with FiLM, the pixel path and its dense goal loss, warm-started
+    // from the run above.
+    let grown = d.join("grown.toml");
+    let base = std::fs::read_to_string(&tcfg).unwrap();
+    std::fs::write(
+        &grown,
+        base.replacen(
+            "epochs = 2\n",
+            &format!(
+                "epochs = 1\ndense_goal_weight = 0.5\ninit_from = {:?}\n",
+                straight.display().to_string()
+            ),
+            1,
+        ) + "film = true\npixel_channels = 4\n",
+    )
+    .unwrap();
+    let budget = d.join("budget");
+    let mut c = cofl();
+    c.args(["train", "--quiet", "--budget", "3s"])
+        .arg("--data")
+        .arg(&data)
+        .arg("--config")
+        .arg(&grown)
+        .arg("--out")
+        .arg(&budget);
+    run_ok(&mut c);
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(budget.join("state.json")).unwrap()).unwrap();
+    assert!(state["elapsed_s"].as_f64().unwrap() >= 3.0, "{state}");
+    assert!(state["best_val_loss"].as_f64().is_some(), "{state}");
+    let log = std::fs::read_to_string(budget.join("log.jsonl")).unwrap();
+    let last: serde_json::Value = serde_json::from_str(log.lines().last().unwrap()).unwrap();
+    assert!(last["loss_dense_goal"].as_f64().unwrap() > 0.0, "{last}");
+    for bad in ["0m", "abc", "1e9s"] {
+        run_err(&mut train(&d.join("b"), &["--budget", bad]), "--budget");
+    }
 }
 
 /// The shipped checkpoint and example image (committed in the repository).

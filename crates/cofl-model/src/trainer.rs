@@ -230,6 +230,34 @@ impl TinyTrainer {
         save_state(&self.varmap, with_optimizer.then_some(&self.opt), dir)
     }
 
+    /// Warm start: copy every tensor of the safetensors file `weights` whose name and shape match a
+    /// variable of this model (the rest keep their initialisation). Returns (copied, variables).
+    /// Errors when nothing matches (the file is not a checkpoint of this family).
+    pub fn init_from(&mut self, weights: &Path) -> Result<(usize, usize)> {
+        let tensors = candle_core::safetensors::load(weights, &self.device)?;
+        let data = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("var map lock poisoned".into()))?;
+        let mut copied = 0;
+        for (name, var) in data.iter() {
+            if let Some(t) = tensors.get(name)
+                && t.shape() == var.shape()
+            {
+                var.set(&t.to_dtype(var.dtype())?)?;
+                copied += 1;
+            }
+        }
+        if copied == 0 {
+            candle_core::bail!(
+                "{}: no tensor matches a variable of this model",
+                weights.display()
+            );
+        }
+        Ok((copied, data.len()))
+    }
+
     /// Load what [`TinyTrainer::save`] wrote (the optimiser state only when present).
     pub fn load(&mut self, dir: &Path) -> Result<()> {
         load_state(&mut self.varmap, &mut self.opt, dir)

@@ -722,3 +722,46 @@ fn pixel_path_field_matches_the_trainable_model() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A warm start copies every matching tensor; FiLM and the pixel path start at zero, so the
+/// warm-started model with them computes exactly the field of the model it was loaded from.
+#[test]
+fn warm_start_with_new_parts_keeps_the_loaded_field() {
+    use cofl_model::train::AdamWConfig;
+    use cofl_model::trainer::TinyTrainer;
+    let cfg = CoflConfig::tiny();
+    let plain = TinyEncoderConfig {
+        goal_head: true,
+        ..TinyEncoderConfig::tiny()
+    };
+    let grown = TinyEncoderConfig {
+        film: true,
+        pixel_channels: 8,
+        ..plain.clone()
+    };
+    let dir = std::env::temp_dir().join(format!("cofl-warm-start-{}", std::process::id()));
+    let a = TinyTrainer::new(&cfg, &plain, AdamWConfig::default(), 1).unwrap();
+    a.save(&dir, false).unwrap();
+    let mut b = TinyTrainer::new(&cfg, &grown, AdamWConfig::default(), 2).unwrap();
+    let (copied, total) = b.init_from(&dir.join("model.safetensors")).unwrap();
+    assert!(copied > 0 && copied < total, "{copied} of {total}");
+    let img = pseudo_random(&[2, 3, 64, 64], 5, DType::F32);
+    let ids = Tensor::new(&[[7u32, 8, 9, 0], [3, 4, 0, 0]], &CPU).unwrap();
+    let mask = text_mask(&[3, 2], 4, DType::F32);
+    let pts = points(2, 50, 6, DType::F32);
+    let va = a.model().forward(&img, &ids, Some(&mask), &pts).unwrap();
+    let vb = b.model().forward(&img, &ids, Some(&mask), &pts).unwrap();
+    assert!(max_abs_diff(&va.velocity, &vb.velocity) < 1e-6);
+    // A file of another model family matches nothing: an error, not a silent fresh start.
+    let other = dir.join("other.safetensors");
+    candle_core::safetensors::save(
+        &std::collections::HashMap::from([(
+            "x".to_string(),
+            Tensor::zeros(3, DType::F32, &CPU).unwrap(),
+        )]),
+        &other,
+    )
+    .unwrap();
+    assert!(b.init_from(&other).is_err());
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -139,8 +139,8 @@ impl Film {
     }
 }
 
-/// The dense map, its goal head and the query projection. Keys `lateral`, `context`, `mix`,
-/// `goal`, `query`.
+/// The dense map, its goal head and the query projection (zero-initialised). Keys `lateral`,
+/// `context`, `mix`, `goal`, `query`.
 #[derive(Debug, Clone)]
 pub struct PixelHead {
     lateral: Dense,
@@ -175,7 +175,13 @@ impl PixelHead {
             context: linear(d, channels, vb.pp("context"))?,
             mix: linear(channels, channels, vb.pp("mix"))?,
             goal: linear(channels, 1, vb.pp("goal"))?,
-            query: linear(channels, d, vb.pp("query"))?,
+            // Zero at first, so a model warm-started from one without a pixel path starts as that
+            // model (the map's gradients flow once the projection has moved).
+            query: Dense::new(
+                vb.pp("query")
+                    .get_with_hints((d, channels), "weight", Init::Const(0.0))?,
+                Some(vb.pp("query").get_with_hints(d, "bias", Init::Const(0.0))?),
+            )?,
             act,
         })
     }
