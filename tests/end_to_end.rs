@@ -95,6 +95,16 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
         // Only methods with a field have AE and ME.
         assert_eq!(m["ae"].is_null(), name != "cofl", "{name}.ae");
         assert_eq!(m["me"].is_null(), name != "cofl", "{name}.me");
+        // The field's AE by region (obstacles and the goal neighbourhood exist in every view)
+        // and where it comes to rest.
+        for key in ["ae_obstacle", "ae_goal", "goal_loc"] {
+            assert_eq!(m[key].is_null(), name != "cofl", "{name}.{key}");
+        }
+        if name == "cofl" {
+            let ae = m["ae_goal"].as_f64().unwrap();
+            assert!((0.0..=180.0).contains(&ae), "{ae}");
+            assert!(m["goal_loc"].as_f64().unwrap() <= 2f64.sqrt());
+        }
     }
     let md = r.table.to_markdown();
     assert!(md.contains("CoFL (ours)") && md.contains("Oracle-perception planner"));
