@@ -12,22 +12,10 @@ use cofl_model::siglip::{
     interpolate_pos_embedding_with, load_image, run_siglip,
 };
 
-fn fixture_dir() -> Option<PathBuf> {
-    let candidates = [
-        std::env::var_os("COFL_SIGLIP_FIXTURE").map(PathBuf::from),
-        Some(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/fixtures/siglip-tiny")),
-        Some(PathBuf::from("/work/shared/fixtures/siglip-tiny")),
-    ];
-    let found = candidates.into_iter().flatten().find(|d| {
-        d.join("model.safetensors").is_file() && d.join("expected.safetensors").is_file()
-    });
-    if found.is_none() {
-        eprintln!(
-            "skipping: the siglip-tiny fixture (shared/fixtures/siglip-tiny) is not available; \
-             set COFL_SIGLIP_FIXTURE to its directory to run this test"
-        );
-    }
-    found
+/// The golden SigLIP fixture (Hugging Face transformers' outputs of a tiny random checkpoint; see
+/// its README), inside this crate so the published crate tests itself.
+fn fixture_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/siglip-tiny")
 }
 
 fn load(path: &Path) -> HashMap<String, Tensor> {
@@ -59,7 +47,7 @@ const TOL: f32 = 1e-4;
 
 #[test]
 fn parity_with_transformers() {
-    let Some(dir) = fixture_dir() else { return };
+    let dir = fixture_dir();
     let model = SiglipModel::from_dir(&dir, &Device::Cpu).unwrap();
     assert_eq!(model.config(), &SiglipConfig::tiny());
     let inputs = load(&dir.join("inputs.safetensors"));
@@ -106,7 +94,7 @@ fn parity_with_transformers() {
 
 #[test]
 fn image_preprocessing_matches_siglip_image_processor() {
-    let Some(dir) = fixture_dir() else { return };
+    let dir = fixture_dir();
     let model = SiglipModel::from_dir(&dir, &Device::Cpu).unwrap();
     let expected = load(&dir.join("expected.safetensors"));
     let size = model.config().vision_config.image_size;
@@ -144,7 +132,7 @@ fn image_preprocessing_matches_siglip_image_processor() {
 
 #[test]
 fn run_siglip_writes_the_expected_tensors() {
-    let Some(dir) = fixture_dir() else { return };
+    let dir = fixture_dir();
     let tmp = temp_dir("run");
     let out = tmp.join("out.safetensors");
     let report = run_siglip(&dir, &dir.join("inputs.safetensors"), &out).unwrap();
@@ -185,7 +173,7 @@ fn run_siglip_writes_the_expected_tensors() {
 
 #[test]
 fn vision_tower_runs_at_other_image_sizes() {
-    let Some(dir) = fixture_dir() else { return };
+    let dir = fixture_dir();
     let model = SiglipModel::from_dir(&dir, &Device::Cpu).unwrap();
     let px = Tensor::randn(0f32, 1f32, (2, 3, 48, 40), &Device::Cpu).unwrap();
     let out = model.forward_vision(&px).unwrap();
