@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Independent Python reference of `cofl annotate` (crates/cofl-annotate/README.md, stages 1-6).
+"""Independent Python reference of `cofl annotate` (cofl-annotate/README.md, stages 1-6).
 
 A straightforward numpy / scipy / scikit-image implementation of the procedural annotation of a
 semantic bird's-eye-view map into a ground-truth flow field (the CoFL paper's Algorithm 1 and

@@ -19,7 +19,7 @@ from annotate_reference import annotate, read_labels
 
 maps = sys.argv[1]
 semantic = np.load(f"{maps}/apartment224.npy").astype(np.int64)
-labels = read_labels("crates/cofl-annotate/data/mpcat40.tsv")
+labels = read_labels("cofl-annotate/data/mpcat40.tsv")
 kw = dict(instance=None, side=None, start=None, lambda_safe=1.0, rho_safe=5.0, w_goal=1.0,
           w_obs=10.0, sigma=1.0, band=2.0, points=100, epsilon=1e-6)
 

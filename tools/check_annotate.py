@@ -67,7 +67,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import annotate_reference as ref  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-MPCAT40 = os.path.join(ROOT, "crates", "cofl-annotate", "data", "mpcat40.tsv")
+MPCAT40 = os.path.join(ROOT, "cofl-annotate", "data", "mpcat40.tsv")
 
 FLOOR, WALL, DOOR = 2, 1, 4
 FURNITURE = [3, 5, 7, 8, 10, 11, 13, 14, 15, 18, 19, 22, 24, 25, 26, 31, 34, 36, 39]

@@ -2,10 +2,10 @@
 """Golden fixtures for cofl-geom, computed by scipy and scikit-image.
 
     pip install numpy scipy scikit-image
-    python3 tools/make_geom_fixtures.py        # writes crates/cofl-geom/tests/fixtures/
+    python3 tools/make_geom_fixtures.py        # writes cofl-geom/tests/fixtures/
 
 Each case is a few small .npy files: the input(s) and the peer's output. The Rust test
-`crates/cofl-geom/tests/geom/golden.rs` reads them and compares within 1e-5.
+`cofl-geom/tests/geom/golden.rs` reads them and compares within 1e-5.
 """
 import json
 import pathlib
@@ -16,7 +16,7 @@ import scipy.ndimage as ndi
 import skimage
 from skimage.graph import MCP_Geometric
 
-OUT = pathlib.Path(__file__).resolve().parent.parent / "crates" / "cofl-geom" / "tests" / "fixtures"
+OUT = pathlib.Path(__file__).resolve().parent.parent / "cofl-geom" / "tests" / "fixtures"
 rng = np.random.default_rng(20261212)
 
 

@@ -683,9 +683,7 @@ fn training_resumes_exactly_and_keeps_the_best_checkpoint() {
 
 /// The shipped checkpoint and example image (committed in the repository).
 fn shipped(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .join(path)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
 }
 
 #[test]
