@@ -28,7 +28,7 @@ use crate::train_job::{LoopSettings, Preset, TrainReport, resume_state, train_lo
 
 /// Configuration of a paper-preset run (its `config.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PaperTrainConfig {
     /// Always `"paper"` (tells checkpoints of the two presets apart).
     pub preset: String,

@@ -29,7 +29,7 @@ pub const TOKENIZER_SAMPLES: usize = 6;
 
 /// Everything a training run is made of (saved as the run's `config.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
     /// The CoFL network.
     pub model: CoflConfig,

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 /// Where the `N_s` training queries of a sample are drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case", tag = "kind")]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
 pub enum QuerySampler {
     /// The paper's default: the workspace cut into `grid × grid` cells,
     /// `N_bin = ⌈N_s / grid²⌉` uniform points per cell, `N_s` kept — one point of every cell first,

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 /// AdamW hyper-parameters (PyTorch's decoupled weight decay). Defaults: the paper's lr 1e-4 and
 /// weight decay 1e-5, β = (0.9, 0.999), ε = 1e-8.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct AdamWConfig {
     /// Peak learning rate.
     pub lr: f64,

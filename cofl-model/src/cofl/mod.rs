@@ -59,7 +59,7 @@ pub enum Activation {
 ///
 /// [`Default`] is [`CoflConfig::paper`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct CoflConfig {
     /// Hidden dimension d of the fusion stack and the decoder (paper: 768).
     pub hidden_size: usize,

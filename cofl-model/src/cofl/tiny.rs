@@ -14,7 +14,7 @@ use super::{Activation, CoflConfig, CoflModel, ContextField, FlowOutput};
 /// Hyper-parameters of the tiny image and text encoders. Their token widths are the
 /// `vision_hidden_size` and `text_hidden_size` of the [`CoflConfig`] they feed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TinyEncoderConfig {
     /// Channels of the CNN before the last convolution: a 4×4 stride-4 stem to `cnn_channels[0]`,
     /// then one 3×3 stride-2 convolution per further entry and a last 3×3 stride-2 convolution to

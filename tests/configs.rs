@@ -1,0 +1,47 @@
+//! Every committed training configuration parses as a `TrainConfig` (the study rows of
+//! `tools/study/` and the shipped `models/cofl-tiny/train.toml`), and a misspelt key is an error
+//! instead of a silently ignored setting.
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+
+use cofl::train_job::TrainConfig;
+
+fn parse(text: &str) -> Result<TrainConfig, toml::de::Error> {
+    toml::from_str(text)
+}
+
+#[test]
+fn committed_configs_parse_and_unknown_keys_are_refused() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut files = vec![root.join("models/cofl-tiny/train.toml")];
+    let mut study: Vec<_> = std::fs::read_dir(root.join("tools/study"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    study.sort();
+    assert!(study.len() >= 4, "{study:?}");
+    files.extend(study);
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        let cfg = parse(&text).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        assert!(cfg.batch_size > 0, "{}", f.display());
+    }
+    let shipped = std::fs::read_to_string(&files[0]).unwrap();
+    for (typo, at) in [
+        ("pixel_channel = 32\n", "[encoders]\n"),
+        ("hiden_size = 64\n", "[model]\n"),
+        ("lr_peak = 1.0\n", "[optim]\n"),
+        ("grids = 3\n", "[sampler]\n"),
+        ("budget = 60\n", ""),
+    ] {
+        let text = if at.is_empty() {
+            format!("{typo}{shipped}")
+        } else {
+            shipped.replacen(at, &format!("{at}{typo}"), 1)
+        };
+        let err = parse(&text).expect_err(typo).to_string();
+        assert!(err.contains("unknown"), "{typo}: {err}");
+    }
+}
