@@ -12,6 +12,10 @@ use cofl_data::dataset::{Shard, SynthConfig};
 use cofl_data::loader::Split;
 
 use crate::checkpoint::shipped_checkpoint_dir;
+
+/// Peak learning rate of `cofl demo --train` (the from-scratch recipe of
+/// `models/cofl-tiny/train.toml`).
+pub const SCRATCH_PEAK_LR: f64 = 1e-3;
 use crate::data_job::run_synth;
 use crate::eval_job::{EvalJob, EvalReport, run_eval};
 use crate::methods::{METHOD_NAMES, MethodSettings};
@@ -102,8 +106,17 @@ pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
                 .and_then(|t| serde_json::from_str(&t).ok())
                 .unwrap_or_default()
         };
+        // From scratch with the shipped architecture and the from-scratch recipe's peak rate: the
+        // shipped weights were continued from an earlier run (warm start, lower rate, a
+        // wall-clock budget), none of which applies here.
         let tc = TrainConfig {
             epochs: job.train_epochs,
+            budget_s: None,
+            init_from: None,
+            optim: cofl_model::train::AdamWConfig {
+                lr: SCRATCH_PEAK_LR,
+                ..shipped.optim
+            },
             ..shipped
         };
         let run = job.out.join("run");

@@ -638,8 +638,17 @@ fn training_resumes_exactly_and_keeps_the_best_checkpoint() {
         &mut train(&straight, &["--seed", "9"]),
         "different configuration",
     );
+    // A tiny configuration given to the paper preset: its keys are refused, not ignored.
     run_err(
         &mut train(&d.join("p"), &["--preset", "paper"]),
+        "unknown field `encoders`",
+    );
+    run_err(
+        cofl()
+            .args(["train", "--quiet", "--preset", "paper", "--data"])
+            .arg(&data)
+            .arg("--out")
+            .arg(d.join("p")),
         "needs --siglip",
     );
     // A wall-clock budget: the run ends once its training time reaches it, whatever `epochs`
