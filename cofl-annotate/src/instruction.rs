@@ -82,6 +82,10 @@
 //!   the phrase never give a side: *"the chair on the left side"* is the chair in the left
 //!   region and *"the chair behind"* has no side. An ordinal without a reference clause, a clause without an ordinal, a
 //!   region together with an ordinal, or contradicting region words are errors.
+//!
+//! Size: this file is over 1,000 lines because it is one job, the instruction grammar: the word
+//! tables, the parser and the resolution of a parsed phrase to a target share one AST and one
+//! set of error messages; split into parse / resolve modules when a second language lands.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt;

@@ -54,6 +54,10 @@
 //! | background (outside the building) grey | 16 | 16–56 |
 //!
 //! Everything is deterministic in the seed.
+//!
+//! Size: over 1,000 lines as one job, the 2.5D renderer: the height field, the camera and the
+//! rasteriser share their calibration types and are tested together (`tests/render.rs`); the
+//! candidate split is height field / camera / shading modules.
 
 use image::{Rgb, RgbImage};
 use ndarray::{Array2, Array3};

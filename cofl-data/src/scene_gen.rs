@@ -42,6 +42,10 @@
 //! Wall footprint convention: a [`Wall`] occupies the rectangle of points within
 //! `thickness / 2` of the segment `a–b`, measured perpendicular to it, and between its ends
 //! (no end caps; segments are extended so that corners and T-junctions are closed).
+//!
+//! Size: over 1,000 lines as one job, the procedural scene grammar (rooms, doors, walls,
+//! furniture placement rules) whose stages share the layout types; the candidate split is one
+//! module per stage (floor plan, openings, furnishing).
 
 use std::f64::consts::{FRAC_PI_2, PI};
 

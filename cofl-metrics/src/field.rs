@@ -67,6 +67,14 @@ fn pairs<'a>(
     })
 }
 
+/// `Δφ_n` of one pair: `arccos(clip(p̂·r̂, −1, 1))` in degrees, with `ε` in both norms.
+fn angle_deg(p: [f64; 2], r: [f64; 2]) -> f64 {
+    let np = p[0].hypot(p[1]) + FIELD_EPS;
+    let nr = r[0].hypot(r[1]) + FIELD_EPS;
+    let c = ((p[0] / np) * (r[0] / nr) + (p[1] / np) * (r[1] / nr)).clamp(-1.0, 1.0);
+    c.acos().to_degrees()
+}
+
 /// Mean angular error in degrees (eq. AE) over every cell of the grid:
 /// `c_n = clip((V̂_n/(‖V̂_n‖+ε))·(V*_n/(‖V*_n‖+ε)), −1, 1)`, `Δφ_n = arccos(c_n)·180/π`,
 /// `AE = (1/N) Σ Δφ_n`, with `ε =` [`FIELD_EPS`], computed in f64.
@@ -80,14 +88,7 @@ fn pairs<'a>(
 pub fn angular_error_deg(pred: ArrayView3<'_, f32>, reference: ArrayView3<'_, f32>) -> Result<f64> {
     check_fields(&pred, &reference)?;
     let (h, w, _) = pred.dim();
-    let sum: f64 = pairs(&pred, &reference)
-        .map(|(p, r)| {
-            let np = p[0].hypot(p[1]) + FIELD_EPS;
-            let nr = r[0].hypot(r[1]) + FIELD_EPS;
-            let c = ((p[0] / np) * (r[0] / nr) + (p[1] / np) * (r[1] / nr)).clamp(-1.0, 1.0);
-            c.acos().to_degrees()
-        })
-        .sum();
+    let sum: f64 = pairs(&pred, &reference).map(|(p, r)| angle_deg(p, r)).sum();
     Ok(sum / (h * w) as f64)
 }
 
@@ -113,10 +114,7 @@ pub fn angular_error_masked_deg(
     let (mut sum, mut n) = (0.0f64, 0usize);
     for ((p, r), &m) in pairs(&pred, &reference).zip(mask.iter()) {
         if m {
-            let np = p[0].hypot(p[1]) + FIELD_EPS;
-            let nr = r[0].hypot(r[1]) + FIELD_EPS;
-            let c = ((p[0] / np) * (r[0] / nr) + (p[1] / np) * (r[1] / nr)).clamp(-1.0, 1.0);
-            sum += c.acos().to_degrees();
+            sum += angle_deg(p, r);
             n += 1;
         }
     }

@@ -27,6 +27,9 @@
 //! nothing involved tracks gradients, everything is f32 on the CPU and the inputs are contiguous.
 //! Everything else goes through Candle's differentiable operations, which compute the same
 //! function (tests in `layers.rs` and `tests/cofl.rs` check that they agree).
+//!
+//! Size: just over 1,000 lines with its tests: the kernels share one threading scheme and one
+//! unsafe GEMM entry point, kept in one file so the unsafe surface is reviewed in one place.
 
 use std::cell::Cell;
 
