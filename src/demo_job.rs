@@ -18,7 +18,7 @@ use crate::checkpoint::shipped_checkpoint_dir;
 pub const SCRATCH_PEAK_LR: f64 = 1e-3;
 use crate::data_job::run_synth;
 use crate::eval_job::{EvalJob, EvalReport, run_eval};
-use crate::methods::{METHOD_NAMES, MethodSettings};
+use crate::methods::{MethodSettings, method_names};
 use crate::train_job::{TrainConfig, run_train};
 
 /// Seed of the demo's evaluation scenes (never used for training data).
@@ -133,13 +133,15 @@ pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
             data: data.clone(),
             split: Split::All,
             checkpoint: Some(checkpoint.clone()),
-            methods: METHOD_NAMES.iter().map(|s| s.to_string()).collect(),
+            methods: method_names().iter().map(|s| s.to_string()).collect(),
             settings: MethodSettings::default(),
+            method_options: Default::default(),
             limit: Some(job.episodes),
             json: Some(job.out.join("eval.json")),
             episodes: Some(job.out.join("episodes.jsonl")),
             out: Some(job.out.clone()),
             gallery_rows: 6,
+            goal_hint: false,
         },
         job.progress,
     )?;

@@ -19,7 +19,9 @@ use cofl_metrics::{
 use crate::checkpoint::Checkpoint;
 use crate::eval_regions::{RegionMasks, RegionScores, region_scores};
 use crate::io::{write_atomic, write_png};
-use crate::methods::{Episode, Method, MethodOutput, MethodSettings, method_by_name};
+use crate::methods::{
+    Episode, Method, MethodContext, MethodOptions, MethodOutput, MethodSettings, build_method,
+};
 use crate::render::{FlowStyle, Overlay, render};
 
 /// What to evaluate.
@@ -33,8 +35,10 @@ pub struct EvalJob {
     pub checkpoint: Option<PathBuf>,
     /// Method names, in table order.
     pub methods: Vec<String>,
-    /// Grid, rollout and planner settings.
+    /// Grid and rollout settings shared by the methods.
     pub settings: MethodSettings,
+    /// Each method's own options, by method name (`--method-opt NAME.KEY=VALUE`).
+    pub method_options: BTreeMap<String, MethodOptions>,
     /// Evaluate at most this many episodes, evenly spaced over the split (all when `None`).
     pub limit: Option<usize>,
     /// Write the JSON summary here.
@@ -46,6 +50,9 @@ pub struct EvalJob {
     pub out: Option<PathBuf>,
     /// Episodes (rows) in the gallery.
     pub gallery_rows: usize,
+    /// The goal-input diagnostic: paint the true goal band into every view before any method
+    /// sees it (`cofl_data::hint`), for models trained with `goal_hint = true`.
+    pub goal_hint: bool,
 }
 
 /// Mean metrics of one method over all evaluated episodes.
@@ -179,10 +186,25 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
         .as_deref()
         .map(Checkpoint::open)
         .transpose()?;
+    for name in job.method_options.keys() {
+        anyhow::ensure!(
+            job.methods.contains(name),
+            "--method-opt {name}.*: method {name} is not among --methods"
+        );
+    }
+    let no_options = MethodOptions::new();
     let mut methods: Vec<Box<dyn Method + '_>> = job
         .methods
         .iter()
-        .map(|m| method_by_name(m, checkpoint.as_ref(), job.settings, ds.labels()))
+        .map(|m| {
+            let ctx = MethodContext {
+                checkpoint: checkpoint.as_ref(),
+                settings: job.settings,
+                labels: ds.labels(),
+                options: job.method_options.get(m).unwrap_or(&no_options),
+            };
+            build_method(m, &ctx)
+        })
         .collect::<Result<_>>()?;
     let recs = ds.split(job.split);
     if recs.is_empty() {
@@ -203,7 +225,14 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     let mut gallery_rows: Vec<Vec<RgbImage>> = Vec::new();
     for (k, &i) in chosen.iter().enumerate() {
         let rec = recs[i];
-        let ep = Episode::from_record(&ds, rec)?;
+        let mut ep = Episode::from_record(&ds, rec)?;
+        if job.goal_hint {
+            cofl_data::hint::paint_goal_hint(
+                &mut ep.image,
+                &ep.annotation.goal.sources,
+                &ep.annotation.free,
+            );
+        }
         let reference_grid = ep.reference_grid(g)?;
         let masks = RegionMasks::new(&ep, g);
         let goal = ep.reference.last().copied().unwrap_or(ep.start);

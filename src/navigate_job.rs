@@ -102,7 +102,8 @@ pub fn run_navigate(job: &NavigateJob) -> Result<NavigateReport> {
             let traj = rollout(&mut grid, &job.starts, &job.rollout)?;
             (traj, grid.evaluated_nodes(), base)
         } else {
-            lazy_rollout(base, &job.starts, job.grid, job.halo, &job.rollout)?
+            let r = lazy_rollout(base, &job.starts, job.grid, job.halo, &job.rollout)?;
+            (r.trajectories, r.evaluated_nodes, r.field)
         };
         let t2 = Instant::now();
         ctx_t.push((t1 - t0).as_secs_f64() * 1e3);

@@ -299,6 +299,7 @@ pub fn run_train_paper(
             shuffle: true,
             prefetch: cfg.batch_size * 2,
             goal_grid: 0,
+            goal_hint: false,
         },
     };
     let cache = FeatureCache::new(&out.join("features"), towers, Arc::clone(&ds))?;

@@ -78,6 +78,10 @@ pub struct TrainConfig {
     /// pixel path keep their initialisation, which leaves the loaded model's output unchanged).
     /// Used once, when the run starts; a resumed run loads its own weights.
     pub init_from: Option<PathBuf>,
+    /// The goal-input diagnostic: paint the true goal band into every training and validation
+    /// view (`cofl_data::hint`). A model trained so must be evaluated with `cofl eval
+    /// --goal-hint`; it is a measurement of the field without grounding, not a method.
+    pub goal_hint: bool,
 }
 
 impl Default for TrainConfig {
@@ -104,6 +108,7 @@ impl Default for TrainConfig {
             val_sampler: None,
             val_queries: None,
             init_from: None,
+            goal_hint: false,
         }
     }
 }
@@ -552,6 +557,7 @@ pub fn run_train(
             } else {
                 0
             },
+            goal_hint: cfg.goal_hint,
         },
     };
     let mut preset = TinyPreset { cfg, tok, trainer };

@@ -10,7 +10,7 @@ use cofl::data::dataset::{Shard, SynthConfig};
 use cofl::data::loader::Split;
 use cofl::data_job::run_synth;
 use cofl::eval_job::{EvalJob, run_eval};
-use cofl::methods::{METHOD_NAMES, MethodSettings};
+use cofl::methods::{MethodSettings, method_names};
 use cofl::navigate_job::{NavigateJob, run_navigate};
 use cofl::rollout::RolloutParams;
 use cofl::train_job::{TrainConfig, run_train};
@@ -65,17 +65,19 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
         data: data.clone(),
         split: Split::Val,
         checkpoint: Some(run.clone()),
-        methods: METHOD_NAMES.iter().map(|s| s.to_string()).collect(),
+        methods: method_names().iter().map(|s| s.to_string()).collect(),
         settings: MethodSettings {
             grid: 24,
             rollout: RolloutParams::default(),
             ..MethodSettings::default()
         },
+        method_options: Default::default(),
         limit: Some(8),
         json: Some(json.clone()),
         episodes: Some(out.join("episodes.jsonl")),
         out: Some(out.clone()),
         gallery_rows: 3,
+        goal_hint: false,
     };
     let r = run_eval(&job, false).unwrap();
     assert!(out.join("table.md").is_file());
@@ -85,7 +87,7 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
     assert!(gallery.width() > 5 * 224 && gallery.height() > 3 * 224);
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    for name in METHOD_NAMES {
+    for name in method_names() {
         let m = &doc["methods"][name];
         for key in ["fge", "cr", "curv", "latency_ms"] {
             let v = m[key].as_f64().unwrap_or(f64::NAN);
@@ -111,7 +113,7 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
     // The naive line ends on the true goal by construction.
     assert!(doc["methods"]["naive"]["fge"].as_f64().unwrap() < 1e-9);
     assert_eq!(doc["methods"]["naive"]["outcomes"]["success"], 1.0);
-    for name in METHOD_NAMES {
+    for name in method_names() {
         let shares = doc["methods"][name]["outcomes"].as_object().unwrap();
         let total: f64 = shares.values().map(|v| v.as_f64().unwrap()).sum();
         assert!((total - 1.0).abs() < 1e-9, "{name}: {shares:?}");
@@ -264,11 +266,13 @@ fn paper_preset_trains_the_head_on_cached_frozen_features_and_evaluates() {
             grid: 16,
             ..MethodSettings::default()
         },
+        method_options: Default::default(),
         limit: Some(4),
         json: None,
         episodes: None,
         out: None,
         gallery_rows: 1,
+        goal_hint: false,
     };
     let e = run_eval(&job, false).unwrap();
     let (_, s) = &e.summaries[0];

@@ -280,13 +280,13 @@ fn report_training(r: &cofl::train_job::TrainReport) -> Result<()> {
 
 pub(super) fn eval(a: EvalArgs) -> Result<()> {
     use cofl::eval_job::{EvalJob, run_eval};
-    use cofl::methods::{METHOD_NAMES, MethodSettings};
+    use cofl::methods::{MethodSettings, REGISTRY, parse_method_opts};
     let methods = match a.methods {
         Some(m) => m,
-        None => METHOD_NAMES
+        None => REGISTRY
             .iter()
-            .filter(|n| **n != "cofl" || a.checkpoint.is_some())
-            .map(|s| s.to_string())
+            .filter(|e| !e.needs_checkpoint || a.checkpoint.is_some())
+            .map(|e| e.name.to_string())
             .collect(),
     };
     anyhow::ensure!(a.grid >= 2, "--grid must be at least 2");
@@ -299,13 +299,14 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
             grid: a.grid,
             halo: a.halo,
             rollout: a.rule.params()?,
-            ..MethodSettings::default()
         },
+        method_options: parse_method_opts(&a.method_opt)?,
         limit: a.limit,
         json: a.json,
         episodes: a.episodes,
         out: a.out,
         gallery_rows: a.gallery,
+        goal_hint: a.goal_hint,
     };
     let r = run_eval(&job, !a.quiet)?;
     print!("{}", r.table.to_markdown());

@@ -98,10 +98,13 @@ struct EvalArgs {
     /// or a training run directory (RUN/best holds its best-validation weights).
     #[arg(long, value_name = "RUN")]
     checkpoint: Option<PathBuf>,
-    /// Methods, comma-separated: cofl, gt, naive, planner (default: all; cofl only with
-    /// --checkpoint).
-    #[arg(long, value_delimiter = ',')]
+    /// Methods, comma-separated (default: every registered method; those that need one only
+    /// with --checkpoint).
+    #[arg(long, value_delimiter = ',', long_help = methods_long_help())]
     methods: Option<Vec<String>>,
+    /// A method's own option, NAME.KEY=VALUE (repeatable), e.g. planner.grid=64.
+    #[arg(long, value_name = "NAME.KEY=VALUE")]
+    method_opt: Vec<String>,
     /// Query grid side g̃ (also the grid of AE and ME).
     #[arg(long, default_value_t = 100)]
     grid: usize,
@@ -125,6 +128,9 @@ struct EvalArgs {
     /// Episodes (rows) in the gallery.
     #[arg(long, default_value_t = 6)]
     gallery: usize,
+    /// Diagnostic: paint the true goal into every view (for models trained with goal_hint = true).
+    #[arg(long)]
+    goal_hint: bool,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -284,6 +290,21 @@ struct TrainArgs {
 }
 
 /// `90s`, `30m`, `2h` or a plain number of seconds → seconds (positive, at most 1e7).
+/// `--methods`'s long help: the registry, one line per method.
+fn methods_long_help() -> String {
+    let mut text = String::from(
+        "Methods, comma-separated (default: every registered method; those that need one only \
+         with --checkpoint). Registered:",
+    );
+    for e in cofl::methods::REGISTRY {
+        text.push_str(&format!("\n  {:<8} {}", e.name, e.help));
+        if !e.options.is_empty() {
+            text.push_str(&format!(" [--method-opt {}.KEY: {}]", e.name, e.options));
+        }
+    }
+    text
+}
+
 fn parse_duration(text: &str) -> std::result::Result<f64, String> {
     let t = text.trim();
     let (num, unit) = match t.char_indices().last() {

@@ -8,6 +8,7 @@
 pub mod dataset;
 mod error;
 pub mod f16npy;
+pub mod hint;
 pub mod import;
 pub mod loader;
 pub mod render;

@@ -64,6 +64,8 @@ pub struct LoaderConfig {
     pub prefetch: usize,
     /// Side of the goal grid of [`Example::goal_grid`] (0: none).
     pub goal_grid: usize,
+    /// Paint the true goal into every view ([`crate::hint`]; the goal-input diagnostic).
+    pub goal_hint: bool,
 }
 
 impl Default for LoaderConfig {
@@ -76,6 +78,7 @@ impl Default for LoaderConfig {
             shuffle: true,
             prefetch: 32,
             goal_grid: 0,
+            goal_hint: false,
         }
     }
 }
@@ -214,8 +217,11 @@ impl Dataset {
         cfg: &LoaderConfig,
         rng_seed: u64,
     ) -> Result<Example> {
+        let mut hint = None;
         let (flow, goal) = match &rec.field {
-            Some(f) if cfg.goal_grid == 0 => (crate::f16npy::read(&self.root.join(f))?, Vec::new()),
+            Some(f) if cfg.goal_grid == 0 && !cfg.goal_hint => {
+                (crate::f16npy::read(&self.root.join(f))?, Vec::new())
+            }
             _ => {
                 let semantic = self.semantic(rec)?;
                 let a = annotate(&semantic.view(), &self.labels, &rec.target, &self.annotate)?;
@@ -224,10 +230,16 @@ impl Dataset {
                 } else {
                     Vec::new()
                 };
+                if cfg.goal_hint {
+                    hint = Some((a.goal.sources, a.free));
+                }
                 (a.flow, goal)
             }
         };
-        let img = self.image(rec)?;
+        let mut img = self.image(rec)?;
+        if let Some((sources, free)) = &hint {
+            crate::hint::paint_goal_hint(&mut img, sources, free);
+        }
         let image =
             if img.width() as usize == cfg.image_size && img.height() as usize == cfg.image_size {
                 img

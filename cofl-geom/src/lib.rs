@@ -30,5 +30,6 @@ pub mod math;
 pub mod polyline;
 mod radix_heap;
 pub mod rasterize;
+pub mod reachability;
 
 pub use error::{GeomError, Result};

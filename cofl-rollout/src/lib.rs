@@ -14,6 +14,7 @@
 mod error;
 mod euler;
 mod field;
+mod lazy;
 mod replan;
 
 pub use error::{Result, RolloutError};
@@ -22,4 +23,5 @@ pub use euler::{
     check_starts, rollout,
 };
 pub use field::{DenseGrid, FlowField, FnField, LazyGrid, RasterField, grid_node_point};
+pub use lazy::{DEFAULT_HALO, LazyRollout, lazy_rollout};
 pub use replan::{Plan, Replanner};

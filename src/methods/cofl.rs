@@ -1,0 +1,70 @@
+//! `cofl`: the trained CoFL model — context once, a lazy `g̃ × g̃` query grid, Euler rollout.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use cofl_rollout::{DenseGrid, lazy_rollout};
+
+use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
+use crate::checkpoint::Checkpoint;
+
+/// The registry line.
+pub(super) const ENTRY: MethodEntry = MethodEntry {
+    name: "cofl",
+    help: "the trained CoFL model of --checkpoint (lazy query grid, Euler rollout)",
+    options: "",
+    needs_checkpoint: true,
+    build: |ctx| {
+        let checkpoint = ctx
+            .checkpoint
+            .ok_or_else(|| anyhow::anyhow!("method cofl needs --checkpoint"))?;
+        Ok(Box::new(CoflMethod::new(checkpoint, ctx.settings)))
+    },
+};
+
+/// The trained model.
+pub struct CoflMethod<'a> {
+    checkpoint: &'a Checkpoint,
+    settings: MethodSettings,
+}
+
+impl<'a> CoflMethod<'a> {
+    /// CoFL from `checkpoint`.
+    pub fn new(checkpoint: &'a Checkpoint, settings: MethodSettings) -> Self {
+        Self {
+            checkpoint,
+            settings,
+        }
+    }
+}
+
+impl Method for CoflMethod<'_> {
+    fn name(&self) -> &str {
+        "cofl"
+    }
+    fn display_name(&self) -> &str {
+        "CoFL (ours)"
+    }
+    fn head_params(&self) -> Option<usize> {
+        Some(self.checkpoint.head_param_count())
+    }
+    fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
+        let t = Instant::now();
+        let base = self.checkpoint.field(&ep.image, &ep.instruction)?;
+        let mut r = lazy_rollout(
+            base,
+            &[ep.start],
+            self.settings.grid,
+            self.settings.halo,
+            &self.settings.rollout,
+        )?;
+        let latency_ms = t.elapsed().as_secs_f64() * 1e3;
+        let dense = DenseGrid::new(&mut r.field, self.settings.grid)?;
+        Ok(MethodOutput {
+            trajectory: r.trajectories.get(0).to_vec(),
+            field: Some(dense.to_raster()),
+            latency_ms,
+            evaluated_nodes: Some(r.evaluated_nodes),
+        })
+    }
+}
