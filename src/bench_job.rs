@@ -79,9 +79,8 @@ pub struct BenchReport {
     pub markdown: String,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+fn median(v: Vec<f64>) -> f64 {
+    cofl_metrics::median(v).unwrap_or(f64::NAN)
 }
 
 /// A short description of this machine (CPU model, cores, the thread setting).

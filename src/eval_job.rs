@@ -14,6 +14,7 @@ use cofl_geom::bilinear::VectorSampler;
 pub use cofl_metrics::Outcome;
 use cofl_metrics::{
     DEFAULT_K, EpisodeRecord, OutcomeThresholds, Table, classify, classify_path, episode_metrics,
+    mean,
 };
 
 use crate::checkpoint::Checkpoint;
@@ -106,11 +107,6 @@ pub struct EvalReport {
     pub outcomes: Vec<Outcome>,
     /// Where the gallery was written.
     pub gallery: Option<PathBuf>,
-}
-
-fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
-    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
-    (n > 0).then(|| s / n as f64)
 }
 
 /// Means per method name (the JSON summary); `outcomes` and `regions` are aligned with

@@ -116,12 +116,10 @@ pub fn summarize(episodes: &[GtEpisode], params: &RolloutParams) -> Result<RuleS
         }
     }
     let n = episodes.len().max(1) as f64;
-    let mut sorted = fges.clone();
-    sorted.sort_by(f64::total_cmp);
     Ok(RuleSummary {
         episodes: episodes.len(),
         fge: fges.iter().sum::<f64>() / n,
-        fge_median: sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN),
+        fge_median: cofl_metrics::median(fges.iter().copied()).unwrap_or(f64::NAN),
         cr: cr / n,
         curv: curv / n,
         plr: plr / n_plr.max(1) as f64,

@@ -26,6 +26,7 @@ pub mod methods;
 pub mod metrics_job;
 pub mod navigate_job;
 pub mod paper_train;
+pub mod presets;
 pub mod render;
 pub mod render_job;
 pub mod rollout_job;

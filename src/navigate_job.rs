@@ -74,9 +74,8 @@ pub struct NavigateReport {
     pub render: Option<String>,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+fn median(v: Vec<f64>) -> f64 {
+    cofl_metrics::median(v).unwrap_or(f64::NAN)
 }
 
 /// Run the job.

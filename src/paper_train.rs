@@ -13,71 +13,16 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use ndarray::{Array1, Array2, Ix1, Ix2};
-use serde::{Deserialize, Serialize};
 
 use cofl_data::dataset::SampleRecord;
 use cofl_data::loader::{Dataset, Example, LoaderConfig, Split};
-use cofl_data::sampler::QuerySampler;
-use cofl_model::cofl::CoflConfig;
 use cofl_model::features::{FeatureBatch, FrozenSiglip, HeadTrainer, TextFeatures, Tokens};
-use cofl_model::train::AdamWConfig;
 use cofl_model::trainer::StepStats;
 
 use crate::io::{read_npy, write_atomic, write_atomic_npy};
 use crate::train_job::{LoopSettings, Preset, TrainReport, resume_state, train_loop};
 
-/// Configuration of a paper-preset run (its `config.json`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PaperTrainConfig {
-    /// Always `"paper"` (tells checkpoints of the two presets apart).
-    pub preset: String,
-    /// The SigLIP (2) checkpoint directory (absolute once the run starts).
-    pub siglip: PathBuf,
-    /// The head; its vision and text widths are set from the towers.
-    pub model: CoflConfig,
-    /// Optimiser (the paper: lr 1e-4, weight decay 1e-5).
-    pub optim: AdamWConfig,
-    /// Epochs.
-    pub epochs: usize,
-    /// Examples per step (the paper: 32).
-    pub batch_size: usize,
-    /// `N_s` (the paper: 1000).
-    pub queries: usize,
-    /// Query sampler (the paper: stratified).
-    pub sampler: QuerySampler,
-    /// Linear warmup steps.
-    pub warmup_steps: usize,
-    /// Final learning rate as a fraction of the peak.
-    pub min_lr_ratio: f64,
-    /// Global gradient-norm clip.
-    pub clip: f64,
-    /// Seed.
-    pub seed: u64,
-}
-
-impl Default for PaperTrainConfig {
-    fn default() -> Self {
-        Self {
-            preset: "paper".into(),
-            siglip: PathBuf::new(),
-            model: CoflConfig::paper(),
-            optim: AdamWConfig {
-                lr: 1e-4,
-                weight_decay: 1e-5,
-                ..AdamWConfig::default()
-            },
-            epochs: 50,
-            batch_size: 32,
-            queries: 1000,
-            sampler: QuerySampler::Stratified { grid: 16 },
-            warmup_steps: 500,
-            min_lr_ratio: 0.01,
-            clip: 1.0,
-            seed: 0,
-        }
-    }
-}
+pub use crate::presets::PaperTrainConfig;
 
 /// FNV-1a of `text`, as 16 hex digits (cache file names).
 fn key(text: &str) -> String {

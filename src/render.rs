@@ -77,35 +77,11 @@ pub fn viridis(t: f32) -> Rgb {
     [0, 1, 2].map(|k| (a[k] + f * (b[k] - a[k])).round() as u8)
 }
 
-/// Colour a semantic map with the table's colours (a fixed hash palette for labels without one).
+/// Colour a semantic map with the table's colours (a fixed hash palette for labels without one,
+/// [`cofl_data::render::hashed_label_color`]); the colouring is
+/// [`cofl_data::render::colorize_labels`].
 pub fn colorize_semantic(semantic: &ArrayView2<u16>, labels: &LabelMap) -> RgbImage {
-    let lut = |v: u16| -> Rgb {
-        labels
-            .get(u32::from(v))
-            .and_then(|e| e.color.as_deref())
-            .and_then(parse_hex)
-            .unwrap_or_else(|| {
-                let x = u32::from(v).wrapping_mul(2_654_435_761);
-                [
-                    (x >> 8) as u8 | 0x40,
-                    (x >> 16) as u8 | 0x40,
-                    (x >> 24) as u8 | 0x40,
-                ]
-            })
-    };
-    let (h, w) = semantic.dim();
-    RgbImage::from_fn(w as u32, h as u32, |x, y| {
-        image::Rgb(lut(semantic[[y as usize, x as usize]]))
-    })
-}
-
-fn parse_hex(s: &str) -> Option<Rgb> {
-    let s = s.strip_prefix('#')?;
-    if s.len() != 6 {
-        return None;
-    }
-    let p = |i: usize| u8::from_str_radix(&s[i..i + 2], 16).ok();
-    Some([p(0)?, p(2)?, p(4)?])
+    cofl_data::render::colorize_labels(semantic, labels, cofl_data::render::hashed_label_color)
 }
 
 /// A free mask as a background: light floor, dark obstacles.

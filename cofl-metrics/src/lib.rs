@@ -62,6 +62,7 @@ mod episode;
 mod error;
 mod field;
 mod outcome;
+mod stats;
 mod table;
 mod trajectory;
 
@@ -69,6 +70,7 @@ pub use episode::{EpisodeMetrics, episode_metrics};
 pub use error::{MetricsError, Result};
 pub use field::{FIELD_EPS, angular_error_deg, angular_error_masked_deg, magnitude_error};
 pub use outcome::{Outcome, OutcomeThresholds, classify, classify_path, distance_to_polyline};
+pub use stats::{mean, median};
 pub use table::{DatasetBlock, EpisodeRecord, MethodRow, SectionInfo, SectionStats, Stats, Table};
 pub use trajectory::{
     DEFAULT_K, SEGMENT_EPS, cell_index, collision, curvature, fge, path_length, plr, resample,

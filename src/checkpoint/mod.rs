@@ -1,0 +1,253 @@
+//! A trained checkpoint directory (`config.json`, `model.safetensors` and what its kind needs,
+//! as `cofl train` writes into its run directory and its `best/`, and as shipped in
+//! `models/cofl-tiny/`) loaded for inference.
+//!
+//! Checkpoints open through a registry of kinds, like methods: the `"preset"` field of
+//! `config.json` names the kind (absent: `tiny`, the format of the first checkpoints) and
+//! [`CHECKPOINT_KINDS`] maps it to a loader. A trained baseline is one more file and one more
+//! line there; a method that needs its own kind asks [`Checkpoint::model`] for it by downcasting.
+
+mod paper;
+mod tiny;
+
+use std::any::Any;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use image::RgbImage;
+use image::imageops::FilterType;
+
+use cofl_model::cofl::ContextField;
+
+pub use paper::PaperModel;
+pub use tiny::TinyModel;
+
+use crate::presets::{PaperTrainConfig, TrainConfig};
+
+/// The checkpoint shipped with the repository (relative to the workspace root).
+pub const SHIPPED_CHECKPOINT: &str = "models/cofl-tiny";
+
+/// The shipped checkpoint's directory: `models/cofl-tiny` under the current directory when it
+/// exists there, else under this crate's source tree (for `cargo run` from anywhere in it).
+pub fn shipped_checkpoint_dir() -> PathBuf {
+    let local = PathBuf::from(SHIPPED_CHECKPOINT);
+    if local.join("model.safetensors").is_file() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_CHECKPOINT)
+}
+
+/// A model loaded from a checkpoint directory.
+pub trait CheckpointModel: Send + Sync {
+    /// The kind's name (the `"preset"` of `config.json`).
+    fn kind(&self) -> &'static str;
+    /// All parameters.
+    fn param_count(&self) -> usize;
+    /// Head parameters (for CoFL: fusion stack + query decoder), Table I's column.
+    fn head_param_count(&self) -> usize;
+    /// The flow field of (`image`, `instruction`), for kinds that have one.
+    fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
+        let _ = (image, instruction);
+        bail!("a checkpoint of kind {} has no flow field", self.kind())
+    }
+    /// The concrete model, for [`Checkpoint::model`].
+    fn as_any(&self) -> &dyn Any;
+}
+
+/// Opens the checkpoint in `dir` whose parsed `config.json` (at `config_path`) is `config`.
+pub type OpenCheckpoint = fn(
+    dir: &Path,
+    config_path: &Path,
+    config: serde_json::Value,
+) -> Result<Box<dyn CheckpointModel>>;
+
+/// One line of the checkpoint registry.
+#[derive(Debug, Clone, Copy)]
+pub struct CheckpointKind {
+    /// The `"preset"` value of `config.json`.
+    pub name: &'static str,
+    /// The loader.
+    pub open: OpenCheckpoint,
+}
+
+/// Every checkpoint kind.
+pub const CHECKPOINT_KINDS: &[CheckpointKind] = &[tiny::KIND, paper::KIND];
+
+/// The kind assumed when `config.json` has no `"preset"`.
+pub const DEFAULT_KIND: &str = "tiny";
+
+/// A loaded checkpoint.
+pub struct Checkpoint {
+    dir: PathBuf,
+    model: Box<dyn CheckpointModel>,
+}
+
+impl std::fmt::Debug for Checkpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Checkpoint")
+            .field("dir", &self.dir)
+            .field("preset", &self.preset())
+            .field("parameters", &self.param_count())
+            .finish()
+    }
+}
+
+/// Normalised `[3, S, S]` pixels of `img` resized to `size²` exactly as the training loader
+/// does (bilinear), then `(x/255 − 0.5)/0.5`.
+pub fn model_pixels(img: &RgbImage, size: usize) -> Vec<f32> {
+    let resized;
+    let img = if img.width() as usize == size && img.height() as usize == size {
+        img
+    } else {
+        resized = image::imageops::resize(img, size as u32, size as u32, FilterType::Triangle);
+        &resized
+    };
+    let raw = img.as_raw();
+    let mut px = Vec::with_capacity(3 * size * size);
+    for c in 0..3 {
+        px.extend((0..size * size).map(|i| (f32::from(raw[3 * i + c]) / 255.0 - 0.5) / 0.5));
+    }
+    px
+}
+
+impl Checkpoint {
+    /// Load `dir` through the loader of its kind. Errors name the directory and the missing or
+    /// malformed file.
+    pub fn open(dir: &Path) -> Result<Self> {
+        if !dir.is_dir() {
+            bail!(
+                "{}: not a directory (expected a cofl checkpoint)",
+                dir.display()
+            );
+        }
+        let cfg_path = dir.join("config.json");
+        let cfg_text = read_file(&cfg_path)?;
+        let weights = dir.join("model.safetensors");
+        if !weights.is_file() {
+            bail!("{}: missing", weights.display());
+        }
+        let value: serde_json::Value = serde_json::from_str(&cfg_text)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
+        let kind = match value.get("preset") {
+            None => DEFAULT_KIND,
+            Some(serde_json::Value::String(s)) => s.as_str(),
+            Some(other) => bail!(
+                "{}: \"preset\" must be a string, not {other}",
+                cfg_path.display()
+            ),
+        };
+        let entry = CHECKPOINT_KINDS
+            .iter()
+            .find(|k| k.name == kind)
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "{}: unknown checkpoint kind \"preset\": {kind:?} (known: {})",
+                    cfg_path.display(),
+                    CHECKPOINT_KINDS
+                        .iter()
+                        .map(|k| k.name)
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
+            })?;
+        let model = (entry.open)(dir, &cfg_path, value)?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            model,
+        })
+    }
+
+    /// The directory it was loaded from.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The kind (`tiny`, `paper`, …).
+    pub fn preset(&self) -> &'static str {
+        self.model.kind()
+    }
+
+    /// The loaded model as its concrete type `M`, when it is one.
+    pub fn model<M: 'static>(&self) -> Option<&M> {
+        self.model.as_any().downcast_ref()
+    }
+
+    /// The tiny preset's training configuration (`None` for another kind).
+    pub fn tiny_config(&self) -> Option<&TrainConfig> {
+        self.model::<TinyModel>().map(|m| &m.config)
+    }
+
+    /// The paper preset's training configuration (`None` for another kind).
+    pub fn paper_config(&self) -> Option<&PaperTrainConfig> {
+        self.model::<PaperModel>().map(|m| &m.config)
+    }
+
+    /// Head parameters (fusion stack + query decoder), Table I's column.
+    pub fn head_param_count(&self) -> usize {
+        self.model.head_param_count()
+    }
+
+    /// All parameters.
+    pub fn param_count(&self) -> usize {
+        self.model.param_count()
+    }
+
+    /// The flow field of (`image`, `instruction`): preprocessing, tokenization, encoders and
+    /// fusion run once here; the field then answers batched point queries.
+    pub fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
+        self.model
+            .field(image, instruction)
+            .with_context(|| format!("{}", self.dir.display()))
+    }
+}
+
+/// The text of a checkpoint file, with an error naming it.
+fn read_file(p: &Path) -> Result<String> {
+    std::fs::read_to_string(p).with_context(|| {
+        format!(
+            "{}: cannot read (not a cofl checkpoint directory?)",
+            p.display()
+        )
+    })
+}
+
+/// The example BEV image shipped in `assets/` with an instruction and a start.
+#[derive(Debug, Clone)]
+pub struct ShippedExample {
+    /// `assets/example_bev.png`.
+    pub image: PathBuf,
+    /// Its semantic map, `assets/example_sem.png`.
+    pub semantic: PathBuf,
+    /// The instruction.
+    pub instruction: String,
+    /// The start, normalized.
+    pub start: [f64; 2],
+}
+
+/// The shipped example (`assets/example.json`), found like [`shipped_checkpoint_dir`].
+pub fn shipped_example() -> ShippedExample {
+    let local = PathBuf::from("assets");
+    let dir = if local.join("example.json").is_file() {
+        local
+    } else {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("assets")
+    };
+    #[derive(serde::Deserialize)]
+    struct Meta {
+        instruction: String,
+        start: [f64; 2],
+    }
+    let meta: Option<Meta> = std::fs::read_to_string(dir.join("example.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let (instruction, start) = meta.map_or_else(
+        || ("go to the sofa".to_string(), [0.5, 0.5]),
+        |m| (m.instruction, m.start),
+    );
+    ShippedExample {
+        image: dir.join("example_bev.png"),
+        semantic: dir.join("example_sem.png"),
+        instruction,
+        start,
+    }
+}
