@@ -113,7 +113,7 @@ pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
             epochs: job.train_epochs,
             budget_s: None,
             init_from: None,
-            optim: cofl_model::train::AdamWConfig {
+            optim: cofl_model::optim::AdamWConfig {
                 lr: SCRATCH_PEAK_LR,
                 ..shipped.optim
             },

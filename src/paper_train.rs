@@ -16,8 +16,8 @@ use ndarray::{Array1, Array2, Ix1, Ix2};
 
 use cofl_data::dataset::SampleRecord;
 use cofl_data::loader::{Dataset, Example, LoaderConfig, Split};
-use cofl_model::features::{FeatureBatch, FrozenSiglip, HeadTrainer, TextFeatures, Tokens};
-use cofl_model::trainer::StepStats;
+use cofl_model::paper_trainer::{FeatureBatch, FrozenSiglip, HeadTrainer, TextFeatures, Tokens};
+use cofl_model::tiny_trainer::StepStats;
 
 use crate::io::{read_npy, write_atomic, write_atomic_npy};
 use crate::train_job::{LoopSettings, Preset, TrainReport, resume_state, train_loop};
@@ -245,6 +245,7 @@ pub fn run_train_paper(
             prefetch: cfg.batch_size * 2,
             goal_grid: 0,
             goal_hint: false,
+            semantic_grid: 0,
         },
     };
     let cache = FeatureCache::new(&out.join("features"), towers, Arc::clone(&ds))?;

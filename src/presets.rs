@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use cofl_data::sampler::QuerySampler;
 use cofl_model::cofl::{CoflConfig, TinyEncoderConfig};
-use cofl_model::train::AdamWConfig;
+use cofl_model::optim::AdamWConfig;
 
 /// Everything a training run is made of (saved as the run's `config.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,6 +46,11 @@ pub struct TrainConfig {
     /// cell against the share of the goal band in it; needs `encoders.pixel_channels > 0`).
     /// 0 = off; the validation loss never includes it.
     pub dense_goal_weight: f64,
+    /// Weight of the pixel path's dense semantic loss (cross-entropy of one logit per class per
+    /// stride-4 cell against the view's semantic label at the cell centre; needs
+    /// `encoders.pixel_channels > 0` and `encoders.semantic_classes` ≥ the dataset's label
+    /// count). 0 = off; the validation loss never includes it.
+    pub semantic_weight: f64,
     /// Wall-clock budget of the run in seconds (`--budget`): the run ends when its training time
     /// (summed over invocations) reaches it, and the cosine schedule runs over that time instead
     /// of over `epochs`. `None`: `epochs` epochs.
@@ -87,6 +92,7 @@ impl Default for TrainConfig {
             seed: 0,
             goal_weight: 0.0,
             dense_goal_weight: 0.0,
+            semantic_weight: 0.0,
             budget_s: None,
             val_sampler: None,
             val_queries: None,

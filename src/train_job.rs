@@ -16,9 +16,9 @@ use serde::{Deserialize, Serialize};
 
 use cofl_data::loader::{Dataset, Example, LoaderConfig, Split};
 use cofl_data::sampler::QuerySampler;
+use cofl_model::optim::CosineSchedule;
+use cofl_model::tiny_trainer::{HostBatch, StepStats, TinyTrainer};
 use cofl_model::tokenizer::{build_word_tokenizer, encode, instruction_words};
-use cofl_model::train::CosineSchedule;
-use cofl_model::trainer::{HostBatch, StepStats, TinyTrainer};
 
 use crate::io::{write_atomic, write_png};
 
@@ -62,6 +62,8 @@ struct LogLine {
     loss_goal: f64,
     #[serde(default)]
     loss_dense_goal: f64,
+    #[serde(default)]
+    loss_semantic: f64,
     #[serde(default)]
     elapsed_s: f64,
 }
@@ -152,6 +154,15 @@ fn to_batch(
             Vec::new()
         },
         dense_goal_weight: cfg.dense_goal_weight,
+        semantic: if cfg.semantic_weight > 0.0 {
+            examples
+                .iter()
+                .flat_map(|e| e.semantic.iter().map(|&c| u32::from(c)))
+                .collect()
+        } else {
+            Vec::new()
+        },
+        semantic_weight: cfg.semantic_weight,
     })
 }
 
@@ -298,6 +309,7 @@ pub(crate) fn train_loop(
                 samples_per_s: chunk.len() as f64 / t.elapsed().as_secs_f64().max(1e-9),
                 loss_goal: st.loss_goal,
                 loss_dense_goal: st.loss_dense_goal,
+                loss_semantic: st.loss_semantic,
                 elapsed_s: state.elapsed_s,
             };
             use std::io::Write;
@@ -414,6 +426,21 @@ pub fn run_train(
             );
         }
     }
+    if cfg.semantic_weight > 0.0 {
+        let labels = ds
+            .labels()
+            .entries()
+            .iter()
+            .map(|e| e.index + 1)
+            .max()
+            .unwrap_or(0) as usize;
+        if cfg.encoders.pixel_channels == 0 || cfg.encoders.semantic_classes < labels {
+            bail!(
+                "semantic_weight > 0 needs encoders.pixel_channels > 0 and encoders.semantic_classes >= {labels} (the label indices of {})",
+                data.display()
+            );
+        }
+    }
     if let Some(b) = cfg.budget_s
         && !(b.is_finite() && b > 0.0 && b <= 1e7)
     {
@@ -473,6 +500,11 @@ pub fn run_train(
                 0
             },
             goal_hint: cfg.goal_hint,
+            semantic_grid: if cfg.semantic_weight > 0.0 {
+                cfg.image_size / 4
+            } else {
+                0
+            },
         },
     };
     let mut preset = TinyPreset { cfg, tok, trainer };

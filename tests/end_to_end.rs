@@ -190,7 +190,7 @@ fn the_shipped_model_navigates_the_shipped_example() {
 
 #[test]
 fn paper_preset_trains_the_head_on_cached_frozen_features_and_evaluates() {
-    use cofl::model::features::write_random_siglip;
+    use cofl::model::paper_trainer::write_random_siglip;
     use cofl::model::siglip::SiglipConfig;
     use cofl::paper_train::{PaperTrainConfig, run_train_paper};
     let d = scratch("paper");

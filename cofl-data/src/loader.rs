@@ -66,6 +66,8 @@ pub struct LoaderConfig {
     pub goal_grid: usize,
     /// Paint the true goal into every view ([`crate::hint`]; the goal-input diagnostic).
     pub goal_hint: bool,
+    /// Side of the grid of [`Example::semantic`] (0: none).
+    pub semantic_grid: usize,
 }
 
 impl Default for LoaderConfig {
@@ -79,6 +81,7 @@ impl Default for LoaderConfig {
             prefetch: 32,
             goal_grid: 0,
             goal_hint: false,
+            semantic_grid: 0,
         }
     }
 }
@@ -103,6 +106,24 @@ pub struct Example {
     /// With [`LoaderConfig::goal_grid`] `= g > 0`: the share of the goal's source pixels in each
     /// cell of a `g × g` grid over the view, row-major (sums to 1); empty otherwise.
     pub goal_grid: Vec<f32>,
+    /// With [`LoaderConfig::semantic_grid`] `= g > 0`: the semantic label at the centre of each
+    /// cell of a `g × g` grid over the view, row-major; empty otherwise.
+    pub semantic: Vec<u16>,
+}
+
+/// The label of `semantic` at the centre of each cell of a `g × g` grid, row-major (cell
+/// `(i, j)` reads pixel `(⌊(i + ½)·H/g⌋, ⌊(j + ½)·W/g⌋)`).
+pub fn semantic_grid(semantic: &Array2<u16>, g: usize) -> Vec<u16> {
+    let (h, w) = semantic.dim();
+    let mut out = Vec::with_capacity(g * g);
+    for i in 0..g {
+        let r = (((2 * i + 1) * h) / (2 * g)).min(h.saturating_sub(1));
+        for j in 0..g {
+            let c = (((2 * j + 1) * w) / (2 * g)).min(w.saturating_sub(1));
+            out.push(semantic[[r, c]]);
+        }
+    }
+    out
 }
 
 /// The share of the `true` pixels of `sources` in each cell of a `g × g` grid, row-major (cell
@@ -218,12 +239,19 @@ impl Dataset {
         rng_seed: u64,
     ) -> Result<Example> {
         let mut hint = None;
+        let mut labels = Vec::new();
         let (flow, goal) = match &rec.field {
             Some(f) if cfg.goal_grid == 0 && !cfg.goal_hint => {
+                if cfg.semantic_grid > 0 {
+                    labels = semantic_grid(&self.semantic(rec)?, cfg.semantic_grid);
+                }
                 (crate::f16npy::read(&self.root.join(f))?, Vec::new())
             }
             _ => {
                 let semantic = self.semantic(rec)?;
+                if cfg.semantic_grid > 0 {
+                    labels = semantic_grid(&semantic, cfg.semantic_grid);
+                }
                 let a = annotate(&semantic.view(), &self.labels, &rec.target, &self.annotate)?;
                 let goal = if cfg.goal_grid > 0 {
                     goal_grid(&a.goal.sources, cfg.goal_grid)
@@ -268,6 +296,7 @@ impl Dataset {
             queries,
             targets,
             goal_grid: goal,
+            semantic: labels,
         })
     }
 
@@ -360,6 +389,19 @@ pub fn read_semantic(path: &Path) -> Result<Array2<u16>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn semantic_grid_reads_each_cell_centre() {
+        let sem = Array2::from_shape_fn((8, 12), |(r, c)| (r * 100 + c) as u16);
+        // 4 × 4 cells of 2 × 3 pixels: centres at rows 1, 3, 5, 7 and columns 1, 4, 7, 10.
+        let g = semantic_grid(&sem, 4);
+        let want: Vec<u16> = [1, 3, 5, 7]
+            .iter()
+            .flat_map(|r| [1, 4, 7, 10].map(|c| (r * 100 + c) as u16))
+            .collect();
+        assert_eq!(g, want);
+        assert_eq!(semantic_grid(&sem, 1), vec![4 * 100 + 6]);
+    }
 
     #[test]
     fn goal_grid_counts_the_share_of_sources_per_cell() {

@@ -3,6 +3,8 @@
 //! World frame: metres, `x` right (east), `y` down (south) in the top-down view, `z` up; the floor
 //! is `z = 0`. A scene covers `[0, width_m] × [0, height_m]`.
 
+use std::f64::consts::PI;
+
 use serde::{Deserialize, Serialize};
 
 /// The kind of a room; furniture is placed by room type.
@@ -143,4 +145,91 @@ pub struct Scene {
     pub objects: Vec<Object>,
     /// Materials.
     pub materials: Materials,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Footprint geometry: the footprint tests of objects and walls, and footprint polygons.
+
+/// Whether the world point `p` lies in `obj`'s footprint (its box or ellipse).
+pub fn object_contains(obj: &Object, p: [f64; 2]) -> bool {
+    let (s, c) = obj.yaw.sin_cos();
+    let dx = p[0] - obj.center[0];
+    let dy = p[1] - obj.center[1];
+    let lx = c * dx + s * dy;
+    let ly = -s * dx + c * dy;
+    shape_contains(obj.shape, obj.half, [lx, ly])
+}
+
+/// Whether the world point `p` lies in the footprint of `wall`: the rectangle of points within
+/// `thickness / 2` of the segment `a–b`, measured perpendicular to it, and between its ends (no
+/// end caps; the generator extends segments so that corners and T-junctions are closed).
+pub fn wall_contains(wall: &Wall, p: [f64; 2]) -> bool {
+    let dx = wall.b[0] - wall.a[0];
+    let dy = wall.b[1] - wall.a[1];
+    let len = dx.hypot(dy);
+    if len <= 0.0 {
+        return false;
+    }
+    let (ux, uy) = (dx / len, dy / len);
+    let px = p[0] - wall.a[0];
+    let py = p[1] - wall.a[1];
+    let along = px * ux + py * uy;
+    let across = -px * uy + py * ux;
+    (0.0..=len).contains(&along) && across.abs() <= wall.thickness / 2.0
+}
+
+/// The footprint of `obj` as a convex polygon in world coordinates (a box's four corners; for an
+/// ellipse, a circumscribed 24-gon that contains it).
+pub fn object_polygon(obj: &Object) -> Vec<[f64; 2]> {
+    polygon(obj.center, obj.half, obj.yaw, obj.shape, 0.0)
+}
+
+fn shape_contains(shape: Shape, half: [f64; 2], l: [f64; 2]) -> bool {
+    match shape {
+        Shape::Box => l[0].abs() <= half[0] && l[1].abs() <= half[1],
+        Shape::Ellipse => {
+            let u = l[0] / half[0].max(1e-9);
+            let v = l[1] / half[1].max(1e-9);
+            u * u + v * v <= 1.0
+        }
+    }
+}
+
+/// `p` rotated by `yaw` (toward `+y`).
+pub(crate) fn rot(yaw: f64, p: [f64; 2]) -> [f64; 2] {
+    let (s, c) = yaw.sin_cos();
+    [c * p[0] - s * p[1], s * p[0] + c * p[1]]
+}
+
+/// Convex polygon of a footprint grown by `grow` (boxes: larger half sizes; ellipses: larger
+/// semi-axes, circumscribed 24-gon).
+pub(crate) fn polygon(
+    center: [f64; 2],
+    half: [f64; 2],
+    yaw: f64,
+    shape: Shape,
+    grow: f64,
+) -> Vec<[f64; 2]> {
+    let hx = half[0] + grow;
+    let hy = half[1] + grow;
+    let local: Vec<[f64; 2]> = match shape {
+        Shape::Box => vec![[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]],
+        Shape::Ellipse => {
+            const N: usize = 24;
+            let k = 1.0 / (PI / N as f64).cos();
+            (0..N)
+                .map(|i| {
+                    let a = 2.0 * PI * i as f64 / N as f64;
+                    [k * hx * a.cos(), k * hy * a.sin()]
+                })
+                .collect()
+        }
+    };
+    local
+        .into_iter()
+        .map(|l| {
+            let r = rot(yaw, l);
+            [center[0] + r[0], center[1] + r[1]]
+        })
+        .collect()
 }

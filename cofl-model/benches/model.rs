@@ -155,8 +155,8 @@ fn bench(c: &mut Criterion) {
 /// cached frozen-SigLIP features: forward, backward and AdamW, B = 4 examples of the paper
 /// preset's 1000 queries each. Samples/s = 4 / step time.
 fn bench_train(c: &mut Criterion) {
-    use cofl_model::features::{FeatureBatch, HeadTrainer};
-    use cofl_model::train::AdamWConfig;
+    use cofl_model::optim::AdamWConfig;
+    use cofl_model::paper_trainer::{FeatureBatch, HeadTrainer};
     let cfg = CoflConfig::paper();
     let (b, nq) = (4, 1000);
     let mut trainer = HeadTrainer::new(

@@ -3,9 +3,10 @@
 
 pub mod cofl;
 pub mod device;
-pub mod features;
+pub mod nn;
+pub mod optim;
+pub mod paper_trainer;
 pub mod predictor;
 pub mod siglip;
+pub mod tiny_trainer;
 pub mod tokenizer;
-pub mod train;
-pub mod trainer;

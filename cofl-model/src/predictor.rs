@@ -192,7 +192,7 @@ impl PaperPredictor {
     }
 
     /// Pretrained towers from a loaded [`SiglipModel`] and a trained head (`model.safetensors` of
-    /// [`crate::features::HeadTrainer`]).
+    /// [`crate::paper_trainer::HeadTrainer`]).
     pub fn load(siglip: SiglipModel, head: &CoflConfig, weights: &Path) -> Result<Self> {
         Self::head_from(siglip, head, 0, Some(weights))
     }

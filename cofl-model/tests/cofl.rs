@@ -594,7 +594,7 @@ fn frozen_inference_matches_trainable_model() {
 /// against finite differences in f64, through the flow loss and the dense goal cross-entropy.
 #[test]
 fn pixel_path_and_film_gradients_match_finite_differences_f64() {
-    use cofl_model::cofl::pixel::soft_cross_entropy;
+    use cofl_model::cofl::pixel::{semantic_cross_entropy, soft_cross_entropy};
     let cfg = CoflConfig {
         vision_hidden_size: 8,
         text_hidden_size: 8,
@@ -610,6 +610,7 @@ fn pixel_path_and_film_gradients_match_finite_differences_f64() {
         text_intermediate_size: 16,
         film: true,
         pixel_channels: 5,
+        semantic_classes: 3,
         ..TinyEncoderConfig::tiny()
     };
     let varmap = VarMap::new();
@@ -640,7 +641,12 @@ fn pixel_path_and_film_gradients_match_finite_differences_f64() {
         let flow = tiny.model().loss(&out.velocity, &target).unwrap().total;
         let px = enc.pixel.as_ref().unwrap();
         assert_eq!(px.goal_logits.dims(), &[2, 64]);
-        (flow + soft_cross_entropy(&px.goal_logits, &goal).unwrap()).unwrap()
+        let sem = px.semantic_logits.as_ref().unwrap();
+        assert_eq!(sem.dims(), &[2, 64, 3]);
+        let labels: Vec<u32> = (0..128u32).map(|i| (i * 7 + i / 5) % 3).collect();
+        let labels = Tensor::new(labels.as_slice(), &CPU).unwrap();
+        let semantic = semantic_cross_entropy(sem, &labels).unwrap();
+        ((flow + soft_cross_entropy(&px.goal_logits, &goal).unwrap()).unwrap() + semantic).unwrap()
     };
     let names = [
         "film.0.weight",
@@ -650,6 +656,8 @@ fn pixel_path_and_film_gradients_match_finite_differences_f64() {
         "pixel.context.weight",
         "pixel.mix.bias",
         "pixel.goal.weight",
+        "pixel.semantic.weight",
+        "pixel.semantic.bias",
         "pixel.query.weight",
         "fusion.layers.0.self_attn.q_proj.weight",
         "text_encoder.token_embed",
@@ -727,8 +735,8 @@ fn pixel_path_field_matches_the_trainable_model() {
 /// warm-started model with them computes exactly the field of the model it was loaded from.
 #[test]
 fn warm_start_with_new_parts_keeps_the_loaded_field() {
-    use cofl_model::train::AdamWConfig;
-    use cofl_model::trainer::TinyTrainer;
+    use cofl_model::optim::AdamWConfig;
+    use cofl_model::tiny_trainer::TinyTrainer;
     let cfg = CoflConfig::tiny();
     let plain = TinyEncoderConfig {
         goal_head: true,

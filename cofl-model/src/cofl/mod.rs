@@ -27,9 +27,6 @@
 //! d = 512 / 1024 rows agree as well) and a fusion stack of 38,991,360 (the paper's encoder column,
 //! 414.18 M, minus SigLIP 2 B/16's 375.19 M).
 
-pub(crate) mod fused;
-mod init;
-pub(crate) mod layers;
 pub mod pixel;
 mod tiny;
 
@@ -38,22 +35,11 @@ use candle_nn::{Init, VarBuilder};
 use cofl_rollout::{FlowField, RolloutError};
 use serde::{Deserialize, Serialize};
 
-pub use init::{frozen_var_builder, seeded_var_builder};
+pub use crate::nn::{Activation, frozen_var_builder, seeded_var_builder};
 pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoded, TinyEncoderConfig, TinyTextEncoder};
 
-use layers::{Attention, FeedForward, KeysValues, LayerNorm, LinearNorm, Mlp};
-
-/// Non-linearity of the feed-forward blocks and the head MLPs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    /// `max(x, 0)` (the PyTorch transformer default).
-    Relu,
-    /// GELU, tanh approximation.
-    Gelu,
-    /// GELU, exact (erf).
-    GeluErf,
-}
+use crate::nn::fused;
+use crate::nn::layers::{self, Attention, FeedForward, KeysValues, LayerNorm, LinearNorm, Mlp};
 
 /// Hyper-parameters of the CoFL fusion stack, query decoder, heads and loss.
 ///

@@ -2,7 +2,9 @@
 //! features and the fused context tokens (upsampled bilinearly), with
 //!
 //! - a dense goal head (one goal logit per stride-4 cell, trained with a cross-entropy against the
-//!   share of the goal band in each cell), and
+//!   share of the goal band in each cell),
+//! - optionally a dense semantic head (one logit per class per stride-4 cell, trained with a
+//!   cross-entropy against the semantic label there), and
 //! - pixel-aligned query features: every decoder query adds a bilinear sample of the map, projected
 //!   to `d`, to its Fourier embedding, so walls and doors are seen at 4-px resolution.
 //!
@@ -19,7 +21,7 @@ use candle_core::{D, DType, Device, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use super::Activation;
-use super::layers::{Dense, linear};
+use crate::nn::layers::{Dense, linear};
 
 /// `(n_out, n_in)` matrix of 1-D bilinear resampling with PyTorch's `align_corners = False`
 /// (output cell `i` reads input position `(i + 0.5)·n_in/n_out − 0.5`, clamped to the border).
@@ -139,14 +141,15 @@ impl Film {
     }
 }
 
-/// The dense map, its goal head and the query projection (zero-initialised). Keys `lateral`,
-/// `context`, `mix`, `goal`, `query`.
+/// The dense map, its goal head, its optional semantic head and the query projection
+/// (zero-initialised). Keys `lateral`, `context`, `mix`, `goal`, `semantic`, `query`.
 #[derive(Debug, Clone)]
 pub struct PixelHead {
     lateral: Dense,
     context: Dense,
     mix: Dense,
     goal: Dense,
+    semantic: Option<Dense>,
     query: Dense,
     act: Activation,
 }
@@ -158,15 +161,19 @@ pub struct PixelOutput {
     pub query_map: Tensor,
     /// Dense goal logits, row-major over the stride-4 cells: (B, H4·W4).
     pub goal_logits: Tensor,
+    /// Dense semantic logits, row-major over the stride-4 cells: (B, H4·W4, K), with a semantic
+    /// head.
+    pub semantic_logits: Option<Tensor>,
 }
 
 impl PixelHead {
     /// A pixel path over `c4`-channel stride-4 features and `d`-wide context tokens with
-    /// `channels` map channels.
+    /// `channels` map channels and, when `semantic_classes > 0`, a semantic head.
     pub fn new(
         c4: usize,
         d: usize,
         channels: usize,
+        semantic_classes: usize,
         act: Activation,
         vb: VarBuilder,
     ) -> Result<Self> {
@@ -175,6 +182,11 @@ impl PixelHead {
             context: linear(d, channels, vb.pp("context"))?,
             mix: linear(channels, channels, vb.pp("mix"))?,
             goal: linear(channels, 1, vb.pp("goal"))?,
+            semantic: if semantic_classes > 0 {
+                Some(linear(channels, semantic_classes, vb.pp("semantic"))?)
+            } else {
+                None
+            },
             // Zero at first, so a model warm-started from one without a pixel path starts as that
             // model (the map's gradients flow once the projection has moved).
             query: Dense::new(
@@ -197,7 +209,8 @@ impl PixelHead {
         ]
         .iter()
         .map(|l| l.param_count())
-        .sum()
+        .sum::<usize>()
+            + self.semantic.as_ref().map_or(0, Dense::param_count)
     }
 
     /// f4: (B, C4, H4, W4) stride-4 CNN features, context: (B, g², d) fused tokens (row-major
@@ -217,10 +230,15 @@ impl PixelHead {
         let p = self.act.apply(&(lat + up)?)?;
         let p = self.act.apply(&self.mix.forward(&p)?)?;
         let goal_logits = self.goal.forward(&p)?.reshape((b, h4 * w4))?;
+        let semantic_logits = match &self.semantic {
+            Some(head) => Some(head.forward(&p)?.reshape((b, h4 * w4, ()))?),
+            None => None,
+        };
         let query_map = self.query.forward(&p)?;
         Ok(PixelOutput {
             query_map,
             goal_logits,
+            semantic_logits,
         })
     }
 }
@@ -232,9 +250,38 @@ pub fn soft_cross_entropy(logits: &Tensor, target: &Tensor) -> Result<Tensor> {
     (target.to_dtype(logp.dtype())? * logp)?.sum_all()? * (-1.0 / b as f64)
 }
 
+/// Mean cross-entropy of `logits` (B, N, K) against class ids `labels` (B·N, u32).
+pub fn semantic_cross_entropy(logits: &Tensor, labels: &Tensor) -> Result<Tensor> {
+    let (b, n, k) = logits.dims3()?;
+    candle_nn::loss::cross_entropy(&logits.reshape((b * n, k))?, labels)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Brute force: the mean over cells of `log Σ exp(z) − z[label]`.
+    #[test]
+    fn semantic_cross_entropy_is_the_mean_negative_log_likelihood() -> Result<()> {
+        let dev = Device::Cpu;
+        let (b, n, k) = (2usize, 3usize, 4usize);
+        let z: Vec<f64> = (0..b * n * k)
+            .map(|i| ((i * 7) % 5) as f64 * 0.3 - 0.4)
+            .collect();
+        let labels: Vec<u32> = (0..b * n).map(|i| (i % k) as u32).collect();
+        let logits = Tensor::from_vec(z.clone(), (b, n, k), &dev)?;
+        let got: f64 =
+            semantic_cross_entropy(&logits, &Tensor::new(labels.as_slice(), &dev)?)?.to_scalar()?;
+        let mut want = 0.0;
+        for (cell, &l) in labels.iter().enumerate() {
+            let row = &z[cell * k..(cell + 1) * k];
+            let lse = row.iter().map(|v| v.exp()).sum::<f64>().ln();
+            want += lse - row[l as usize];
+        }
+        want /= (b * n) as f64;
+        assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        Ok(())
+    }
 
     #[test]
     fn bilinear_matrix_rows_sum_to_one_and_identity_at_equal_size() -> Result<()> {

@@ -7,9 +7,9 @@ use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{Conv2d, Conv2dConfig, Embedding, Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
-use super::layers::{EncoderLayer, LayerNorm, key_padding_bias};
 use super::pixel::{Film, PixelHead, PixelOutput};
 use super::{Activation, CoflConfig, CoflModel, ContextField, FlowOutput};
+use crate::nn::layers::{EncoderLayer, LayerNorm, key_padding_bias};
 
 /// Hyper-parameters of the tiny image and text encoders. Their token widths are the
 /// `vision_hidden_size` and `text_hidden_size` of the [`CoflConfig`] they feed.
@@ -50,6 +50,11 @@ pub struct TinyEncoderConfig {
     /// from the stem features and the fused context with a dense goal head, sampled bilinearly at
     /// every query. 0 (the default) = off.
     pub pixel_channels: usize,
+    /// Classes of the pixel path's dense semantic head (key `pixel.semantic`, needs
+    /// `pixel_channels > 0`): one logit per class per stride-4 cell, trained with a cross-entropy
+    /// against the view's semantic label there, so the encoder learns what each category looks
+    /// like from every pixel of the view. Training only; 0 (the default) = off.
+    pub semantic_classes: usize,
 }
 
 impl Default for TinyEncoderConfig {
@@ -76,6 +81,7 @@ impl TinyEncoderConfig {
             goal_head: false,
             film: false,
             pixel_channels: 0,
+            semantic_classes: 0,
         }
     }
 }
@@ -357,7 +363,7 @@ pub struct TinyCofl {
     image_encoder: TinyCnnEncoder,
     text_encoder: TinyTextEncoder,
     model: CoflModel,
-    goal_head: Option<super::layers::Dense>,
+    goal_head: Option<crate::nn::layers::Dense>,
     pixel: Option<PixelHead>,
     encoder_config: TinyEncoderConfig,
 }
@@ -389,7 +395,7 @@ impl TinyCofl {
                 vb.pp("text_encoder"),
             )?,
             goal_head: if encoders.goal_head {
-                Some(super::layers::linear(
+                Some(crate::nn::layers::linear(
                     cfg.hidden_size,
                     1,
                     vb.pp("goal_head"),
@@ -402,6 +408,7 @@ impl TinyCofl {
                     stem_channels,
                     cfg.hidden_size,
                     encoders.pixel_channels,
+                    encoders.semantic_classes,
                     encoders.hidden_act,
                     vb.pp("pixel"),
                 )?)
@@ -445,7 +452,7 @@ impl TinyCofl {
     pub fn param_count(&self) -> usize {
         self.goal_head
             .as_ref()
-            .map_or(0, super::layers::Dense::param_count)
+            .map_or(0, crate::nn::layers::Dense::param_count)
             + self.pixel.as_ref().map_or(0, PixelHead::param_count)
             + self.image_encoder.param_count()
             + self.text_encoder.param_count()

@@ -4,8 +4,8 @@ use candle_core::{Module, Result, Tensor};
 use candle_nn::{LayerNorm, VarBuilder};
 
 use super::config::HiddenAct;
-use crate::cofl::fused::{self, Act, Epilogue};
-use crate::cofl::layers::{Attention, Dense};
+use crate::nn::fused::{self, Act, Epilogue};
+use crate::nn::layers::{Attention, Dense};
 
 /// Scaled dot-product attention over already projected `q` `[b, sq, d]`, `k`/`v` `[b, sk, d]`
 /// with `heads` heads; returns `[b, sq, d]` (before the output projection).
@@ -39,7 +39,7 @@ pub(crate) fn multi_head_attention(
 /// `self_attn`: multi-head self-attention with `q_proj`, `k_proj`, `v_proj`, `out_proj`.
 ///
 /// Built on the CoFL network's attention layer: with frozen CPU weights (a loaded checkpoint)
-/// it runs the fused inference kernels (`cofl::fused`: queries, keys and values in one packed
+/// it runs the fused inference kernels (`nn::fused`: queries, keys and values in one packed
 /// GEMM, per-head attention read in place, the residual added by the output projection); with
 /// trainable weights, Candle's differentiable operations.
 #[derive(Debug, Clone)]

@@ -10,9 +10,9 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarMap;
 
 use crate::cofl::{CoflConfig, CoflModel, seeded_var_builder};
+use crate::optim::{AdamW, AdamWConfig};
 use crate::siglip::{SiglipError, SiglipModel, preprocess_image};
-use crate::train::{AdamW, AdamWConfig};
-use crate::trainer::StepStats;
+use crate::tiny_trainer::StepStats;
 
 /// Host features of one image: `[n, d]` row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -197,12 +197,12 @@ impl HeadTrainer {
 
     /// Write `model.safetensors` (and `optimizer.safetensors`) into `dir`.
     pub fn save(&self, dir: &Path, with_optimizer: bool) -> Result<()> {
-        crate::trainer::save_state(&self.varmap, with_optimizer.then_some(&self.opt), dir)
+        crate::tiny_trainer::save_state(&self.varmap, with_optimizer.then_some(&self.opt), dir)
     }
 
     /// Load what [`HeadTrainer::save`] wrote.
     pub fn load(&mut self, dir: &Path) -> Result<()> {
-        crate::trainer::load_state(&mut self.varmap, &mut self.opt, dir)
+        crate::tiny_trainer::load_state(&mut self.varmap, &mut self.opt, dir)
     }
 }
 

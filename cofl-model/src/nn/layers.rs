@@ -1,6 +1,6 @@
-//! Building blocks shared by the fusion stack, the query decoder and the tiny encoders: PyTorch-
-//! initialized linear layers, a differentiable LayerNorm, multi-head attention with a key padding
-//! mask, the feed-forward block and MLPs.
+//! Building blocks shared by the fusion stack, the query decoder, the tiny encoders and the SigLIP
+//! encoder layers: PyTorch-initialized linear layers, a differentiable LayerNorm, multi-head
+//! attention with a key padding mask, the feed-forward block and MLPs.
 //!
 //! Candle's own `layer_norm` and `softmax_last_dim` are fused kernels without a backward pass (and
 //! the LayerNorm one is f32 only), so LayerNorm and the attention softmax take them only for
@@ -207,6 +207,7 @@ pub(crate) struct LayerNorm {
 }
 
 impl LayerNorm {
+    /// A LayerNorm over `dim` features (weight 1, bias 0 when created).
     pub(crate) fn new(dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
             weight: vb.get_with_hints(dim, "weight", Init::Const(1.0))?,
@@ -215,6 +216,7 @@ impl LayerNorm {
         })
     }
 
+    /// Number of trainable scalars.
     pub(crate) fn param_count(&self) -> usize {
         self.weight.elem_count() + self.bias.elem_count()
     }
@@ -242,6 +244,7 @@ pub(crate) struct LinearNorm {
 }
 
 impl LinearNorm {
+    /// `Linear(in_dim, out_dim)` followed by a LayerNorm of ε `eps`.
     pub(crate) fn new(in_dim: usize, out_dim: usize, eps: f64, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
             linear: linear(in_dim, out_dim, vb.pp("linear"))?,
@@ -257,6 +260,7 @@ impl LinearNorm {
         })
     }
 
+    /// Number of trainable scalars.
     pub(crate) fn param_count(&self) -> usize {
         self.linear.param_count() + self.norm.param_count()
     }
@@ -266,30 +270,6 @@ impl Module for LinearNorm {
     /// x: (…, in) → (…, out)
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.norm.forward(&self.linear.forward(x)?)
-    }
-}
-
-impl Activation {
-    pub(crate) fn apply(self, x: &Tensor) -> Result<Tensor> {
-        match self {
-            Activation::Relu => x.relu(),
-            Activation::Gelu => x.gelu(),
-            Activation::GeluErf => x.gelu_erf(),
-        }
-    }
-
-    /// `act(layer(x))`, with ReLU fused into the layer.
-    pub(crate) fn linear(self, layer: &Dense, x: &Tensor) -> Result<Tensor> {
-        match self {
-            Activation::Relu => layer.forward_with(
-                x,
-                Epilogue {
-                    act: Act::Relu,
-                    ..Epilogue::NONE
-                },
-            ),
-            _ => self.apply(&layer.forward(x)?),
-        }
     }
 }
 
@@ -340,6 +320,8 @@ pub(crate) enum KeysValues {
 }
 
 impl Attention {
+    /// Multi-head attention of width `dim` with `num_heads` heads (keys `q_proj`, `k_proj`,
+    /// `v_proj`, `out_proj`), usable as self- and cross-attention.
     pub(crate) fn new(dim: usize, num_heads: usize, vb: VarBuilder) -> Result<Self> {
         Self::build(dim, num_heads, false, vb)
     }
@@ -451,6 +433,7 @@ impl Attention {
         )
     }
 
+    /// Number of trainable scalars.
     pub(crate) fn param_count(&self) -> usize {
         match &self.kv_proj {
             KvProj::Separate { k, v } => {
@@ -576,6 +559,7 @@ pub(crate) struct FeedForward {
 }
 
 impl FeedForward {
+    /// `Linear(dim, hidden) → act → Linear(hidden, dim)`.
     pub(crate) fn new(dim: usize, hidden: usize, act: Activation, vb: VarBuilder) -> Result<Self> {
         Ok(Self {
             fc1: linear(dim, hidden, vb.pp("fc1"))?,
@@ -593,6 +577,7 @@ impl FeedForward {
         })
     }
 
+    /// Number of trainable scalars.
     pub(crate) fn param_count(&self) -> usize {
         self.fc1.param_count() + self.fc2.param_count()
     }
@@ -633,6 +618,8 @@ pub(crate) struct EncoderLayer {
 }
 
 impl EncoderLayer {
+    /// A layer of width `dim` with `heads` attention heads, an FFN of inner size `ffn` and
+    /// LayerNorms of ε `eps`.
     pub(crate) fn new(
         dim: usize,
         heads: usize,
@@ -649,6 +636,7 @@ impl EncoderLayer {
         })
     }
 
+    /// Number of trainable scalars.
     pub(crate) fn param_count(&self) -> usize {
         self.self_attn.param_count()
             + self.norm1.param_count()
@@ -673,6 +661,7 @@ pub(crate) struct Mlp {
 }
 
 impl Mlp {
+    /// `in_dim → hidden[0] → … → out_dim`, `act` after every layer but the last.
     pub(crate) fn new(
         in_dim: usize,
         hidden: &[usize],
@@ -692,6 +681,7 @@ impl Mlp {
         Ok(Self { layers, act })
     }
 
+    /// Number of trainable scalars.
     pub(crate) fn param_count(&self) -> usize {
         self.layers.iter().map(Dense::param_count).sum()
     }

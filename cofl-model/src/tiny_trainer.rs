@@ -8,9 +8,9 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
-use crate::cofl::pixel::soft_cross_entropy;
+use crate::cofl::pixel::{semantic_cross_entropy, soft_cross_entropy};
 use crate::cofl::{CoflConfig, TinyCofl, TinyEncoderConfig, seeded_var_builder};
-use crate::train::{AdamW, AdamWConfig};
+use crate::optim::{AdamW, AdamWConfig};
 
 /// One batch in host memory.
 #[derive(Debug, Clone)]
@@ -42,6 +42,11 @@ pub struct HostBatch {
     pub dense_goal: Vec<f32>,
     /// Weight of the dense goal loss in the optimised total.
     pub dense_goal_weight: f64,
+    /// `[B, (S/4)²]` semantic class of each stride-4 cell, for the pixel path's semantic head
+    /// (empty: no semantic loss).
+    pub semantic: Vec<u32>,
+    /// Weight of the semantic loss in the optimised total.
+    pub semantic_weight: f64,
 }
 
 /// Losses of one batch.
@@ -61,6 +66,9 @@ pub struct StepStats {
     /// Dense (stride-4) goal cross-entropy of the pixel path (0 when not trained with it).
     #[serde(default)]
     pub loss_dense_goal: f64,
+    /// Dense (stride-4) semantic cross-entropy of the pixel path (0 when not trained with it).
+    #[serde(default)]
+    pub loss_semantic: f64,
 }
 
 impl StepStats {
@@ -73,6 +81,7 @@ impl StepStats {
             grad_norm,
             loss_goal: 0.0,
             loss_dense_goal: 0.0,
+            loss_semantic: 0.0,
         })
     }
 }
@@ -107,6 +116,7 @@ struct Losses {
     flow: crate::cofl::FlowLoss,
     goal: Option<Tensor>,
     dense: Option<Tensor>,
+    semantic: Option<Tensor>,
 }
 
 /// The tiny model with its variables and optimiser.
@@ -190,7 +200,33 @@ impl TinyTrainer {
             }
             _ => None,
         };
-        Ok(Losses { flow, goal, dense })
+        let semantic = match &encoded.pixel {
+            Some(px) if !b.semantic.is_empty() => {
+                let Some(logits) = &px.semantic_logits else {
+                    candle_core::bail!("semantic labels given to a model without a semantic head")
+                };
+                let (_, n, k) = logits.dims3()?;
+                if b.semantic.len() != b.batch * n {
+                    candle_core::bail!(
+                        "semantic grids of {} values for {} samples of {n} cells",
+                        b.semantic.len(),
+                        b.batch
+                    );
+                }
+                if let Some(&c) = b.semantic.iter().find(|&&c| c as usize >= k) {
+                    candle_core::bail!("semantic class {c} out of the head's {k} classes");
+                }
+                let labels = Tensor::from_slice(&b.semantic, b.batch * n, &self.device)?;
+                Some(semantic_cross_entropy(logits, &labels)?)
+            }
+            _ => None,
+        };
+        Ok(Losses {
+            flow,
+            goal,
+            dense,
+            semantic,
+        })
     }
 
     fn stats(l: &Losses, grad_norm: f64) -> Result<StepStats> {
@@ -200,6 +236,9 @@ impl TinyTrainer {
         }
         if let Some(g) = &l.dense {
             st.loss_dense_goal = f64::from(g.to_scalar::<f32>()?);
+        }
+        if let Some(g) = &l.semantic {
+            st.loss_semantic = f64::from(g.to_scalar::<f32>()?);
         }
         Ok(st)
     }
@@ -213,6 +252,9 @@ impl TinyTrainer {
         }
         if let Some(g) = &l.dense {
             total = (total + (g * b.dense_goal_weight)?)?;
+        }
+        if let Some(g) = &l.semantic {
+            total = (total + (g * b.semantic_weight)?)?;
         }
         let grads = total.backward()?;
         let grad_norm = self.opt.step(&grads, lr, Some(clip))?;
