@@ -25,5 +25,3 @@ pub use labels::{LabelEntry, LabelMap, Role};
 pub use params::{AnnotateParams, MAX_SIGMA};
 pub use side::Side;
 pub use target::{target_from_instruction, vocabulary_for};
-#[cfg(test)]
-mod identity_tmp;

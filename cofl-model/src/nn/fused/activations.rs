@@ -1,9 +1,10 @@
 //! Element-wise kernels of the fused path: GELU (tanh form) on the widest vector unit the CPU
 //! has, and the branch-free exponential that it and the attention softmax use.
 
-/// `row := gelu_tanh(row)` ([`Act::GeluTanh`](super::Act::GeluTanh)) on the widest vector unit the CPU has (as
-/// [`softmax_rows`](super::attention::softmax_rows)), in the pass that writes the layer's output instead of a pass and a buffer
-/// of its own: 0.38 ms for the (196, 3072) activations of one SigLIP 2 base layer on one thread.
+/// `row := gelu_tanh(row)` ([`Act::GeluTanh`](super::Act::GeluTanh)) on the widest vector unit
+/// the CPU has (as the attention's `softmax_rows`), in the pass that writes the layer's output
+/// instead of a pass and a buffer of its own: 0.38 ms for the (196, 3072) activations of one
+/// SigLIP 2 base layer on one thread.
 #[allow(unsafe_code)]
 pub(super) fn gelu_tanh_in_place(row: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
