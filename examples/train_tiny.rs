@@ -24,7 +24,7 @@ use cofl::data::dataset::{Shard, SynthConfig};
 use cofl::data::loader::Split;
 use cofl::data_job::run_synth;
 use cofl::eval_job::{EvalJob, run_eval};
-use cofl::methods::{MethodSettings, method_names};
+use cofl::methods::{MethodSettings, default_method_names};
 use cofl::train_job::{TrainConfig, run_train};
 
 #[global_allocator]
@@ -71,7 +71,10 @@ fn main() -> Result<()> {
             data: data.clone(),
             split: Split::Val,
             checkpoint: Some(run.clone()),
-            methods: method_names().iter().map(|s| s.to_string()).collect(),
+            methods: default_method_names()
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
             settings: MethodSettings::default(),
             method_options: Default::default(),
             limit: Some(100),

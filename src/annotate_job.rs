@@ -56,6 +56,89 @@ pub struct AnnotateReport {
     pub annotate_ms: f64,
 }
 
+/// Flags that override single fields of an [`AnnotateParams`] file.
+#[derive(Debug, Clone, Default)]
+pub struct ParamOverrides {
+    /// λ_safe.
+    pub lambda_safe: Option<f64>,
+    /// ρ_safe (pixels).
+    pub rho_safe: Option<f64>,
+    /// w_g.
+    pub w_goal: Option<f64>,
+    /// w_obs.
+    pub w_obs: Option<f64>,
+    /// Smoothing σ (pixels).
+    pub sigma: Option<f64>,
+    /// Goal band width (pixels).
+    pub band: Option<f64>,
+    /// ε of the unit direction.
+    pub epsilon: Option<f64>,
+    /// Points of the resampled trajectory.
+    pub points: Option<usize>,
+}
+
+impl ParamOverrides {
+    /// The parameters of `path` (the defaults without one), with every flag given applied over
+    /// them.
+    pub fn apply_to_file(&self, path: Option<&Path>) -> Result<AnnotateParams> {
+        let mut params = match path {
+            Some(p) => AnnotateParams::from_toml_path(p)?,
+            None => AnnotateParams::default(),
+        };
+        let set = |dst: &mut f64, v: Option<f64>| {
+            if let Some(v) = v {
+                *dst = v;
+            }
+        };
+        set(&mut params.lambda_safe, self.lambda_safe);
+        set(&mut params.rho_safe, self.rho_safe);
+        set(&mut params.w_goal, self.w_goal);
+        set(&mut params.w_obs, self.w_obs);
+        set(&mut params.sigma, self.sigma);
+        set(&mut params.band, self.band);
+        set(&mut params.epsilon, self.epsilon);
+        if let Some(k) = self.points {
+            params.points = k;
+        }
+        Ok(params)
+    }
+}
+
+impl TargetSource {
+    /// The target of the flags: an instruction wins over `--target` (with its instance and
+    /// side); one of the two is required.
+    pub fn from_flags(
+        instruction: Option<String>,
+        target: Option<String>,
+        instance: Option<usize>,
+        side: Option<Side>,
+    ) -> Result<Self> {
+        match (instruction, target) {
+            (Some(text), _) => Ok(TargetSource::Instruction(text)),
+            (None, Some(category)) => Ok(TargetSource::Spec(TargetSpec {
+                category,
+                instance,
+                side,
+            })),
+            (None, None) => anyhow::bail!("give --target NAME or --instruction TEXT"),
+        }
+    }
+}
+
+impl AnnotateReport {
+    /// The one-line summary `cofl annotate` prints.
+    pub fn summary_line(&self) -> String {
+        format!(
+            "wrote {} ({}): {} goal sources, {} reachable pixels, annotated in {:.2} ms",
+            self.out.display(),
+            self.files.join(", "),
+            self.sources,
+            self.reachable,
+            self.annotate_ms
+        )
+    }
+}
+
 /// Load a label table: a TSV path or the built-in name [`BUILTIN_MPCAT40`].
 pub fn load_labels(path: &Path) -> Result<LabelMap> {
     if path.as_os_str() == BUILTIN_MPCAT40 && !path.exists() {

@@ -79,6 +79,23 @@ pub struct BenchReport {
     pub markdown: String,
 }
 
+impl BenchReport {
+    /// What `cofl bench` prints after running `job`: the Markdown table and the files written
+    /// (newline-terminated lines).
+    pub fn summary_text(&self, job: &BenchJob) -> String {
+        let mut text = self.markdown.clone();
+        text.push_str(&format!(
+            "wrote {} and {} (lines: tiny dense dark blue, tiny lazy light blue, paper dense red, paper lazy pink; log latency against g̃)\n",
+            job.out.join("bench.json").display(),
+            job.out.join("bench.png").display()
+        ));
+        if let Some(p) = &job.append {
+            text.push_str(&format!("appended to {}\n", p.display()));
+        }
+        text
+    }
+}
+
 fn median(v: Vec<f64>) -> f64 {
     cofl_metrics::median(v).unwrap_or(f64::NAN)
 }

@@ -15,7 +15,7 @@ use cofl_data::import::{ImportReport, import};
 use cofl_data::loader::Dataset;
 use cofl_data::samples::SampleConfig;
 
-use crate::io::write_png;
+use crate::io::{read_toml_or_default, write_png};
 use crate::render::{FlowStyle, Overlay, colorize_semantic, free_background, render};
 
 /// What a synthesis run reports.
@@ -37,6 +37,98 @@ fn progress_bar(total: usize, what: &str) -> ProgressBar {
         pb.set_style(style.progress_chars("=> "));
     }
     pb
+}
+
+impl SynthReport {
+    /// The one-line summary `cofl data synth` prints for the dataset written to `out`.
+    pub fn summary_line(&self, out: &Path) -> String {
+        let c = &self.manifest.counts;
+        format!(
+            "wrote {}: {} scenes, {} regions, {} views, {} samples in {:.1} s ({:.1} samples/s, {:.1} KB per sample)",
+            out.display(),
+            c.scenes,
+            c.regions,
+            c.views,
+            c.samples,
+            self.seconds,
+            c.samples as f64 / self.seconds.max(1e-9),
+            self.bytes as f64 / 1024.0 / c.samples.max(1) as f64
+        )
+    }
+}
+
+/// Flags that override single fields of a [`SynthConfig`] file.
+#[derive(Debug, Clone, Default)]
+pub struct SynthOverrides {
+    /// Scenes (required without a file).
+    pub scenes: Option<usize>,
+    /// Master seed.
+    pub seed: Option<u64>,
+    /// Image side in pixels.
+    pub size: Option<u32>,
+    /// Views per region (one top-down, the rest oblique).
+    pub views: Option<usize>,
+    /// Appearance difficulty in [0, 1].
+    pub difficulty: Option<f64>,
+    /// Samples per view.
+    pub samples_per_view: Option<usize>,
+}
+
+impl SynthOverrides {
+    /// The configuration of `path` (the defaults without one), with every flag given applied
+    /// over it and checked.
+    pub fn apply_to_file(&self, path: Option<&Path>) -> Result<SynthConfig> {
+        let mut cfg: SynthConfig = read_toml_or_default(path)?;
+        if let Some(n) = self.scenes {
+            cfg.scenes = n;
+        } else if path.is_none() {
+            anyhow::bail!("--scenes N is required (or a --config file that sets scenes)");
+        }
+        if let Some(s) = self.seed {
+            cfg.seed = s;
+        }
+        anyhow::ensure!(cfg.scenes >= 1, "--scenes must be at least 1");
+        if let Some(s) = self.size {
+            cfg.render.size = s;
+        }
+        if let Some(v) = self.views {
+            anyhow::ensure!(v >= 1, "--views must be at least 1 (one top-down view)");
+            cfg.render.oblique_views = v - 1;
+        }
+        if let Some(d) = self.difficulty {
+            anyhow::ensure!(
+                (0.0..=1.0).contains(&d),
+                "--difficulty {d} is not in [0, 1]"
+            );
+            cfg.render.difficulty = d;
+        }
+        if let Some(k) = self.samples_per_view {
+            cfg.samples.per_view = k;
+        }
+        Ok(cfg)
+    }
+}
+
+/// The one-line summary `cofl data merge` prints.
+pub fn merge_summary_line(out: &Path, m: &Manifest) -> String {
+    format!(
+        "wrote {}: {} scenes, {} samples",
+        out.display(),
+        m.counts.scenes,
+        m.counts.samples
+    )
+}
+
+/// The one-line summary `cofl data import` prints.
+pub fn import_summary_line(out: &Path, r: &ImportReport) -> String {
+    format!(
+        "wrote {}: {} scenes, {} views, {} samples ({} views skipped)",
+        out.display(),
+        r.manifest.counts.scenes,
+        r.manifest.counts.views,
+        r.manifest.counts.samples,
+        r.skipped.len()
+    )
 }
 
 /// Bytes under `dir`.

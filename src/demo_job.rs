@@ -18,7 +18,7 @@ use crate::checkpoint::shipped_checkpoint_dir;
 pub const SCRATCH_PEAK_LR: f64 = 1e-3;
 use crate::data_job::run_synth;
 use crate::eval_job::{EvalJob, EvalReport, run_eval};
-use crate::methods::{MethodSettings, method_names};
+use crate::methods::{MethodSettings, default_method_names};
 use crate::train_job::{TrainConfig, run_train};
 
 /// Seed of the demo's evaluation scenes (never used for training data).
@@ -70,6 +70,42 @@ pub struct DemoReport {
     pub checkpoint: PathBuf,
     /// Seconds per stage: synthesis, training (0 without `--train`), evaluation.
     pub seconds: [f64; 3],
+}
+
+impl DemoReport {
+    /// What `cofl demo` prints after running `job`: the table, a line per method, the stage
+    /// times and the files written (newline-terminated lines).
+    pub fn summary_text(&self, job: &DemoJob) -> String {
+        let mut text = self.eval.table.to_markdown();
+        let mut line = |l: String| {
+            text.push_str(&l);
+            text.push('\n');
+        };
+        for (name, s) in &self.eval.summaries {
+            line(format!(
+                "{name}: FGE {:.3}, CR {:.3}, {:.0}% of episodes within 0.1 of the goal; {}",
+                s.fge,
+                s.cr,
+                100.0 * s.success_01,
+                s.outcome_line()
+            ));
+        }
+        line(format!(
+            "checkpoint {}; synthesis {:.0} s, training {:.0} s, evaluation {:.0} s",
+            self.checkpoint.display(),
+            self.seconds[0],
+            self.seconds[1],
+            self.seconds[2]
+        ));
+        if let Some(p) = &self.eval.gallery {
+            line(format!(
+                "wrote {} (rows: episodes; columns: ground truth, CoFL, ground-truth rollout, straight line, oracle planner; white = reference, orange = method)",
+                p.display()
+            ));
+        }
+        line(format!("wrote {}", job.out.join("table.md").display()));
+        text
+    }
 }
 
 fn synth_into(dir: &Path, scenes: usize, seed: u64, progress: bool) -> Result<()> {
@@ -133,7 +169,10 @@ pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
             data: data.clone(),
             split: Split::All,
             checkpoint: Some(checkpoint.clone()),
-            methods: method_names().iter().map(|s| s.to_string()).collect(),
+            methods: default_method_names()
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
             settings: MethodSettings::default(),
             method_options: Default::default(),
             limit: Some(job.episodes),

@@ -159,6 +159,111 @@ pub fn summarize(
     }
 }
 
+/// The methods evaluated without `--methods`: every registered one, those that need a
+/// checkpoint only when there is one.
+pub fn default_methods(has_checkpoint: bool) -> Vec<String> {
+    crate::methods::REGISTRY
+        .iter()
+        .filter(|e| e.default && (!e.needs_checkpoint || has_checkpoint))
+        .map(|e| e.name.to_string())
+        .collect()
+}
+
+/// `cofl eval --methods`'s long help: the registry, one line per method.
+pub fn methods_long_help() -> String {
+    let mut text = String::from(
+        "Methods, comma-separated (default: every registered method but the diagnostics; those \
+         that need one only with --checkpoint). Registered:",
+    );
+    for e in crate::methods::REGISTRY {
+        text.push_str(&format!("\n  {:<8} {}", e.name, e.help));
+        if !e.default {
+            text.push_str(" (not run by default)");
+        }
+        if !e.options.is_empty() {
+            text.push_str(&format!(" [--method-opt {}.KEY: {}]", e.name, e.options));
+        }
+    }
+    text
+}
+
+/// `--grid` must be at least 2.
+pub fn check_grid(grid: usize) -> Result<()> {
+    anyhow::ensure!(grid >= 2, "--grid must be at least 2");
+    Ok(())
+}
+
+impl MethodSummary {
+    /// `ended: success 12%, short 30%, elsewhere 40%, unsettled 18%`: how a method's episodes
+    /// ended.
+    pub fn outcome_line(&self) -> String {
+        let parts: Vec<String> = Outcome::ALL
+            .iter()
+            .map(|o| {
+                let share = self.outcomes.get(o.name()).copied().unwrap_or(0.0);
+                format!("{} {:.0}%", o.name(), 100.0 * share)
+            })
+            .collect();
+        format!("ended: {}", parts.join(", "))
+    }
+
+    /// The lines `cofl eval` prints for method `name`: means, outcomes and (for methods with a
+    /// field) AE by region.
+    pub fn summary_lines(&self, name: &str) -> Vec<String> {
+        let s = self;
+        let mut lines = vec![
+            format!(
+                "{name}: {} episodes, FGE {:.4} (median {:.4}, {:.0}% within 0.1), CR {:.3}, AE {}, latency {} ms",
+                s.episodes,
+                s.fge,
+                s.fge_median,
+                100.0 * s.success_01,
+                s.cr,
+                s.ae.map_or("--".into(), |v| format!("{v:.2}°")),
+                s.latency_ms.map_or("--".into(), |v| format!("{v:.2}"))
+            ),
+            format!("  {}", s.outcome_line()),
+        ];
+        if s.ae.is_some() {
+            let deg = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}°"));
+            lines.push(format!(
+                "  AE by region: obstacles {}, along the path {}, near the goal {}; goal localisation {}",
+                deg(s.ae_obstacle),
+                deg(s.ae_path),
+                deg(s.ae_goal),
+                s.goal_loc.map_or("--".into(), |v| format!("{v:.3}"))
+            ));
+        }
+        lines
+    }
+}
+
+impl EvalReport {
+    /// What `cofl eval` prints after running `job`: the Markdown table, each method's summary
+    /// lines, and the files written (newline-terminated lines).
+    pub fn summary_text(&self, job: &EvalJob) -> String {
+        let mut text = self.table.to_markdown();
+        let mut line = |l: String| {
+            text.push_str(&l);
+            text.push('\n');
+        };
+        for (name, s) in &self.summaries {
+            s.summary_lines(name).into_iter().for_each(&mut line);
+        }
+        for p in job.json.iter().chain(&job.episodes) {
+            line(format!("wrote {}", p.display()));
+        }
+        if let Some(p) = &self.gallery {
+            line(format!(
+                "wrote {} (rows: episodes; columns: ground truth, then {})",
+                p.display(),
+                job.methods.join(", ")
+            ));
+        }
+        text
+    }
+}
+
 /// Indices of `limit` episodes spread evenly over `n` (all when `limit ≥ n`).
 fn spread(n: usize, limit: Option<usize>) -> Vec<usize> {
     match limit {

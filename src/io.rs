@@ -223,3 +223,39 @@ pub fn parse_point(text: &str) -> Result<[f64; 2]> {
     };
     Ok([parse(x)?, parse(y)?])
 }
+
+/// Read a TOML configuration file into `T`, or `T::default()` without one. Errors name the file:
+/// `FILE: cannot read (…)` or `FILE: <the TOML error>`.
+pub fn read_toml_or_default<T: serde::de::DeserializeOwned + Default>(
+    path: Option<&Path>,
+) -> Result<T> {
+    match path {
+        Some(p) => {
+            let text = fs::read_to_string(p)
+                .map_err(|e| anyhow::anyhow!("{}: cannot read ({e})", p.display()))?;
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {}", p.display(), e.message()))
+        }
+        None => Ok(T::default()),
+    }
+}
+
+/// `90s`, `30m`, `2h` or a plain number of seconds → seconds (positive, at most 1e7).
+pub fn parse_duration(text: &str) -> std::result::Result<f64, String> {
+    let t = text.trim();
+    let (num, unit) = match t.char_indices().last() {
+        Some((i, 's')) => (&t[..i], 1.0),
+        Some((i, 'm')) => (&t[..i], 60.0),
+        Some((i, 'h')) => (&t[..i], 3600.0),
+        _ => (t, 1.0),
+    };
+    let v: f64 = num
+        .parse()
+        .map_err(|_| format!("{text:?} is not a duration (e.g. 90s, 30m, 2h)"))?;
+    let secs = v * unit;
+    if !(secs.is_finite() && secs > 0.0 && secs <= 1e7) {
+        return Err(format!(
+            "{text:?}: expected a positive duration up to 1e7 s"
+        ));
+    }
+    Ok(secs)
+}

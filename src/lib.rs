@@ -30,4 +30,5 @@ pub mod presets;
 pub mod render;
 pub mod render_job;
 pub mod rollout_job;
+pub mod siglip_job;
 pub mod train_job;

@@ -5,7 +5,9 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use ndarray::{Array2, Ix2, Ix3};
 
-use cofl_rollout::{RasterField, RolloutError, RolloutParams, rollout};
+use cofl_rollout::{
+    DEFAULT_ALPHA, DEFAULT_BETA, RasterField, RolloutError, RolloutParams, TimeRule, rollout,
+};
 
 use crate::io::{read_npy, write_atomic_npy};
 
@@ -22,6 +24,57 @@ pub struct RolloutJob {
     pub params: RolloutParams,
     /// Output `.npy`.
     pub out: PathBuf,
+}
+
+/// The time rescaling rule named by `--mode`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RuleMode {
+    /// `v/((1−t)+β·t^α)`.
+    Stabilized,
+    /// `v/(1−t)`.
+    InverseTime,
+    /// Unit speed.
+    UnitSpeed,
+}
+
+/// The rollout settings of the `--steps`, `--mode`, `--alpha` and `--beta` flags (α and β
+/// default to the paper's and apply only to the stabilized rule).
+pub fn rollout_params(
+    steps: usize,
+    mode: RuleMode,
+    alpha: Option<f64>,
+    beta: Option<f64>,
+) -> Result<RolloutParams> {
+    anyhow::ensure!(steps >= 1, "--steps must be at least 1");
+    let rule = match mode {
+        RuleMode::Stabilized => TimeRule::Stabilized {
+            alpha: alpha.unwrap_or(DEFAULT_ALPHA),
+            beta: beta.unwrap_or(DEFAULT_BETA),
+        },
+        other => {
+            if alpha.is_some() || beta.is_some() {
+                bail!("--alpha and --beta apply only to --mode stabilized");
+            }
+            match other {
+                RuleMode::InverseTime => TimeRule::InverseTime,
+                _ => TimeRule::UnitSpeed,
+            }
+        }
+    };
+    Ok(RolloutParams { steps, rule })
+}
+
+impl RolloutJob {
+    /// The one-line summary `cofl rollout` prints after writing `n` trajectories.
+    pub fn summary_line(&self, n: usize) -> String {
+        format!(
+            "wrote {} ({n} trajector{} of {} points, {})",
+            self.out.display(),
+            if n == 1 { "y" } else { "ies" },
+            self.params.steps + 1,
+            self.params.rule
+        )
+    }
 }
 
 /// The starts of a command: exactly one of a single start and a `.npy` file of f32/f64 `[N, 2]`.

@@ -20,7 +20,8 @@ use cofl_model::optim::CosineSchedule;
 use cofl_model::tiny_trainer::{HostBatch, StepStats, TinyTrainer};
 use cofl_model::tokenizer::{build_word_tokenizer, encode, instruction_words};
 
-use crate::io::{write_atomic, write_png};
+use crate::io::{read_toml_or_default, write_atomic, write_png};
+use crate::presets::PaperTrainConfig;
 
 /// Instructions synthesised per (category, layout, instance, side) to collect the tiny
 /// tokenizer's words (see [`instruction_words`]).
@@ -387,6 +388,138 @@ impl Preset for TinyPreset {
     }
     fn param_count(&self) -> usize {
         self.trainer.param_count()
+    }
+}
+
+/// Which model `cofl train` trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrainPreset {
+    /// The tiny preset ([`TrainConfig`], [`run_train`]).
+    Tiny,
+    /// The paper preset ([`PaperTrainConfig`], [`crate::paper_train::run_train_paper`]).
+    Paper,
+}
+
+/// Flags that override a training configuration file.
+#[derive(Debug, Clone, Default)]
+pub struct TrainOverrides {
+    /// Epochs.
+    pub epochs: Option<usize>,
+    /// Examples per step.
+    pub batch_size: Option<usize>,
+    /// Seed.
+    pub seed: Option<u64>,
+    /// Wall-clock budget in seconds (tiny preset only).
+    pub budget: Option<f64>,
+    /// SigLIP checkpoint directory (paper preset only).
+    pub siglip: Option<PathBuf>,
+}
+
+impl TrainOverrides {
+    /// The flags that override either preset's configuration file.
+    fn apply_loop(&self, epochs: &mut usize, batch_size: &mut usize, seed: &mut u64) {
+        if let Some(e) = self.epochs {
+            *epochs = e;
+        }
+        if let Some(b) = self.batch_size {
+            *batch_size = b;
+        }
+        if let Some(s) = self.seed {
+            *seed = s;
+        }
+    }
+}
+
+/// A preset's configuration.
+#[derive(Debug, Clone)]
+pub enum PresetConfig {
+    /// The tiny preset.
+    Tiny(TrainConfig),
+    /// The paper preset.
+    Paper(PaperTrainConfig),
+}
+
+/// Everything `cofl train` needs.
+#[derive(Debug, Clone)]
+pub struct TrainJob {
+    /// Dataset directory.
+    pub data: PathBuf,
+    /// The preset and its configuration.
+    pub config: PresetConfig,
+    /// Run directory.
+    pub out: PathBuf,
+    /// Draw a progress bar.
+    pub progress: bool,
+    /// End this invocation after that many epochs.
+    pub stop_after: Option<usize>,
+}
+
+impl TrainJob {
+    /// The configuration of `preset`: the TOML file `config` (the defaults without one) with the
+    /// flags of `overrides` applied over it and checked.
+    pub fn config_from_file_and_overrides(
+        preset: TrainPreset,
+        config: Option<&Path>,
+        overrides: &TrainOverrides,
+    ) -> Result<PresetConfig> {
+        if let Some(b) = overrides.batch_size {
+            anyhow::ensure!(b >= 1, "--batch-size must be at least 1");
+        }
+        if preset == TrainPreset::Paper {
+            anyhow::ensure!(
+                overrides.budget.is_none(),
+                "--budget applies only to --preset tiny"
+            );
+            let mut cfg: PaperTrainConfig = read_toml_or_default(config)?;
+            if let Some(d) = overrides.siglip.clone() {
+                cfg.siglip = d;
+            }
+            overrides.apply_loop(&mut cfg.epochs, &mut cfg.batch_size, &mut cfg.seed);
+            return Ok(PresetConfig::Paper(cfg));
+        }
+        anyhow::ensure!(
+            overrides.siglip.is_none(),
+            "--siglip applies only to --preset paper"
+        );
+        let mut cfg: TrainConfig = read_toml_or_default(config)?;
+        overrides.apply_loop(&mut cfg.epochs, &mut cfg.batch_size, &mut cfg.seed);
+        if overrides.budget.is_some() {
+            cfg.budget_s = overrides.budget;
+        }
+        Ok(PresetConfig::Tiny(cfg))
+    }
+
+    /// Train (or resume) the run.
+    pub fn run(&self) -> Result<TrainReport> {
+        match &self.config {
+            PresetConfig::Tiny(cfg) => {
+                run_train(&self.data, cfg, &self.out, self.progress, self.stop_after)
+            }
+            PresetConfig::Paper(cfg) => crate::paper_train::run_train_paper(
+                &self.data,
+                cfg,
+                &self.out,
+                self.progress,
+                self.stop_after,
+            ),
+        }
+    }
+}
+
+impl TrainReport {
+    /// The one-line summary `cofl train` prints.
+    pub fn summary_line(&self) -> String {
+        format!(
+            "trained {} parameters to step {} (epoch {}): best validation loss {}, {:.1} samples/s; run in {}",
+            self.parameters,
+            self.state.step,
+            self.state.epoch,
+            self.state
+                .best_val_loss
+                .map_or("n/a".into(), |v| format!("{v:.4}")),
+            self.samples_per_s,
+            self.out.display()
+        )
     }
 }
 

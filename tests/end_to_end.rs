@@ -65,6 +65,7 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
         data: data.clone(),
         split: Split::Val,
         checkpoint: Some(run.clone()),
+        // Every registered method: the defaults and the diagnostics.
         methods: method_names().iter().map(|s| s.to_string()).collect(),
         settings: MethodSettings {
             grid: 24,
@@ -94,15 +95,16 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
             assert!(v.is_finite() && v >= 0.0, "{name}.{key} = {}", m[key]);
         }
         assert!(m["episodes"].as_u64().unwrap() > 0, "{name}");
-        // Only methods with a field have AE and ME.
-        assert_eq!(m["ae"].is_null(), name != "cofl", "{name}.ae");
-        assert_eq!(m["me"].is_null(), name != "cofl", "{name}.me");
+        // Only methods with a field (CoFL and its diagnostics) have AE and ME.
+        let field = name.starts_with("cofl");
+        assert_eq!(m["ae"].is_null(), !field, "{name}.ae");
+        assert_eq!(m["me"].is_null(), !field, "{name}.me");
         // The field's AE by region (obstacles and the goal neighbourhood exist in every view)
         // and where it comes to rest.
         for key in ["ae_obstacle", "ae_goal", "goal_loc"] {
-            assert_eq!(m[key].is_null(), name != "cofl", "{name}.{key}");
+            assert_eq!(m[key].is_null(), !field, "{name}.{key}");
         }
-        if name == "cofl" {
+        if field {
             let ae = m["ae_goal"].as_f64().unwrap();
             assert!((0.0..=180.0).contains(&ae), "{ae}");
             assert!(m["goal_loc"].as_f64().unwrap() <= 2f64.sqrt());

@@ -7,13 +7,13 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use cofl::annotate::{AnnotateParams, Side, TargetSpec};
-use cofl::annotate_job::{AnnotateJob, TargetSource, run_annotate};
+use cofl::annotate::Side;
+use cofl::annotate_job::{AnnotateJob, ParamOverrides, TargetSource, run_annotate};
 use cofl::io::parse_point;
 use cofl::metrics_job::{MetricsJob, run_metrics};
 use cofl::render::FlowStyle;
 use cofl::render_job::{RenderJob, run_render};
-use cofl::rollout_job::{RolloutJob, run_rollout};
+use cofl::rollout_job::{RolloutJob, RuleMode, rollout_params, run_rollout};
 
 // The pipelines allocate and free megabytes of rasters per call; mimalloc keeps those pages
 // mapped where glibc's allocator returns them to the kernel and faults them in again (BENCHMARKS.md).
@@ -100,7 +100,7 @@ struct EvalArgs {
     checkpoint: Option<PathBuf>,
     /// Methods, comma-separated (default: every registered method; those that need one only
     /// with --checkpoint).
-    #[arg(long, value_delimiter = ',', long_help = methods_long_help())]
+    #[arg(long, value_delimiter = ',', long_help = cofl::eval_job::methods_long_help())]
     methods: Option<Vec<String>>,
     /// A method's own option, NAME.KEY=VALUE (repeatable), e.g. planner.grid=64.
     #[arg(long, value_name = "NAME.KEY=VALUE")]
@@ -282,47 +282,11 @@ struct TrainArgs {
     stop_after: Option<usize>,
     /// Wall-clock training budget (e.g. 90s, 30m, 2h; tiny preset): the cosine schedule runs over
     /// this time and the run ends when it is spent (summed over resumed invocations).
-    #[arg(long, value_name = "TIME", value_parser = parse_duration)]
+    #[arg(long, value_name = "TIME", value_parser = cofl::io::parse_duration)]
     budget: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-}
-
-/// `90s`, `30m`, `2h` or a plain number of seconds → seconds (positive, at most 1e7).
-/// `--methods`'s long help: the registry, one line per method.
-fn methods_long_help() -> String {
-    let mut text = String::from(
-        "Methods, comma-separated (default: every registered method; those that need one only \
-         with --checkpoint). Registered:",
-    );
-    for e in cofl::methods::REGISTRY {
-        text.push_str(&format!("\n  {:<8} {}", e.name, e.help));
-        if !e.options.is_empty() {
-            text.push_str(&format!(" [--method-opt {}.KEY: {}]", e.name, e.options));
-        }
-    }
-    text
-}
-
-fn parse_duration(text: &str) -> std::result::Result<f64, String> {
-    let t = text.trim();
-    let (num, unit) = match t.char_indices().last() {
-        Some((i, 's')) => (&t[..i], 1.0),
-        Some((i, 'm')) => (&t[..i], 60.0),
-        Some((i, 'h')) => (&t[..i], 3600.0),
-        _ => (t, 1.0),
-    };
-    let v: f64 = num
-        .parse()
-        .map_err(|_| format!("{text:?} is not a duration (e.g. 90s, 30m, 2h)"))?;
-    let secs = v * unit;
-    if !(secs.is_finite() && secs > 0.0 && secs <= 1e7) {
-        return Err(format!(
-            "{text:?}: expected a positive duration up to 1e7 s"
-        ));
-    }
-    Ok(secs)
 }
 
 #[derive(Debug, Subcommand)]
@@ -460,27 +424,12 @@ struct RuleArgs {
 
 impl RuleArgs {
     fn params(&self) -> Result<cofl::rollout::RolloutParams> {
-        use cofl::rollout::{DEFAULT_ALPHA, DEFAULT_BETA, RolloutParams, TimeRule};
-        anyhow::ensure!(self.steps >= 1, "--steps must be at least 1");
-        let rule = match self.mode {
-            ModeArg::Stabilized => TimeRule::Stabilized {
-                alpha: self.alpha.unwrap_or(DEFAULT_ALPHA),
-                beta: self.beta.unwrap_or(DEFAULT_BETA),
-            },
-            other => {
-                if self.alpha.is_some() || self.beta.is_some() {
-                    anyhow::bail!("--alpha and --beta apply only to --mode stabilized");
-                }
-                match other {
-                    ModeArg::InverseTime => TimeRule::InverseTime,
-                    _ => TimeRule::UnitSpeed,
-                }
-            }
+        let mode = match self.mode {
+            ModeArg::Stabilized => RuleMode::Stabilized,
+            ModeArg::InverseTime => RuleMode::InverseTime,
+            ModeArg::UnitSpeed => RuleMode::UnitSpeed,
         };
-        Ok(RolloutParams {
-            steps: self.steps,
-            rule,
-        })
+        rollout_params(self.steps, mode, self.alpha, self.beta)
     }
 }
 
@@ -694,14 +643,7 @@ fn main() -> ExitCode {
         Command::Bench(a) => bench(a),
         Command::Demo(a) => demo(a),
         Command::Siglip { model, inputs, out } => {
-            cofl::model::siglip::run_siglip(&model, &inputs, &out)
-                .map(|written| {
-                    for (name, shape) in written {
-                        println!("{name} {shape:?}");
-                    }
-                    println!("wrote {}", out.display());
-                })
-                .map_err(anyhow::Error::from)
+            cofl::siglip_job::run_siglip_report(&model, &inputs, &out).map(|t| print!("{t}"))
         }
     };
     match result {

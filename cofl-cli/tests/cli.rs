@@ -690,9 +690,13 @@ fn training_resumes_exactly_and_keeps_the_best_checkpoint() {
     }
 }
 
-/// The shipped checkpoint and example image (committed in the repository).
-fn shipped(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(path)
+/// The shipped checkpoint and example image, as the `cofl` library finds them (they ship in
+/// its package), not through this crate's location in the repository.
+fn shipped() -> (PathBuf, PathBuf) {
+    (
+        cofl::checkpoint::shipped_checkpoint_dir(),
+        cofl::checkpoint::shipped_example().image,
+    )
 }
 
 #[test]
@@ -769,8 +773,7 @@ fn eval_navigate_bench_reject_bad_input_in_one_line() {
         "--grid",
     );
     // Navigate: a missing image, a start outside [0, 1]², a missing checkpoint.
-    let ckpt = shipped("models/cofl-tiny");
-    let image = shipped("assets/example_bev.png");
+    let (ckpt, image) = shipped();
     run_err(
         cofl()
             .args([
@@ -877,8 +880,7 @@ fn eval_without_a_model_scores_the_reference_methods() {
 #[test]
 fn navigate_and_demo_run_the_shipped_model() {
     let d = scratch("shipped");
-    let ckpt = shipped("models/cofl-tiny");
-    let image = shipped("assets/example_bev.png");
+    let (ckpt, image) = shipped();
     let picture = d.join("nav.png");
     // `cofl navigate` on the shipped checkpoint and image; the caller adds the rest.
     let navigate = || {

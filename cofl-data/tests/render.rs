@@ -1,6 +1,6 @@
 #![allow(clippy::unwrap_used)]
 //! Tests of the BEV renderer: calibration, occlusion, semantics, determinism, difficulty, speed,
-//! and a demo picture at `target/render_demo.png`.
+//! and a demo picture at `render_demo.png` in the test's temp dir (`CARGO_TARGET_TMPDIR`).
 
 use std::time::Instant;
 
@@ -572,8 +572,8 @@ fn demo_picture() {
             }
         }
     }
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../target");
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"));
+    std::fs::create_dir_all(dir).unwrap();
     let path = dir.join("render_demo.png");
     out.save(&path).unwrap();
     println!("wrote {}", path.display());

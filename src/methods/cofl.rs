@@ -14,6 +14,7 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
     help: "the trained CoFL model of --checkpoint (lazy query grid, Euler rollout)",
     options: "",
     needs_checkpoint: true,
+    default: true,
     build: |ctx| {
         let checkpoint = ctx
             .checkpoint

@@ -14,6 +14,7 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
     help: "the ground-truth field rolled out with the same rule (upper bound)",
     options: "",
     needs_checkpoint: false,
+    default: true,
     build: |ctx| {
         Ok(Box::new(GroundTruth {
             settings: ctx.settings,

@@ -13,9 +13,11 @@
 //! | `gt` | the ground-truth field `V*` rolled out with the same rule (upper bound) |
 //! | `naive` | a straight line from the start to the true goal |
 //! | `planner` | Appendix C.2's planner fed with ground-truth boxes ("oracle perception") |
+//! | `cofl-true-speed`, `cofl-true-direction` | diagnostics: half of the model's field replaced by the annotation's |
 
 mod cofl;
 mod ground_truth;
+mod oracle_mix;
 mod oracle_planner;
 mod straight_line;
 
@@ -195,6 +197,8 @@ pub struct MethodEntry {
     pub options: &'static str,
     /// Whether it needs `--checkpoint`.
     pub needs_checkpoint: bool,
+    /// Whether `cofl eval` runs it when `--methods` is not given (diagnostics are not).
+    pub default: bool,
     /// The constructor.
     pub build: BuildMethod,
 }
@@ -205,11 +209,23 @@ pub const REGISTRY: &[MethodEntry] = &[
     ground_truth::ENTRY,
     straight_line::ENTRY,
     oracle_planner::ENTRY,
+    oracle_mix::TRUE_SPEED,
+    oracle_mix::TRUE_DIRECTION,
 ];
 
 /// The registered method names, in table order.
 pub fn method_names() -> Vec<&'static str> {
     REGISTRY.iter().map(|e| e.name).collect()
+}
+
+/// The methods `cofl eval` runs by default (every registered one but the diagnostics), in table
+/// order.
+pub fn default_method_names() -> Vec<&'static str> {
+    REGISTRY
+        .iter()
+        .filter(|e| e.default)
+        .map(|e| e.name)
+        .collect()
 }
 
 /// The registry entry called `name`.

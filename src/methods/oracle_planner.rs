@@ -42,6 +42,7 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
     help: "Appendix C.2's A* planner on ground-truth boxes (oracle perception)",
     options: "grid=128 (occupancy grid side G), margin_px=10 (inflation r in image pixels)",
     needs_checkpoint: false,
+    default: true,
     build: |ctx| {
         let planner: PlannerSettings = ctx.options("planner")?;
         if planner.grid < 2 || planner.grid > MAX_PLANNER_GRID {

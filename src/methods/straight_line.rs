@@ -12,6 +12,7 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
     help: "a straight line from the start to the true goal (ignores the image)",
     options: "",
     needs_checkpoint: false,
+    default: true,
     build: |ctx| {
         Ok(Box::new(StraightLine {
             settings: ctx.settings,
