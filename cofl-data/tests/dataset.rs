@@ -286,3 +286,22 @@ fn import_takes_external_renders_and_reports_bad_views() {
     let strict = scratch("import_strict");
     assert!(import(&layout, &strict, &SampleConfig::default(), 0, 0.5, true).is_err());
 }
+
+#[test]
+fn generator_configs_reject_unknown_keys_at_every_level() {
+    // A typo in any nested section (the renderer has no `image_size`; it is `size`) is an error
+    // naming the key, not a silently ignored setting.
+    for (json, key) in [
+        (r#"{"render": {"image_size": 96}}"#, "image_size"),
+        (r#"{"scene": {"rooms": 3}}"#, "rooms"),
+        (r#"{"heightfield": {"cell": 0.02}}"#, "cell"),
+        (r#"{"samples": {"per_views": 2}}"#, "per_views"),
+        (r#"{"scenes": 2, "sede": 3}"#, "sede"),
+    ] {
+        let err = serde_json::from_str::<SynthConfig>(json)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(key), "{json}: {err}");
+    }
+    assert!(serde_json::from_str::<SynthConfig>(r#"{"scenes": 2}"#).is_ok());
+}

@@ -17,7 +17,7 @@ pub(super) const BLOCK: usize = 8;
 
 /// Parameters of [`HeightField::build`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct HeightFieldConfig {
     /// Resolution, cells per metre (default 50, i.e. 2 cm cells).
     pub px_per_m: f64,

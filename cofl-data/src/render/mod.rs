@@ -125,7 +125,7 @@ pub struct View {
 
 /// Rendering parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RenderConfig {
     /// Image side, pixels (square images; default 224).
     pub size: u32,

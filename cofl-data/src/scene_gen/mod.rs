@@ -161,7 +161,7 @@ pub fn category_name(label: u16) -> &'static str {
 
 /// Parameters of the scene generator. All lengths are metres.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SceneConfig {
     /// Fewest rooms per scene (a corridor counts as a room). At least 1.
     pub min_rooms: usize,
