@@ -559,6 +559,11 @@ pub fn run_train(
             );
         }
     }
+    if let Some(c) = cfg.model.magnitude_relative_floor
+        && !(c.is_finite() && c > 0.0 && c <= 10.0)
+    {
+        bail!("model.magnitude_relative_floor {c}: expected a number in (0, 10]");
+    }
     if cfg.semantic_weight > 0.0 {
         let labels = ds
             .labels()

@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
 use cofl_model::cofl::{
     Activation, CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConfig, flow_loss,
-    seeded_var_builder,
+    flow_loss_with, seeded_var_builder,
 };
 use cofl_rollout::{DenseGrid, FlowField, LazyGrid, grid_node_point};
 
@@ -393,6 +393,21 @@ fn loss_definitions() {
     assert!((scalar(&l.magnitude) - 0.5).abs() < 1e-12);
     assert!((scalar(&l.total) - (dir + 0.25)).abs() < 1e-12);
     assert!(flow_loss(&pred, &target.narrow(1, 0, 1).unwrap(), 1.0, 1e-6).is_err());
+    // The relative magnitude term: query 0 has (1 − 2)/(2 + 0.5), query 1 zero error.
+    let r = flow_loss_with(&pred, &target, 0.5, 1e-6, Some(0.5)).unwrap();
+    let want = (1.0f64 / 2.5).powi(2) / 2.0;
+    assert!((scalar(&r.magnitude) - want).abs() < 1e-12);
+    assert!((scalar(&r.direction) - dir).abs() < 1e-12);
+    assert!((scalar(&r.total) - (dir + 0.5 * want)).abs() < 1e-12);
+    // A small remaining distance weighs the same speed error more.
+    let near = Tensor::new(&[[[0.05f64, 0.0]]], &CPU).unwrap();
+    let near_t = Tensor::new(&[[[0.01f64, 0.0]]], &CPU).unwrap();
+    let far = Tensor::new(&[[[0.54f64, 0.0]]], &CPU).unwrap();
+    let far_t = Tensor::new(&[[[0.5f64, 0.0]]], &CPU).unwrap();
+    let m =
+        |p: &Tensor, t: &Tensor, c| scalar(&flow_loss_with(p, t, 1.0, 1e-6, c).unwrap().magnitude);
+    assert!((m(&near, &near_t, None) - m(&far, &far_t, None)).abs() < 1e-12);
+    assert!(m(&near, &near_t, Some(0.02)) > 20.0 * m(&far, &far_t, Some(0.02)));
 }
 
 #[test]

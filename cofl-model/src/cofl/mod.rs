@@ -80,6 +80,11 @@ pub struct CoflConfig {
     pub eps: f64,
     /// λ in `L = L_dir + λ·L_mag`.
     pub loss_lambda: f64,
+    /// `None` (the paper): `L_mag = mean (‖V̂‖ − ‖V*‖)²`. `Some(c)`: the relative error
+    /// `L_mag = mean ((‖V̂‖ − ‖V*‖)/(‖V*‖ + c))²`, which weighs a speed error where little
+    /// distance remains (near the goal, where the stabilized rule's `1/β` gain turns it into
+    /// overshoot) as much as a proportional one far away. Training only.
+    pub magnitude_relative_floor: Option<f64>,
 }
 
 impl Default for CoflConfig {
@@ -108,6 +113,7 @@ impl CoflConfig {
             layer_norm_eps: 1e-5,
             eps: 1e-6,
             loss_lambda: 1.0,
+            magnitude_relative_floor: None,
         }
     }
 
@@ -131,6 +137,7 @@ impl CoflConfig {
             layer_norm_eps: 1e-5,
             eps: 1e-6,
             loss_lambda: 1.0,
+            magnitude_relative_floor: None,
         }
     }
 
@@ -613,6 +620,18 @@ pub struct FlowLoss {
 ///
 /// pred: (B, Q, 2) predicted velocities v, target: (B, Q, 2) supervision v* (same dtype).
 pub fn flow_loss(pred: &Tensor, target: &Tensor, lambda: f64, eps: f64) -> Result<FlowLoss> {
+    flow_loss_with(pred, target, lambda, eps, None)
+}
+
+/// [`flow_loss`] with the magnitude term of [`CoflConfig::magnitude_relative_floor`]: with
+/// `Some(c)` the squared speed error of each query is divided by `(‖V*‖ + c)²`.
+pub fn flow_loss_with(
+    pred: &Tensor,
+    target: &Tensor,
+    lambda: f64,
+    eps: f64,
+    relative_floor: Option<f64>,
+) -> Result<FlowLoss> {
     if pred.dims() != target.dims() {
         candle_core::bail!(
             "prediction {:?} and target {:?} differ in shape",
@@ -626,7 +645,11 @@ pub fn flow_loss(pred: &Tensor, target: &Tensor, lambda: f64, eps: f64) -> Resul
     let norm_target = target.sqr()?.sum(D::Minus1)?.sqrt()?;
     let cos = (dot / ((&norm_pred * &norm_target)? + eps)?)?;
     let direction = cos.affine(-1.0, 1.0)?.mean_all()?;
-    let magnitude = (norm_pred - norm_target)?.sqr()?.mean_all()?;
+    let error = (norm_pred - &norm_target)?;
+    let magnitude = match relative_floor {
+        None => error.sqr()?.mean_all()?,
+        Some(c) => (error / (norm_target + c)?)?.sqr()?.mean_all()?,
+    };
     let total = (&direction + (&magnitude * lambda)?)?;
     Ok(FlowLoss {
         total,
@@ -699,9 +722,15 @@ impl CoflModel {
         self.decode(points, &context)
     }
 
-    /// [`flow_loss`] with this configuration's λ and ε.
+    /// [`flow_loss_with`] with this configuration's λ, ε and magnitude term.
     pub fn loss(&self, pred: &Tensor, target: &Tensor) -> Result<FlowLoss> {
-        flow_loss(pred, target, self.config.loss_lambda, self.config.eps)
+        flow_loss_with(
+            pred,
+            target,
+            self.config.loss_lambda,
+            self.config.eps,
+            self.config.magnitude_relative_floor,
+        )
     }
 
     /// Trainable scalars of the fusion stack (projections + L layers).
