@@ -2,9 +2,13 @@
 //! the pipelines that join them.
 //!
 //! Each layer of the workspace is re-exported under a short name (`cofl::geom`,
-//! `cofl::annotate`, `cofl::rollout`, `cofl::metrics`, `cofl::data`); see `ARCHITECTURE.md` for the crate table. The jobs behind the `cofl`
-//! commands live here, so that the binary (`cofl-cli`) only parses arguments:
-//! [`annotate_job::run_annotate`], [`render_job::run_render`], [`rollout_job::run_rollout`], [`metrics_job::run_metrics`].
+//! `cofl::annotate`, `cofl::rollout`, `cofl::metrics`, `cofl::data`, `cofl::model`); see
+//! `ARCHITECTURE.md` for the crate table. The jobs behind the `cofl` commands live here, so that
+//! the binary (`cofl-cli`) only parses arguments: [`annotate_job::run_annotate`],
+//! [`render_job::run_render`], [`rollout_job::run_rollout`], [`metrics_job::run_metrics`], the
+//! data, train, eval, navigate, bench, demo and siglip jobs (each with its report's summary
+//! text). Navigation methods are registered in [`methods::REGISTRY`] and checkpoint kinds in
+//! [`checkpoint::CHECKPOINT_KINDS`].
 
 pub use cofl_annotate as annotate;
 pub use cofl_data as data;
