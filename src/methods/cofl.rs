@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use cofl_rollout::{DenseGrid, lazy_rollout};
+use cofl_rollout::{DenseGrid, FlowField, lazy_rollout};
 
 use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
 use crate::checkpoint::Checkpoint;
@@ -51,21 +51,33 @@ impl Method for CoflMethod<'_> {
     }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
-        let base = self.checkpoint.field(&ep.image, &ep.instruction)?;
-        let mut r = lazy_rollout(
-            base,
-            &[ep.start],
-            self.settings.grid,
-            self.settings.halo,
-            &self.settings.rollout,
-        )?;
-        let latency_ms = t.elapsed().as_secs_f64() * 1e3;
-        let dense = DenseGrid::new(&mut r.field, self.settings.grid)?;
-        Ok(MethodOutput {
-            trajectory: r.trajectories.get(0).to_vec(),
-            field: Some(dense.to_raster()),
-            latency_ms,
-            evaluated_nodes: Some(r.evaluated_nodes),
-        })
+        let field = self.checkpoint.field(&ep.image, &ep.instruction)?;
+        roll_out_field(field, ep, &self.settings, t)
     }
+}
+
+/// Roll a learned `field` out from the episode's start through the lazy query grid, then sample
+/// it densely for AE and ME; the latency counts from `started` to the trajectory (the dense
+/// sampling is metrics, not navigation).
+pub(super) fn roll_out_field<F: FlowField>(
+    field: F,
+    ep: &Episode,
+    settings: &MethodSettings,
+    started: Instant,
+) -> Result<MethodOutput> {
+    let mut r = lazy_rollout(
+        field,
+        &[ep.start],
+        settings.grid,
+        settings.halo,
+        &settings.rollout,
+    )?;
+    let latency_ms = started.elapsed().as_secs_f64() * 1e3;
+    let dense = DenseGrid::new(&mut r.field, settings.grid)?;
+    Ok(MethodOutput {
+        trajectory: r.trajectories.get(0).to_vec(),
+        field: Some(dense.to_raster()),
+        latency_ms,
+        evaluated_nodes: Some(r.evaluated_nodes),
+    })
 }

@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use anyhow::Result;
-use cofl_rollout::{DenseGrid, FlowField, RasterField, lazy_rollout};
+use cofl_rollout::{FlowField, RasterField};
 
 use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
 use crate::checkpoint::Checkpoint;
@@ -127,21 +127,7 @@ impl Method for OracleMix<'_> {
             half: self.half,
             scratch: Vec::new(),
         };
-        let mut r = lazy_rollout(
-            field,
-            &[ep.start],
-            self.settings.grid,
-            self.settings.halo,
-            &self.settings.rollout,
-        )?;
-        let latency_ms = t.elapsed().as_secs_f64() * 1e3;
-        let dense = DenseGrid::new(&mut r.field, self.settings.grid)?;
-        Ok(MethodOutput {
-            trajectory: r.trajectories.get(0).to_vec(),
-            field: Some(dense.to_raster()),
-            latency_ms,
-            evaluated_nodes: Some(r.evaluated_nodes),
-        })
+        super::cofl::roll_out_field(field, ep, &self.settings, t)
     }
 }
 
