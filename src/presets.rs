@@ -51,6 +51,10 @@ pub struct TrainConfig {
     /// `encoders.pixel_channels > 0` and `encoders.semantic_classes` ≥ the dataset's label
     /// count). 0 = off; the validation loss never includes it.
     pub semantic_weight: f64,
+    /// Weight of the target mask's category loss (cross-entropy of the instruction's category
+    /// logits against the target's label; needs `encoders.target_mask`). 0 = off; the
+    /// validation loss never includes it.
+    pub target_weight: f64,
     /// Wall-clock budget of the run in seconds (`--budget`): the run ends when its training time
     /// (summed over invocations) reaches it, and the cosine schedule runs over that time instead
     /// of over `epochs`. `None`: `epochs` epochs.
@@ -93,6 +97,7 @@ impl Default for TrainConfig {
             goal_weight: 0.0,
             dense_goal_weight: 0.0,
             semantic_weight: 0.0,
+            target_weight: 0.0,
             budget_s: None,
             val_sampler: None,
             val_queries: None,

@@ -66,6 +66,8 @@ struct LogLine {
     #[serde(default)]
     loss_semantic: f64,
     #[serde(default)]
+    loss_target: f64,
+    #[serde(default)]
     elapsed_s: f64,
 }
 
@@ -164,6 +166,28 @@ fn to_batch(
             Vec::new()
         },
         semantic_weight: cfg.semantic_weight,
+        target_class: if cfg.target_weight > 0.0 {
+            let k = cfg.encoders.semantic_classes;
+            let mut p = vec![0f32; b * k];
+            for (row, e) in p.chunks_exact_mut(k.max(1)).zip(examples) {
+                let idx: Vec<usize> = e
+                    .target_labels
+                    .iter()
+                    .map(|&c| usize::from(c))
+                    .filter(|&c| c < k)
+                    .collect();
+                if idx.is_empty() {
+                    bail!("{}: the target's category has no label below {k}", e.id);
+                }
+                for c in &idx {
+                    row[*c] = 1.0 / idx.len() as f32;
+                }
+            }
+            p
+        } else {
+            Vec::new()
+        },
+        target_weight: cfg.target_weight,
     })
 }
 
@@ -311,6 +335,7 @@ pub(crate) fn train_loop(
                 loss_goal: st.loss_goal,
                 loss_dense_goal: st.loss_dense_goal,
                 loss_semantic: st.loss_semantic,
+                loss_target: st.loss_target,
                 elapsed_s: state.elapsed_s,
             };
             use std::io::Write;
@@ -578,6 +603,23 @@ pub fn run_train(
                 data.display()
             );
         }
+    }
+    if !(cfg.target_weight.is_finite() && cfg.target_weight >= 0.0) {
+        bail!(
+            "target_weight {}: expected a number >= 0",
+            cfg.target_weight
+        );
+    }
+    if cfg.target_weight > 0.0 && !(cfg.encoders.target_mask && cfg.semantic_weight > 0.0) {
+        bail!("target_weight > 0 needs encoders.target_mask = true and semantic_weight > 0");
+    }
+    if cfg.encoders.target_mask
+        && (cfg.encoders.semantic_classes == 0
+            || (cfg.image_size / 4) % cfg.encoders.grid_size != 0)
+    {
+        bail!(
+            "encoders.target_mask needs encoders.semantic_classes > 0 and image_size/4 a multiple of encoders.grid_size"
+        );
     }
     if let Some(b) = cfg.budget_s
         && !(b.is_finite() && b > 0.0 && b <= 1e7)

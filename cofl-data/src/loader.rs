@@ -109,6 +109,8 @@ pub struct Example {
     /// With [`LoaderConfig::semantic_grid`] `= g > 0`: the semantic label at the centre of each
     /// cell of a `g × g` grid over the view, row-major; empty otherwise.
     pub semantic: Vec<u16>,
+    /// The label indices of the target's category (for a target-category loss).
+    pub target_labels: Vec<u16>,
 }
 
 /// The label of `semantic` at the centre of each cell of a `g × g` grid, row-major (cell
@@ -297,6 +299,12 @@ impl Dataset {
             targets,
             goal_grid: goal,
             semantic: labels,
+            target_labels: self
+                .labels
+                .indices_named(&rec.target.category)
+                .into_iter()
+                .filter_map(|i| u16::try_from(i).ok())
+                .collect(),
         })
     }
 

@@ -47,6 +47,11 @@ pub struct HostBatch {
     pub semantic: Vec<u32>,
     /// Weight of the semantic loss in the optimised total.
     pub semantic_weight: f64,
+    /// `[B, K]` distribution of the target's semantic class (uniform over the label indices of
+    /// its category), for the target mask's category head (empty: no target loss).
+    pub target_class: Vec<f32>,
+    /// Weight of the target-category loss in the optimised total.
+    pub target_weight: f64,
 }
 
 /// Losses of one batch.
@@ -69,6 +74,9 @@ pub struct StepStats {
     /// Dense (stride-4) semantic cross-entropy of the pixel path (0 when not trained with it).
     #[serde(default)]
     pub loss_semantic: f64,
+    /// Cross-entropy of the target mask's category head (0 when not trained with it).
+    #[serde(default)]
+    pub loss_target: f64,
 }
 
 impl StepStats {
@@ -82,6 +90,7 @@ impl StepStats {
             loss_goal: 0.0,
             loss_dense_goal: 0.0,
             loss_semantic: 0.0,
+            loss_target: 0.0,
         })
     }
 }
@@ -117,6 +126,7 @@ struct Losses {
     goal: Option<Tensor>,
     dense: Option<Tensor>,
     semantic: Option<Tensor>,
+    target: Option<Tensor>,
 }
 
 /// The tiny model with its variables and optimiser.
@@ -221,11 +231,31 @@ impl TinyTrainer {
             }
             _ => None,
         };
+        let target = match &encoded.target {
+            Some(out) if !b.target_class.is_empty() => {
+                let k = out.category_logits.dim(1)?;
+                if b.target_class.len() != b.batch * k {
+                    candle_core::bail!(
+                        "target classes of {} values for {} samples of {k} classes",
+                        b.target_class.len(),
+                        b.batch
+                    );
+                }
+                let p = Tensor::from_slice(&b.target_class, (b.batch, k), &self.device)?;
+                Some(soft_cross_entropy(&out.category_logits, &p)?)
+            }
+            Some(_) => None,
+            None if !b.target_class.is_empty() => {
+                candle_core::bail!("target classes given to a model without a target mask")
+            }
+            None => None,
+        };
         Ok(Losses {
             flow,
             goal,
             dense,
             semantic,
+            target,
         })
     }
 
@@ -239,6 +269,9 @@ impl TinyTrainer {
         }
         if let Some(g) = &l.semantic {
             st.loss_semantic = f64::from(g.to_scalar::<f32>()?);
+        }
+        if let Some(g) = &l.target {
+            st.loss_target = f64::from(g.to_scalar::<f32>()?);
         }
         Ok(st)
     }
@@ -255,6 +288,9 @@ impl TinyTrainer {
         }
         if let Some(g) = &l.semantic {
             total = (total + (g * b.semantic_weight)?)?;
+        }
+        if let Some(g) = &l.target {
+            total = (total + (g * b.target_weight)?)?;
         }
         let grads = total.backward()?;
         let grad_norm = self.opt.step(&grads, lr, Some(clip))?;

@@ -28,6 +28,7 @@
 //! 414.18 M, minus SigLIP 2 B/16's 375.19 M).
 
 pub mod pixel;
+pub mod target;
 mod tiny;
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};

@@ -8,6 +8,7 @@ use candle_nn::{Conv2d, Conv2dConfig, Embedding, Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use super::pixel::{Film, PixelHead, PixelOutput};
+use super::target::{TargetMask, TargetOutput};
 use super::{Activation, CoflConfig, CoflModel, ContextField, FlowOutput};
 use crate::nn::layers::{EncoderLayer, LayerNorm, key_padding_bias};
 
@@ -55,6 +56,11 @@ pub struct TinyEncoderConfig {
     /// against the view's semantic label there, so the encoder learns what each category looks
     /// like from every pixel of the view. Training only; 0 (the default) = off.
     pub semantic_classes: usize,
+    /// The target mask (keys `target.*`, see [`super::target`]; needs `semantic_classes > 0`):
+    /// the instruction predicts the target's category, its product with the semantic head marks
+    /// the target's cells, and that mask is added to the context tokens and the query map
+    /// (zero-initialised). Off by default.
+    pub target_mask: bool,
 }
 
 impl Default for TinyEncoderConfig {
@@ -82,6 +88,7 @@ impl TinyEncoderConfig {
             film: false,
             pixel_channels: 0,
             semantic_classes: 0,
+            target_mask: false,
         }
     }
 }
@@ -365,6 +372,7 @@ pub struct TinyCofl {
     model: CoflModel,
     goal_head: Option<crate::nn::layers::Dense>,
     pixel: Option<PixelHead>,
+    target: Option<TargetMask>,
     encoder_config: TinyEncoderConfig,
 }
 
@@ -373,8 +381,11 @@ pub struct TinyCofl {
 pub struct TinyEncoded {
     /// The context C (B, grid², d).
     pub context: Tensor,
-    /// The pixel path's outputs, when the model has one.
+    /// The pixel path's outputs, when the model has one (its query map includes the target
+    /// mask's injection).
     pub pixel: Option<PixelOutput>,
+    /// The target mask's outputs, when the model has one.
+    pub target: Option<TargetOutput>,
 }
 
 impl TinyCofl {
@@ -411,6 +422,19 @@ impl TinyCofl {
                     encoders.semantic_classes,
                     encoders.hidden_act,
                     vb.pp("pixel"),
+                )?)
+            } else {
+                None
+            },
+            target: if encoders.target_mask {
+                if encoders.pixel_channels == 0 {
+                    candle_core::bail!("the target mask needs the pixel path (pixel_channels > 0)");
+                }
+                Some(TargetMask::new(
+                    cfg.text_hidden_size,
+                    encoders.semantic_classes,
+                    cfg.hidden_size,
+                    vb.pp("target"),
                 )?)
             } else {
                 None
@@ -454,6 +478,7 @@ impl TinyCofl {
             .as_ref()
             .map_or(0, crate::nn::layers::Dense::param_count)
             + self.pixel.as_ref().map_or(0, PixelHead::param_count)
+            + self.target.as_ref().map_or(0, TargetMask::param_count)
             + self.image_encoder.param_count()
             + self.text_encoder.param_count()
             + self.model.fusion_param_count()
@@ -471,12 +496,29 @@ impl TinyCofl {
         let (zc, pooled) = self.text_encoder.forward(ids, mask)?;
         let (zv, stem) = self.image_encoder.forward_stages(images, Some(&pooled))?;
         let context = self.model.context(&zv, &zc, &pooled, mask)?;
-        let pixel = self
+        let mut pixel = self
             .pixel
             .as_ref()
             .map(|p| p.forward(&stem, &context))
             .transpose()?;
-        Ok(TinyEncoded { context, pixel })
+        let (context, target) = match (&self.target, pixel.as_mut()) {
+            (Some(t), Some(px)) => {
+                let Some(sem) = &px.semantic_logits else {
+                    candle_core::bail!("the target mask needs the semantic head");
+                };
+                let out = t.forward(&pooled, sem)?;
+                let h4 = px.query_map.dim(1)?;
+                let context = t.inject_tokens(&context, &out.mask, h4)?;
+                px.query_map = t.inject_queries(&px.query_map, &out.mask)?;
+                (context, Some(out))
+            }
+            _ => (context, None),
+        };
+        Ok(TinyEncoded {
+            context,
+            pixel,
+            target,
+        })
     }
 
     /// The context C (B, grid², d) alone (see [`Self::encode`]).
