@@ -9,8 +9,6 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use serde::Serialize;
 
-use cofl_geom::math::PixelPoint;
-use cofl_geom::rasterize::{fill_disc, fill_thick_line};
 use cofl_model::cofl::ContextField;
 use cofl_model::predictor::{HostInput, PaperPredictor, Predictor};
 use cofl_rollout::{DenseGrid, LazyGrid, RolloutParams, rollout};
@@ -216,7 +214,7 @@ pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
         &job.out.join("bench.json"),
         serde_json::to_string_pretty(&report)?.as_bytes(),
     )?;
-    write_png(&job.out.join("bench.png"), &plot(&report.rows))?;
+    write_png(&job.out.join("bench.png"), &plot(&report.rows)?)?;
     if let Some(p) = &job.append {
         use std::io::Write;
         let mut f = std::fs::OpenOptions::new()
@@ -276,61 +274,38 @@ pub const PLOT_COLORS: [[u8; 3]; 4] = [
 ];
 
 /// Latency (log scale) against grid size: one line per (config, query grid), colours
-/// [`PLOT_COLORS`]; grey horizontal rules at 1, 10, 100, 1000 ms.
-pub fn plot(rows: &[BenchRow]) -> image::RgbImage {
-    let (w, h) = (640usize, 400usize);
-    let mut px = ndarray::Array2::from_elem((h, w), [255u8, 255, 255]);
-    let vals: Vec<f64> = rows.iter().map(|r| r.total_ms.max(1e-3)).collect();
-    let lo = vals.iter().copied().fold(f64::INFINITY, f64::min).ln() - 0.2;
-    let hi = vals.iter().copied().fold(0.0f64, f64::max).ln() + 0.2;
-    let gmin = rows.iter().map(|r| r.grid).min().unwrap_or(0) as f64;
-    let gmax = rows.iter().map(|r| r.grid).max().unwrap_or(1) as f64;
-    let x = |g: f64| 30.0 + (w as f64 - 60.0) * (g - gmin) / (gmax - gmin).max(1.0);
-    let y =
-        |v: f64| 20.0 + (h as f64 - 40.0) * (1.0 - (v.max(1e-3).ln() - lo) / (hi - lo).max(1e-9));
-    for decade in [1.0f64, 10.0, 100.0, 1000.0, 10000.0] {
-        if decade.ln() > lo && decade.ln() < hi {
-            let yy = y(decade);
-            let _ = fill_thick_line(
-                &mut px.view_mut(),
-                PixelPoint::new(10.0, yy),
-                PixelPoint::new(w as f64 - 10.0, yy),
-                1.0,
-                [210, 210, 210],
-            );
-        }
-    }
+/// [`PLOT_COLORS`], with axes, ticks and a legend.
+pub fn plot(rows: &[BenchRow]) -> Result<image::RgbImage> {
+    use crate::plot::{Chart, Series, draw};
     let series = [
         ("tiny", "dense"),
         ("tiny", "lazy"),
         ("paper", "dense"),
         ("paper", "lazy"),
-    ];
-    for (k, (c, q)) in series.iter().enumerate() {
-        let pts: Vec<(f64, f64)> = rows
+    ]
+    .iter()
+    .zip(PLOT_COLORS)
+    .filter_map(|(&(c, q), color)| {
+        let points: Vec<(f64, f64)> = rows
             .iter()
-            .filter(|r| r.config == *c && r.query_grid == *q)
-            .map(|r| (x(r.grid as f64), y(r.total_ms)))
+            .filter(|r| r.config == c && r.query_grid == q)
+            .map(|r| (r.grid as f64, r.total_ms.max(1e-3)))
             .collect();
-        for s in pts.windows(2) {
-            let _ = fill_thick_line(
-                &mut px.view_mut(),
-                PixelPoint::new(s[0].0, s[0].1),
-                PixelPoint::new(s[1].0, s[1].1),
-                3.0,
-                PLOT_COLORS[k],
-            );
-        }
-        for p in &pts {
-            let _ = fill_disc(
-                &mut px.view_mut(),
-                PixelPoint::new(p.0, p.1),
-                4.0,
-                PLOT_COLORS[k],
-            );
-        }
-    }
-    image::RgbImage::from_fn(w as u32, h as u32, |xx, yy| {
-        image::Rgb(px[[yy as usize, xx as usize]])
+        (!points.is_empty()).then(|| Series {
+            name: format!("{c}, {q} grid"),
+            color,
+            width: 2,
+            markers: true,
+            points,
+        })
+    })
+    .collect();
+    draw(&Chart {
+        title: "one query (I, l, x0) -> trajectory".into(),
+        x_label: "rollout grid g (nodes per side)".into(),
+        y_label: "median latency, ms".into(),
+        log_y: true,
+        size: (720, 440),
+        series,
     })
 }

@@ -30,6 +30,7 @@ pub mod methods;
 pub mod metrics_job;
 pub mod navigate_job;
 pub mod paper_train;
+pub mod plot;
 pub mod presets;
 pub mod render;
 pub mod render_job;

@@ -190,6 +190,23 @@ impl Preset for PaperPreset {
     }
 }
 
+/// The SigLIP checkpoint as the run records it: a directory made absolute, or a hub id pinned to
+/// the commit of the snapshot it resolves to (`ORG/NAME@COMMIT`), so the run reloads the same
+/// towers.
+fn pinned_siglip(spec: &Path) -> Result<PathBuf> {
+    if spec.is_dir() {
+        return std::fs::canonicalize(spec)
+            .with_context(|| format!("{}: cannot resolve", spec.display()));
+    }
+    let dir = cofl_model::siglip::hub::resolve(spec)?;
+    let id = spec.to_string_lossy();
+    let repo = id.split_once('@').map_or(id.as_ref(), |(r, _)| r);
+    match dir.file_name().and_then(|n| n.to_str()) {
+        Some(commit) => Ok(PathBuf::from(format!("{repo}@{commit}"))),
+        None => Ok(dir),
+    }
+}
+
 /// Train the paper preset's head on `data` with the frozen towers of `cfg.siglip`, into `out`
 /// (resumable like the tiny preset; cached features are reused by every epoch and every rerun).
 pub fn run_train_paper(
@@ -200,10 +217,11 @@ pub fn run_train_paper(
     stop_after: Option<usize>,
 ) -> Result<TrainReport> {
     if cfg.siglip.as_os_str().is_empty() {
-        bail!("--preset paper needs --siglip DIR (a Hugging Face SigLIP 2 checkpoint directory)");
+        bail!(
+            "--preset paper needs --siglip DIR|ORG/NAME (a Hugging Face SigLIP 2 checkpoint directory or hub id)"
+        );
     }
-    let siglip = std::fs::canonicalize(&cfg.siglip)
-        .with_context(|| format!("{}: no such SigLIP directory", cfg.siglip.display()))?;
+    let siglip = pinned_siglip(&cfg.siglip)?;
     let towers = FrozenSiglip::from_dir(&siglip)?;
     let ds = Arc::new(Dataset::open(data)?);
     if ds.split(Split::Train).is_empty() {

@@ -383,6 +383,8 @@ pub(crate) fn train_loop(
         plot_curves(out)?;
     }
     pb.finish_and_clear();
+    // Also at the end, so rerunning a finished run redraws its curves.
+    plot_curves(out)?;
     Ok(TrainReport {
         out: out.to_path_buf(),
         state,
@@ -699,77 +701,67 @@ pub fn run_train(
     )
 }
 
-/// Draw the training loss (per step, grey; running mean, blue) and the validation loss (per
-/// epoch, orange) on a log scale into `out/curves.png`.
+/// Draw the training loss (per step, grey; running mean, blue) and the validation loss (at the
+/// end of each epoch, orange) against the step, on a log scale, into `out/curves.png`.
 pub fn plot_curves(out: &Path) -> Result<()> {
-    use cofl_geom::math::PixelPoint;
-    use cofl_geom::rasterize::fill_thick_line;
+    use crate::plot::{Chart, Series, draw};
     let text = std::fs::read_to_string(out.join("log.jsonl")).unwrap_or_default();
-    let train: Vec<f64> = text
+    let lines: Vec<LogLine> = text
         .lines()
         .filter_map(|l| serde_json::from_str::<LogLine>(l).ok())
-        .map(|l| l.loss)
-        .filter(|v| v.is_finite() && *v > 0.0)
         .collect();
     let state: TrainState = std::fs::read_to_string(out.join("state.json"))
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or_default();
-    let (w, h) = (640usize, 360usize);
-    let mut px = ndarray::Array2::from_elem((h, w), [255u8, 255, 255]);
-    if train.len() >= 2 {
-        let all: Vec<f64> = train
-            .iter()
-            .copied()
-            .chain(state.val_losses.iter().flatten().copied())
-            .filter(|v| v.is_finite() && *v > 0.0)
-            .collect();
-        let (lo, hi) = all
-            .iter()
-            .fold((f64::INFINITY, 0.0f64), |(a, b), &v| (a.min(v), b.max(v)));
-        let (lo, hi) = (lo.ln(), hi.ln().max(lo.ln() + 1e-6));
-        let y = |v: f64| 10.0 + (h as f64 - 20.0) * (1.0 - (v.ln() - lo) / (hi - lo));
-        let x = |i: f64, n: f64| 10.0 + (w as f64 - 20.0) * i / n.max(1.0);
-        let n = (train.len() - 1) as f64;
-        let mut line = |pts: &[(f64, f64)], color: [u8; 3], width: f64| {
-            for s in pts.windows(2) {
-                let _ = fill_thick_line(
-                    &mut px.view_mut(),
-                    PixelPoint::new(s[0].0, s[0].1),
-                    PixelPoint::new(s[1].0, s[1].1),
-                    width,
-                    color,
-                );
-            }
-        };
-        let raw: Vec<(f64, f64)> = train
-            .iter()
-            .enumerate()
-            .map(|(i, &v)| (x(i as f64, n), y(v)))
-            .collect();
-        line(&raw, [200, 200, 200], 1.0);
-        let k = (train.len() / 20).max(1);
-        let smooth: Vec<(f64, f64)> = (0..train.len())
-            .step_by(k)
-            .map(|i| {
-                let a = i.saturating_sub(k);
-                let m = train[a..=i].iter().sum::<f64>() / (i - a + 1) as f64;
-                (x(i as f64, n), y(m))
-            })
-            .collect();
-        line(&smooth, [31, 119, 180], 2.0);
-        let epochs = state.val_losses.len().max(1) as f64;
-        let val: Vec<(f64, f64)> = state
-            .val_losses
-            .iter()
-            .enumerate()
-            .filter_map(|(e, v)| v.filter(|v| v.is_finite() && *v > 0.0).map(|v| (e, v)))
-            .map(|(e, v)| (x((e + 1) as f64 * n / epochs, n), y(v)))
-            .collect();
-        line(&val, [255, 127, 14], 3.0);
-    }
-    let img = image::RgbImage::from_fn(w as u32, h as u32, |xx, yy| {
-        image::Rgb(px[[yy as usize, xx as usize]])
-    });
+    let train: Vec<(f64, f64)> = lines.iter().map(|l| (l.step as f64, l.loss)).collect();
+    let k = (train.len() / 40).max(1);
+    let smooth: Vec<(f64, f64)> = (0..train.len())
+        .step_by(k)
+        .chain(train.len().checked_sub(1))
+        .map(|i| {
+            let a = i.saturating_sub(k);
+            let m = train[a..=i].iter().map(|p| p.1).sum::<f64>() / (i - a + 1) as f64;
+            (train[i].0, m)
+        })
+        .collect();
+    // Validation runs at the end of each epoch: at the epoch's last logged step.
+    let val: Vec<(f64, f64)> = state
+        .val_losses
+        .iter()
+        .enumerate()
+        .filter_map(|(e, v)| {
+            let step = lines
+                .iter()
+                .filter(|l| l.epoch == e)
+                .map(|l| l.step)
+                .max()?;
+            v.map(|v| (step as f64, v))
+        })
+        .collect();
+    let series = |name: &str, color, width, markers, points| Series {
+        name: name.into(),
+        color,
+        width,
+        markers,
+        points,
+    };
+    let img = draw(&Chart {
+        title: format!(
+            "training run {}",
+            out.file_name().map_or(out.display().to_string(), |n| n
+                .to_string_lossy()
+                .into_owned())
+        ),
+        x_label: "step".into(),
+        y_label: "flow loss".into(),
+        log_y: true,
+        size: (720, 420),
+        series: vec![
+            series("training loss", [200, 200, 200], 1, false, train),
+            series("running mean", [31, 119, 180], 2, false, smooth),
+            series("validation loss", [255, 127, 14], 2, true, val),
+        ],
+    })?;
     write_png(&out.join("curves.png"), &img)
 }

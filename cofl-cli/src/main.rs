@@ -74,8 +74,8 @@ enum Command {
     /// Run the SigLIP (2) towers of a Hugging Face checkpoint directory on `pixel_values` and
     /// `input_ids` from a safetensors file; writes vision/text last hidden states and pooled outputs.
     Siglip {
-        /// Checkpoint directory: config.json, model.safetensors (tokenizer.json optional).
-        #[arg(long, value_name = "DIR")]
+        /// Checkpoint directory (config.json, model.safetensors) or hub id ORG/NAME[@REV] (HF cache; HF_HUB_OFFLINE=1: no download).
+        #[arg(long, value_name = "DIR|ORG/NAME")]
         model: PathBuf,
         /// Inputs safetensors with `pixel_values` [B,3,H,W] f32 and `input_ids` [B,T] int.
         #[arg(long, value_name = "INPUTS.safetensors")]
@@ -257,9 +257,9 @@ struct TrainArgs {
     /// Model preset.
     #[arg(long, value_enum, default_value_t = PresetArg::Tiny)]
     preset: PresetArg,
-    /// SigLIP (2) checkpoint directory for --preset paper (config.json, model.safetensors,
-    /// tokenizer.json; e.g. a snapshot of google/siglip2-base-patch16-224).
-    #[arg(long, value_name = "DIR")]
+    /// SigLIP (2) checkpoint for --preset paper: a directory (config.json, model.safetensors,
+    /// tokenizer.json) or a hub id such as google/siglip2-base-patch16-224 (HF cache, else download).
+    #[arg(long, value_name = "DIR|ORG/NAME")]
     siglip: Option<PathBuf>,
     /// Training configuration (TOML, fields of TrainConfig or, with --preset paper,
     /// PaperTrainConfig); flags override it.

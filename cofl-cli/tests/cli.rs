@@ -295,6 +295,29 @@ fn bad_input_is_one_line_and_writes_nothing() {
     huge.save(d.join("huge.png")).unwrap();
     run_err(&mut base(&d.join("huge.png"), "sofa"), "limit");
     assert!(!out.exists(), "nothing may be written on bad input");
+    // A hub id that an offline, empty Hugging Face cache does not hold; a path that is neither.
+    // The inputs are valid (a hand-made safetensors file of `input_ids`), so the model is what fails.
+    let header = br#"{"input_ids":{"dtype":"I64","shape":[1,2],"data_offsets":[0,16]}}"#;
+    let mut st = (header.len() as u64).to_le_bytes().to_vec();
+    st.extend_from_slice(header);
+    st.extend(2i64.to_le_bytes().iter().chain(1i64.to_le_bytes().iter()));
+    std::fs::write(d.join("inputs.safetensors"), st).unwrap();
+    let hf = d.join("hf-home");
+    let siglip = |model: &str| {
+        let mut c = cofl();
+        c.args(["siglip", "--model", model])
+            .arg("--inputs")
+            .arg(d.join("inputs.safetensors"))
+            .arg("--out")
+            .arg(&out)
+            .env("HF_HOME", &hf)
+            .env_remove("HF_HUB_CACHE")
+            .env("HF_HUB_OFFLINE", "1");
+        c
+    };
+    run_err(&mut siglip("nobody/no-such-siglip"), "HF_HUB_OFFLINE");
+    run_err(&mut siglip("no/such/dir"), "hub id");
+    assert!(!out.exists(), "nothing may be written on bad input");
     let leftovers: Vec<_> = std::fs::read_dir(&d)
         .unwrap()
         .filter_map(|e| e.ok())

@@ -41,13 +41,14 @@ pub struct FrozenSiglip {
 }
 
 impl FrozenSiglip {
-    /// Load a Hugging Face SigLIP / SigLIP 2 directory; it must hold `tokenizer.json`.
+    /// Load a Hugging Face SigLIP / SigLIP 2 directory or hub id ([`SiglipModel::open`]); it
+    /// must hold `tokenizer.json`.
     pub fn from_dir(dir: &Path) -> std::result::Result<Self, SiglipError> {
         let device = crate::device::select().map_err(|e| SiglipError::Compute {
             path: dir.to_path_buf(),
             message: e.to_string(),
         })?;
-        let model = SiglipModel::from_dir(dir, &device)?;
+        let model = SiglipModel::open(dir, &device)?;
         if model.tokenizer().is_none() {
             return Err(SiglipError::Tokenizer {
                 path: dir.join("tokenizer.json"),

@@ -220,10 +220,10 @@ impl PaperPredictor {
         })
     }
 
-    /// [`Self::load`] with the towers read from a Hugging Face SigLIP directory (its
-    /// `tokenizer.json` included).
+    /// [`Self::load`] with the towers read from a Hugging Face SigLIP directory or hub id (its
+    /// `tokenizer.json` included; see [`SiglipModel::open`]).
     pub fn from_dirs(siglip_dir: &Path, head: &CoflConfig, weights: &Path) -> Result<Self> {
-        let towers = SiglipModel::from_dir(siglip_dir, &Device::Cpu)
+        let towers = SiglipModel::open(siglip_dir, &Device::Cpu)
             .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         Self::load(towers, head, weights)
     }

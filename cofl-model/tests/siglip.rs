@@ -277,37 +277,74 @@ fn random_model_builds_from_a_varmap() {
     assert_eq!(out.pooler_output.dims(), &[1, 32]);
 }
 
+/// Lays out `files` of `src` in `cache` as `huggingface_hub` and hf-hub write them: content in
+/// `blobs/`, the snapshot `snapshots/COMMIT/` of symbolic links to the blobs, `refs/main`.
+fn lay_out_hf_cache(cache: &Path, repo: &str, commit: &str, src: &Path, files: &[&str]) -> PathBuf {
+    let root = cache.join(format!("models--{}", repo.replace('/', "--")));
+    let snap = root.join("snapshots").join(commit);
+    std::fs::create_dir_all(root.join("blobs")).unwrap();
+    std::fs::create_dir_all(root.join("refs")).unwrap();
+    std::fs::create_dir_all(&snap).unwrap();
+    for (k, f) in files.iter().enumerate() {
+        let blob = format!("{k:040x}");
+        std::fs::copy(src.join(f), root.join("blobs").join(&blob)).unwrap();
+        #[cfg(unix)]
+        std::os::unix::fs::symlink(Path::new("../../blobs").join(&blob), snap.join(f)).unwrap();
+        #[cfg(not(unix))]
+        std::fs::copy(src.join(f), snap.join(f)).unwrap();
+    }
+    std::fs::write(root.join("refs").join("main"), commit).unwrap();
+    snap
+}
+
 #[test]
-fn hub_cache_lookup_and_the_not_cached_error() {
+fn hub_ids_resolve_from_an_offline_hf_cache() {
     let cache = temp_dir("hub");
-    let repo = "google/siglip2-base-patch16-224";
+    let repo = "cofl-test/siglip-tiny";
     let commit = "0123456789abcdef0123456789abcdef01234567";
-    let err = hub::find_cached_snapshot_in(&cache, repo, commit).unwrap_err();
+    let spec = Path::new(repo);
+
+    // Not cached and offline: one line naming the repository and the way out.
+    let err = hub::resolve_in(spec, &cache, true).unwrap_err();
     assert!(matches!(err, SiglipError::NotCached { .. }));
     let msg = err.to_string();
     assert!(
         !msg.contains('\n') && msg.contains(repo) && msg.contains("--model"),
         "{msg}"
     );
+    // Neither a directory nor a hub id.
+    let err = hub::resolve_in(Path::new("no/such/dir"), &cache, true).unwrap_err();
+    assert!(matches!(err, SiglipError::NotAModel { .. }), "{err}");
 
-    let snap = cache
-        .join("models--google--siglip2-base-patch16-224")
-        .join("snapshots")
-        .join(commit);
-    std::fs::create_dir_all(&snap).unwrap();
-    std::fs::write(snap.join("config.json"), "{}").unwrap();
-    std::fs::write(snap.join("model.safetensors"), "").unwrap();
+    let snap = lay_out_hf_cache(
+        &cache,
+        repo,
+        commit,
+        &fixture_dir(),
+        &["config.json", "model.safetensors"],
+    );
+    // A branch through refs/, a commit directly, a directory as itself.
+    assert_eq!(hub::resolve_in(spec, &cache, true).unwrap(), snap);
+    let pinned = format!("{repo}@{commit}");
     assert_eq!(
-        hub::find_cached_snapshot_in(&cache, repo, commit).unwrap(),
+        hub::resolve_in(Path::new(&pinned), &cache, true).unwrap(),
         snap
     );
-    let refs = cache.join("models--google--siglip2-base-patch16-224/refs");
-    std::fs::create_dir_all(&refs).unwrap();
-    std::fs::write(refs.join("main"), format!("{commit}\n")).unwrap();
     assert_eq!(
-        hub::find_cached_snapshot_in(&cache, repo, "main").unwrap(),
-        snap
+        hub::resolve_in(&fixture_dir(), &cache, true).unwrap(),
+        fixture_dir()
     );
+    let err = hub::resolve_in(Path::new(&format!("{repo}@v9")), &cache, true).unwrap_err();
+    assert!(matches!(err, SiglipError::NotCached { .. }), "{err}");
+
+    // The resolved snapshot is the model: the golden outputs through the cache's links.
+    let model =
+        SiglipModel::from_dir(&hub::resolve_in(spec, &cache, true).unwrap(), &Device::Cpu).unwrap();
+    let inputs = load(&fixture_dir().join("inputs.safetensors"));
+    let expected = load(&fixture_dir().join("expected.safetensors"));
+    let text = model.forward_text(&inputs["input_ids"]).unwrap();
+    let diff = max_abs_diff(&text.pooler_output, &expected["text_pooler_output"]);
+    assert!(diff <= TOL, "{diff}");
     let _ = std::fs::remove_dir_all(&cache);
 }
 

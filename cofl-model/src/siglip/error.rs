@@ -75,11 +75,12 @@ pub enum SiglipError {
         /// What the decoder said.
         message: String,
     },
-    /// The model is not in the local Hugging Face cache and the hub cannot be reached.
+    /// The model is not in the local Hugging Face cache and the hub may not be asked
+    /// (`HF_HUB_OFFLINE`).
     #[error(
-        "{repo}@{revision}: the Hugging Face hub is unreachable and the model is not cached \
-         under {}; download it elsewhere (config.json, model.safetensors, tokenizer.json) and \
-         pass that directory instead (e.g. `--model DIR`)",
+        "{repo}@{revision}: not in the Hugging Face cache (looked for {}) and HF_HUB_OFFLINE is \
+         set; download it elsewhere (config.json, model.safetensors, tokenizer.json) and pass \
+         that directory instead (e.g. `--model DIR`)",
         cache.display()
     )]
     NotCached {
@@ -89,6 +90,23 @@ pub enum SiglipError {
         revision: String,
         /// The snapshot directory that was looked for.
         cache: PathBuf,
+    },
+    /// Downloading a hub model failed.
+    #[error("{repo}: download from the Hugging Face hub failed: {message}")]
+    Download {
+        /// The repository id, `org/name`.
+        repo: String,
+        /// What hf-hub said.
+        message: String,
+    },
+    /// Neither an existing directory nor a hub id (`ORG/NAME[@REVISION]`).
+    #[error(
+        "{}: not a model directory, nor a Hugging Face hub id (ORG/NAME or ORG/NAME@REVISION)",
+        path.display()
+    )]
+    NotAModel {
+        /// What was given.
+        path: PathBuf,
     },
     /// A tensor operation failed while running the towers.
     #[error("{}: {message}", path.display())]

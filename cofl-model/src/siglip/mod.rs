@@ -8,8 +8,9 @@
 //!
 //! - [`SiglipModel::from_dir`] loads `config.json`, `model.safetensors` (or a sharded
 //!   `model.safetensors.index.json`) and `tokenizer.json` when present;
-//!   [`SiglipModel::from_hub_cache`] finds a pinned revision in the local Hugging Face cache
-//!   ([`hub`]) and never uses the network.
+//!   [`SiglipModel::open`] also takes a hub id (`google/siglip2-base-patch16-224@main`),
+//!   resolved through the `hf-hub` crate's cache and, unless `HF_HUB_OFFLINE` is set, its
+//!   downloader ([`hub`]).
 //! - [`preprocess_image`] and [`SiglipTokenizer`] prepare inputs like `SiglipImageProcessor`
 //!   (bicubic resize, as the fixture confirms) and the SigLIP 2 processor (`padding="max_length"`).
 //! - [`run_siglip`] runs both towers on the `pixel_values` and `input_ids` of a safetensors file
@@ -133,16 +134,11 @@ impl SiglipModel {
         Self::new(&config, vb).map_err(|e| SiglipError::weights(&dir.join("model.safetensors"), e))
     }
 
-    /// Loads `repo_id` at the pinned `revision` from the local Hugging Face cache (see
-    /// [`hub::find_cached_snapshot`]); when it is not cached, fails with
-    /// [`SiglipError::NotCached`], whose message says how to pass a directory instead.
-    pub fn from_hub_cache(
-        repo_id: &str,
-        revision: &str,
-        device: &Device,
-    ) -> Result<Self, SiglipError> {
-        let dir = hub::find_cached_snapshot(repo_id, revision)?;
-        Self::from_dir(&dir, device)
+    /// Loads a model given as a directory or as a hub id (`ORG/NAME[@REVISION]`), resolved by
+    /// [`hub::resolve`]: the local Hugging Face cache first, then a download unless
+    /// `HF_HUB_OFFLINE` is set.
+    pub fn open(spec: &Path, device: &Device) -> Result<Self, SiglipError> {
+        Self::from_dir(&hub::resolve(spec)?, device)
     }
 
     /// The configuration.
@@ -336,7 +332,7 @@ pub fn write_safetensors_atomic(
     })
 }
 
-/// Runs the towers of the model in `model_dir` on the `pixel_values` (`[b, c, h, w]` f32) and
+/// Runs the towers of the model in `model_dir` (a directory or a hub id, see [`hub::resolve`]) on the `pixel_values` (`[b, c, h, w]` f32) and
 /// `input_ids` (`[b, seq]` integers) of the safetensors file `inputs`, and writes
 /// `vision_last_hidden_state`, `vision_pooler_output` (when the model has a vision head),
 /// `text_last_hidden_state` and `text_pooler_output` as f32 to `out` (atomically). Either input
@@ -367,7 +363,7 @@ pub fn run_siglip_on(
             name: "pixel_values` or `input_ids".to_string(),
         });
     }
-    let model = SiglipModel::from_dir_without_tokenizer(model_dir, device)?;
+    let model = SiglipModel::from_dir_without_tokenizer(&hub::resolve(model_dir)?, device)?;
     let mut outputs: Vec<(String, Tensor)> = Vec::new();
     if let Some(px) = pixel_values {
         let px = check_pixel_values(px, inputs, &model.config.vision_config)?;
