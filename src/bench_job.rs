@@ -83,7 +83,7 @@ impl BenchReport {
     pub fn summary_text(&self, job: &BenchJob) -> String {
         let mut text = self.markdown.clone();
         text.push_str(&format!(
-            "wrote {} and {} (lines: tiny dense dark blue, tiny lazy light blue, paper dense red, paper lazy pink; log latency against g̃)\n",
+            "wrote {} and {} (median latency against g̃, one line per model and query grid)\n",
             job.out.join("bench.json").display(),
             job.out.join("bench.png").display()
         ));
