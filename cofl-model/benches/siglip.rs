@@ -1,6 +1,6 @@
 //! Criterion bench of the SigLIP 2 base vision tower (patch 16, 224 × 224, f32, CPU, one image):
 //! ours against candle-transformers' SigLIP on the same weights (the second parity oracle of
-//! `tests/siglip_candle_oracle.rs`), so the choice to keep our towers rests on a measurement.
+//! `tests/siglip.rs`), so the choice to keep our towers rests on a measurement.
 //!
 //! ```text
 //! cargo bench -p cofl-model --bench siglip

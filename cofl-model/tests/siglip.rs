@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
 use candle_nn::VarBuilder;
+use candle_transformers::models::siglip as ct;
 use cofl_model::siglip::{
     PosInterpolation, SiglipConfig, SiglipError, SiglipModel, hub, interpolate_pos_embedding,
     interpolate_pos_embedding_with, load_image, run_siglip,
@@ -449,4 +450,58 @@ fn tokenizer_pads_and_truncates_to_the_max_length() {
         .to_string();
     assert!(err.contains("nope.json") && !err.contains('\n'), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A second, independent parity oracle: candle-transformers' own SigLIP, loaded from the same
+/// golden fixture. Ours must agree with it, and it with the transformers outputs, so a mistake
+/// shared by our code and our reading of `modeling_siglip.py` would have to be made a third time.
+#[test]
+fn candle_transformers_siglip_agrees_with_ours_and_with_transformers() {
+    let dir = fixture_dir();
+    let cfg: ct::Config =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+    let vb = VarBuilder::from_tensors(
+        load(&dir.join("model.safetensors")),
+        DType::F32,
+        &Device::Cpu,
+    );
+    let theirs = ct::Model::new(&cfg, vb).unwrap();
+    let ours = SiglipModel::from_dir(&dir, &Device::Cpu).unwrap();
+    let inputs = load(&dir.join("inputs.safetensors"));
+    let expected = load(&dir.join("expected.safetensors"));
+    let (pixels, ids) = (&inputs["pixel_values"], &inputs["input_ids"]);
+
+    let image_theirs = theirs.get_image_features(pixels).unwrap();
+    let image_ours = ours.forward_vision(pixels).unwrap().pooler_output.unwrap();
+    let text_theirs = theirs.get_text_features(ids).unwrap();
+    let text_ours = ours.forward_text(ids).unwrap().pooler_output;
+    for (name, a, b) in [
+        (
+            "image features, ours vs candle-transformers",
+            &image_ours,
+            &image_theirs,
+        ),
+        (
+            "text features, ours vs candle-transformers",
+            &text_ours,
+            &text_theirs,
+        ),
+        (
+            "image features, candle-transformers vs transformers",
+            &image_theirs,
+            &expected["vision_pooler_output"],
+        ),
+        (
+            "text features, candle-transformers vs transformers",
+            &text_theirs,
+            &expected["text_pooler_output"],
+        ),
+    ] {
+        let d = max_abs_diff(a, b);
+        assert!(d <= 1e-4, "{name}: max |Δ| = {d}");
+    }
+    // The oracle is not vacuous: a different image gives different features.
+    let other = (pixels * -1.0).unwrap();
+    let moved = max_abs_diff(&theirs.get_image_features(&other).unwrap(), &image_theirs);
+    assert!(moved > 1e-3, "{moved}");
 }
