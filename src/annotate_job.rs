@@ -147,6 +147,18 @@ pub fn load_labels(path: &Path) -> Result<LabelMap> {
     Ok(LabelMap::from_tsv_path(path)?)
 }
 
+/// Every file `cofl annotate` may write (a rerun into the same directory removes those it does
+/// not write this time).
+pub const OUTPUT_FILES: [&str; 7] = [
+    "flow.npy",
+    "dist_to_go_px.npy",
+    "geodesic_cost.npy",
+    "free.npy",
+    "goal_sources.npy",
+    "trajectory.npy",
+    "annotation.json",
+];
+
 /// Run the job; nothing appears in `out` unless every file was written.
 pub fn run_annotate(job: &AnnotateJob) -> Result<AnnotateReport> {
     let t_all = Instant::now();
@@ -239,7 +251,7 @@ pub fn run_annotate(job: &AnnotateJob) -> Result<AnnotateReport> {
         "annotation.json",
         &serde_json::to_string_pretty(&meta).context("serialising annotation.json")?,
     )?;
-    let out = staged.commit()?;
+    let out = staged.commit_owning(&OUTPUT_FILES)?;
     Ok(AnnotateReport {
         out,
         files: files.into_iter().map(String::from).collect(),

@@ -163,8 +163,11 @@ fn measure(
 
 /// Run the sweep.
 pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
-    if job.grids.is_empty() || job.grids.iter().any(|&g| g < 2) {
-        bail!("--grids needs sizes of at least 2");
+    if job.grids.is_empty() {
+        bail!("--grids needs at least one size");
+    }
+    for &g in &job.grids {
+        crate::limits::check_range("--grids", g, 2, crate::limits::MAX_GRID)?;
     }
     if job.checkpoint.is_none() && !job.paper {
         bail!("nothing to measure: give --checkpoint and/or --paper");

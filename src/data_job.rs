@@ -87,12 +87,18 @@ impl SynthOverrides {
         if let Some(s) = self.seed {
             cfg.seed = s;
         }
-        anyhow::ensure!(cfg.scenes >= 1, "--scenes must be at least 1");
+        use crate::limits::check_range;
+        use cofl_data::dataset::{
+            MAX_OBLIQUE_VIEWS, MAX_SAMPLES_PER_VIEW, MAX_SCENES, VIEW_SIZE_RANGE,
+        };
+        check_range("--scenes", cfg.scenes, 1, MAX_SCENES)?;
         if let Some(s) = self.size {
+            let (lo, hi) = VIEW_SIZE_RANGE;
+            check_range("--size", s as usize, lo as usize, hi as usize)?;
             cfg.render.size = s;
         }
         if let Some(v) = self.views {
-            anyhow::ensure!(v >= 1, "--views must be at least 1 (one top-down view)");
+            check_range("--views", v, 1, MAX_OBLIQUE_VIEWS + 1)?;
             cfg.render.oblique_views = v - 1;
         }
         if let Some(d) = self.difficulty {
@@ -103,6 +109,7 @@ impl SynthOverrides {
             cfg.render.difficulty = d;
         }
         if let Some(k) = self.samples_per_view {
+            check_range("--samples-per-view", k, 1, MAX_SAMPLES_PER_VIEW)?;
             cfg.samples.per_view = k;
         }
         Ok(cfg)
@@ -182,6 +189,7 @@ pub fn run_import(
     val_fraction: f64,
     strict: bool,
 ) -> Result<ImportReport> {
+    crate::limits::check_real("--val-fraction", val_fraction, 0.0, 1.0)?;
     Ok(import(
         layout,
         out,
@@ -196,6 +204,16 @@ pub fn run_import(
 /// as Markdown.
 pub fn stats_markdown(dir: &Path) -> Result<String> {
     let m = read_manifest(dir)?;
+    // The manifest's counts are reported only when samples.jsonl is there and agrees with them.
+    let ds = Dataset::open(dir)?;
+    if ds.samples().len() != m.counts.samples {
+        anyhow::bail!(
+            "{}: holds {} samples, manifest.json says {} (an unfinished or damaged dataset)",
+            dir.join("samples.jsonl").display(),
+            ds.samples().len(),
+            m.counts.samples
+        );
+    }
     let mut s = format!(
         "{} ({} v{}, {}×{} px)\n\n| split | scenes | regions | views | samples |\n|---|---:|---:|---:|---:|\n",
         dir.display(),

@@ -189,8 +189,7 @@ pub fn methods_long_help() -> String {
 
 /// `--grid` must be at least 2.
 pub fn check_grid(grid: usize) -> Result<()> {
-    anyhow::ensure!(grid >= 2, "--grid must be at least 2");
-    Ok(())
+    crate::limits::check_range("--grid", grid, 2, crate::limits::MAX_GRID)
 }
 
 impl MethodSummary {
@@ -277,6 +276,10 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     if job.methods.is_empty() {
         bail!("no methods to evaluate");
     }
+    if job.limit == Some(0) {
+        bail!("--limit 0: expected at least one episode");
+    }
+    check_grid(job.settings.grid)?;
     // Output paths fail before the evaluation runs, not after.
     for p in job.json.iter().chain(&job.episodes) {
         check_output_parent(p)?;
@@ -307,6 +310,11 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
             build_method(m, &ctx)
         })
         .collect::<Result<_>>()?;
+    // The hint's format is the one the checkpoint was trained with.
+    let hint_cells = checkpoint
+        .as_ref()
+        .and_then(|c| c.tiny_config())
+        .map_or(0, |c| c.goal_hint_cells);
     let recs = ds.split(job.split);
     if recs.is_empty() {
         bail!("{}: the {:?} split is empty", job.data.display(), job.split);
@@ -328,11 +336,16 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
         let rec = recs[i];
         let mut ep = Episode::from_record(&ds, rec)?;
         if job.goal_hint {
-            cofl_data::hint::paint_goal_hint(
-                &mut ep.image,
-                &ep.annotation.goal.sources,
-                &ep.annotation.free,
-            );
+            if hint_cells > 0 {
+                let cells = cofl_data::hint::goal_cells(&ep.annotation.goal.sources, hint_cells);
+                cofl_data::hint::paint_cell_hint(&mut ep.image, &cells, hint_cells);
+            } else {
+                cofl_data::hint::paint_goal_hint(
+                    &mut ep.image,
+                    &ep.annotation.goal.sources,
+                    &ep.annotation.free,
+                );
+            }
         }
         let reference_grid = ep.reference_grid(g)?;
         let masks = RegionMasks::new(&ep, g);

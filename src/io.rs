@@ -11,6 +11,21 @@ use ndarray_npy::{ReadableElement, WritableElement};
 
 use cofl_annotate::MAX_PIXELS;
 
+/// The one line a command prints for `e`: each cause of the chain by its first line (a
+/// backtrace a library attached under `RUST_BACKTRACE` is dropped), joined by `": "`.
+pub fn error_line(e: &anyhow::Error) -> String {
+    e.chain()
+        .filter_map(|c| {
+            let s = c.to_string();
+            s.lines()
+                .map(str::trim)
+                .find(|l| !l.is_empty())
+                .map(str::to_owned)
+        })
+        .collect::<Vec<_>>()
+        .join(": ")
+}
+
 /// Read a semantic map: an 8- or 16-bit grayscale PNG whose pixel values are label indices.
 ///
 /// Errors (one line, naming the file): unreadable or not an image, larger than
@@ -49,8 +64,21 @@ pub fn read_label_png(path: &Path) -> Result<Array2<u16>> {
     Ok(Array2::from_shape_vec((h, w), data).expect("decoded buffer has h*w pixels"))
 }
 
-/// Read an RGB image (any format the `image` crate decodes, alpha dropped).
+/// Read an RGB image (any format the `image` crate decodes, alpha dropped); its size is checked
+/// against [`MAX_PIXELS`] from the header, before decoding.
 pub fn read_rgb(path: &Path) -> Result<image::RgbImage> {
+    let (w, h) = ImageReader::open(path)
+        .with_context(|| format!("{}: cannot open", path.display()))?
+        .with_guessed_format()
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .into_dimensions()
+        .map_err(|e| anyhow::anyhow!("{}: not a readable image ({e})", path.display()))?;
+    if (w as usize) * (h as usize) > MAX_PIXELS {
+        bail!(
+            "{}: image is {w}x{h} pixels, more than the limit of 4096x4096",
+            path.display()
+        );
+    }
     let img = ImageReader::open(path)
         .with_context(|| format!("{}: cannot open", path.display()))?
         .with_guessed_format()
@@ -132,6 +160,21 @@ impl StagedDir {
     pub fn write_text(&self, file: &str, text: &str) -> Result<()> {
         fs::write(self.path(file), text)
             .with_context(|| format!("{}: cannot write", self.target.join(file).display()))
+    }
+
+    /// Move everything into the target directory, after removing from it the files named in
+    /// `owned` that this run did not write (an earlier run's `trajectory.npy`, say), so that the
+    /// directory never mixes two runs' outputs.
+    pub fn commit_owning(self, owned: &[&str]) -> Result<PathBuf> {
+        for f in owned {
+            let old = self.target.join(f);
+            if !self.path(f).exists() && old.is_file() {
+                fs::remove_file(&old).with_context(|| {
+                    format!("{}: cannot remove the previous run's file", old.display())
+                })?;
+            }
+        }
+        self.commit()
     }
 
     /// Move everything into the target directory.

@@ -95,6 +95,7 @@ fn read_field(path: &Path) -> Result<Array3<f32>> {
 
 /// Run the job.
 pub fn run_metrics(job: &MetricsJob) -> Result<EpisodeMetrics> {
+    crate::limits::check_range("--k", job.k, 2, crate::limits::MAX_METRICS_K)?;
     let pred = read_points(&job.pred)?;
     let reference = read_points(&job.reference)?;
     if let Some(p) = reference

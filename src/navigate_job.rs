@@ -84,9 +84,7 @@ pub fn run_navigate(job: &NavigateJob) -> Result<NavigateReport> {
         bail!("no start given (--start X,Y or --starts)");
     }
     check_starts(&job.starts)?;
-    if job.grid < 2 {
-        bail!("--grid must be at least 2, got {}", job.grid);
-    }
+    crate::limits::check_range("--grid", job.grid, 2, crate::limits::MAX_GRID)?;
     let ckpt = Checkpoint::open(&job.checkpoint)?;
     let image = read_rgb(&job.image)?;
     let (mut ctx_t, mut roll_t) = (Vec::new(), Vec::new());

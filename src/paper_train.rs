@@ -228,22 +228,28 @@ pub fn run_train_paper(
         bail!("{}: the train split is empty", data.display());
     }
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let _lock = crate::run_dir::RunLock::take(out)?;
     let mut cfg = cfg.clone();
     cfg.siglip = siglip;
     cfg.preset = "paper".into();
     cfg.model.vision_hidden_size = towers.vision_width();
     cfg.model.text_hidden_size = towers.text_width();
     let mut trainer = HeadTrainer::new(&cfg.model, cfg.optim, cfg.seed)?;
-    let resumed = resume_state(out, &cfg, |a, b| {
-        *a == PaperTrainConfig {
-            epochs: a.epochs,
-            ..b.clone()
-        }
-    })?;
-    if resumed.is_some() {
-        trainer.load(out)?;
+    let resumed = resume_state(
+        out,
+        &cfg,
+        |a, b| {
+            *a == PaperTrainConfig {
+                epochs: a.epochs,
+                ..b.clone()
+            }
+        },
+        &ds,
+    )?;
+    if let Some(r) = &resumed {
+        trainer.load(&r.dir)?;
     }
-    let state = resumed.unwrap_or_default();
+    let state = resumed.map(|r| r.state).unwrap_or_default();
     let settings = LoopSettings {
         epochs: cfg.epochs,
         batch_size: cfg.batch_size,
@@ -263,6 +269,7 @@ pub fn run_train_paper(
             prefetch: cfg.batch_size * 2,
             goal_grid: 0,
             goal_hint: false,
+            goal_hint_cells: 0,
             semantic_grid: 0,
         },
     };

@@ -74,6 +74,10 @@ pub struct TrainConfig {
     /// view (`cofl_data::hint`). A model trained so must be evaluated with `cofl eval
     /// --goal-hint`; it is a measurement of the field without grounding, not a method.
     pub goal_hint: bool,
+    /// With `goal_hint`: `0` paints the goal band; `g > 0` (at most 256) paints the cells of a
+    /// `g × g` grid that hold goal pixels (`cofl_data::hint::paint_cell_hint`), the format in
+    /// which a goal predictor's output is painted.
+    pub goal_hint_cells: usize,
 }
 
 impl Default for TrainConfig {
@@ -103,6 +107,7 @@ impl Default for TrainConfig {
             val_queries: None,
             init_from: None,
             goal_hint: false,
+            goal_hint_cells: 0,
         }
     }
 }
@@ -157,5 +162,116 @@ impl Default for PaperTrainConfig {
             clip: 1.0,
             seed: 0,
         }
+    }
+}
+
+impl TrainConfig {
+    /// Checks every value of the configuration on its own and against the others, with the size
+    /// limits of [`crate::limits`]: run when a TOML file or a checkpoint's `config.json` is read
+    /// and again before a run starts. Errors name the key (`prefix` names the file).
+    pub fn validate(&self, prefix: &str) -> anyhow::Result<()> {
+        use crate::limits::*;
+        let key = |k: &str| format!("{prefix}{k}");
+        check_range(&key("epochs"), self.epochs, 1, MAX_EPOCHS)?;
+        check_range(&key("batch_size"), self.batch_size, 1, MAX_BATCH)?;
+        check_range(&key("queries"), self.queries, 1, MAX_QUERIES)?;
+        if let Some(q) = self.val_queries {
+            check_range(&key("val_queries"), q, 1, MAX_QUERIES)?;
+        }
+        let stride = 4usize << self.encoders.cnn_channels.len().min(8);
+        check_range(
+            &key("image_size"),
+            self.image_size,
+            stride.min(MAX_IMAGE_SIZE),
+            MAX_IMAGE_SIZE,
+        )?;
+        if self.image_size % 4 != 0 {
+            anyhow::bail!(
+                "{}: {} is not a multiple of 4",
+                key("image_size"),
+                self.image_size
+            );
+        }
+        check_range(&key("warmup_steps"), self.warmup_steps, 0, MAX_WARMUP_STEPS)?;
+        check_real(&key("min_lr_ratio"), self.min_lr_ratio, 0.0, 1.0)?;
+        check_real(&key("clip"), self.clip, 1e-12, 1e12)?;
+        for (k, w) in [
+            ("goal_weight", self.goal_weight),
+            ("dense_goal_weight", self.dense_goal_weight),
+            ("semantic_weight", self.semantic_weight),
+            ("target_weight", self.target_weight),
+        ] {
+            check_real(&key(k), w, 0.0, 100.0)?;
+        }
+        let o = &self.optim;
+        check_real(&key("optim.lr"), o.lr, 1e-12, 10.0)?;
+        check_real(&key("optim.beta1"), o.beta1, 0.0, 0.999_999)?;
+        check_real(&key("optim.beta2"), o.beta2, 0.0, 0.999_999_999)?;
+        check_real(&key("optim.eps"), o.eps, 1e-30, 1.0)?;
+        check_real(&key("optim.weight_decay"), o.weight_decay, 0.0, 10.0)?;
+        if let Some(b) = self.budget_s {
+            check_real(&key("budget_s"), b, 1e-3, 1e7)?;
+        }
+        if self.goal_hint_cells > 256 || (self.goal_hint_cells > 0 && !self.goal_hint) {
+            anyhow::bail!(
+                "{} = {}: expected at most 256, and only with goal_hint = true",
+                key("goal_hint_cells"),
+                self.goal_hint_cells
+            );
+        }
+        if let Some(c) = self.model.magnitude_relative_floor {
+            check_real(&key("model.magnitude_relative_floor"), c, 1e-12, 10.0)?;
+        }
+        self.model
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{prefix}model: {e}"))?;
+        self.encoders
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{prefix}encoders: {e}"))?;
+        let enc = &self.encoders;
+        if self.goal_weight > 0.0 && !enc.goal_head {
+            anyhow::bail!("{}goal_weight > 0 needs encoders.goal_head = true", key(""));
+        }
+        let g4 = self.image_size / 4;
+        if self.dense_goal_weight > 0.0 {
+            if enc.pixel_channels == 0 {
+                anyhow::bail!(
+                    "{}dense_goal_weight > 0 needs encoders.pixel_channels > 0",
+                    key("")
+                );
+            }
+            if self.goal_weight > 0.0 && g4 % enc.grid_size != 0 {
+                anyhow::bail!(
+                    "{}goal_weight and dense_goal_weight together need image_size/4 = {g4} to be a multiple of encoders.grid_size = {}",
+                    key(""),
+                    enc.grid_size
+                );
+            }
+        }
+        if self.semantic_weight > 0.0 && (enc.pixel_channels == 0 || enc.semantic_classes == 0) {
+            anyhow::bail!(
+                "{}semantic_weight > 0 needs encoders.pixel_channels > 0 and encoders.semantic_classes > 0",
+                key("")
+            );
+        }
+        if self.target_weight > 0.0 && !(enc.target_mask && self.semantic_weight > 0.0) {
+            anyhow::bail!(
+                "{}target_weight > 0 needs encoders.target_mask = true and semantic_weight > 0",
+                key("")
+            );
+        }
+        if enc.target_mask && (enc.semantic_classes == 0 || g4 % enc.grid_size != 0) {
+            anyhow::bail!(
+                "{}encoders.target_mask needs encoders.semantic_classes > 0 and image_size/4 a multiple of encoders.grid_size",
+                key("")
+            );
+        }
+        if enc.goal_grounder > 0 && (!enc.target_mask || g4 % 4 != 0) {
+            anyhow::bail!(
+                "{}encoders.goal_grounder needs encoders.target_mask = true and image_size a multiple of 16",
+                key("")
+            );
+        }
+        Ok(())
     }
 }

@@ -165,6 +165,15 @@ pub fn run_render(job: &RenderJob) -> Result<PathBuf> {
     } else {
         bail!("nothing to draw: give --annotation, --semantic, --image or --flow");
     };
+    crate::limits::check_range("--scale", job.scale, 0, crate::limits::MAX_RENDER_SCALE)?;
+    let side = background.width().max(background.height()) as usize;
+    if job.scale > 0 && (side * job.scale).pow(2) > crate::limits::MAX_RENDER_PIXELS {
+        bail!(
+            "--scale {}: a {side}-pixel map would make a canvas of more than {} pixels",
+            job.scale,
+            crate::limits::MAX_RENDER_PIXELS
+        );
+    }
     let overlay = Overlay {
         flow,
         free,

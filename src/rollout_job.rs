@@ -45,7 +45,7 @@ pub fn rollout_params(
     alpha: Option<f64>,
     beta: Option<f64>,
 ) -> Result<RolloutParams> {
-    anyhow::ensure!(steps >= 1, "--steps must be at least 1");
+    crate::limits::check_range("--steps", steps, 1, crate::limits::MAX_STEPS)?;
     let rule = match mode {
         RuleMode::Stabilized => TimeRule::Stabilized {
             alpha: alpha.unwrap_or(DEFAULT_ALPHA),

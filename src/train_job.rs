@@ -46,6 +46,33 @@ pub struct TrainState {
     /// Examples trained on so far.
     #[serde(default)]
     pub samples: usize,
+    /// The checkpoint directory (`ckpt-STEP`, see [`crate::run_dir`]) this state belongs to;
+    /// `None` in runs written before checkpoints had directories.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<String>,
+    /// What the run trains on ([`data_fingerprint`]); a resume with other data is refused.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<String>,
+}
+
+/// A short description of a dataset that changes when its samples do: counts per split and the
+/// first and last sample ids.
+pub fn data_fingerprint(ds: &Dataset) -> String {
+    let s = ds.samples();
+    format!(
+        "{} samples ({} train, {} val), {} .. {}",
+        s.len(),
+        ds.split(Split::Train).len(),
+        ds.split(Split::Val).len(),
+        s.first().map_or("-", |r| r.id.as_str()),
+        s.last().map_or("-", |r| r.id.as_str())
+    )
+}
+
+/// A run to resume: its state and the directory holding its weights and optimiser state.
+pub(crate) struct Resume {
+    pub(crate) state: TrainState,
+    pub(crate) dir: PathBuf,
 }
 
 /// One line of `log.jsonl`.
@@ -232,31 +259,47 @@ pub(crate) struct LoopSettings {
 }
 
 /// Read `out/state.json` when `out` holds a run whose `config.json` equals `cfg` up to the
-/// epoch count (which may change between invocations: the cosine schedule is stretched).
+/// epoch count (which may change between invocations: the cosine schedule is stretched) and that
+/// trained on `ds`; repair what a kill inside a save left (see [`crate::run_dir`]).
 pub(crate) fn resume_state<C>(
     out: &Path,
     cfg: &C,
     same: impl Fn(&C, &C) -> bool,
-) -> Result<Option<TrainState>>
+    ds: &Dataset,
+) -> Result<Option<Resume>>
 where
     C: serde::de::DeserializeOwned,
 {
+    crate::run_dir::repair_best(out)?;
     let state_path = out.join("state.json");
     if !state_path.exists() {
         return Ok(None);
     }
-    let saved: C = serde_json::from_str(&std::fs::read_to_string(out.join("config.json"))?)
-        .with_context(|| format!("{}: unreadable config", out.display()))?;
+    let state: TrainState = serde_json::from_str(&std::fs::read_to_string(&state_path)?)
+        .with_context(|| format!("{}: unreadable", state_path.display()))?;
+    let dir = crate::run_dir::resume_dir(out, state.checkpoint.as_deref())?;
+    let cfg_path = dir.join("config.json");
+    let saved: C = serde_json::from_str(
+        &std::fs::read_to_string(&cfg_path)
+            .with_context(|| format!("{}: cannot read", cfg_path.display()))?,
+    )
+    .with_context(|| format!("{}: unreadable config", cfg_path.display()))?;
     if !same(&saved, cfg) {
         bail!(
             "{}: holds a run with a different configuration; use a new --out",
             out.display()
         );
     }
-    Ok(Some(
-        serde_json::from_str(&std::fs::read_to_string(&state_path)?)
-            .with_context(|| format!("{}: unreadable", state_path.display()))?,
-    ))
+    let now = data_fingerprint(ds);
+    if let Some(was) = &state.data
+        && *was != now
+    {
+        bail!(
+            "{}: holds a run trained on other data ({was}; this --data has {now}); use a new --out",
+            out.display()
+        );
+    }
+    Ok(Some(Resume { state, dir }))
 }
 
 pub(crate) fn train_loop(
@@ -371,15 +414,20 @@ pub(crate) fn train_loop(
         let val = if n > 0 { sum / n as f64 } else { f64::NAN };
         state.val_losses.push((n > 0).then_some(val));
         state.epoch = epoch + 1;
-        preset.save(out, true)?;
+        // A whole checkpoint first, committed by state.json (see `crate::run_dir`).
+        let name = crate::run_dir::checkpoint_name(state.step);
+        crate::run_dir::stage_checkpoint(out, &name, |d| preset.save(d, true))?;
         if n > 0 && state.best_val_loss.is_none_or(|b| val < b) {
             state.best_val_loss = Some(val);
-            preset.save(&out.join("best"), false)?;
+            crate::run_dir::save_best(out, |d| preset.save(d, false))?;
         }
+        state.checkpoint = Some(name.clone());
+        state.data = Some(data_fingerprint(ds));
         write_atomic(
             &out.join("state.json"),
             serde_json::to_string_pretty(&state)?.as_bytes(),
         )?;
+        crate::run_dir::publish_checkpoint(out, &name)?;
         plot_curves(out)?;
     }
     pb.finish_and_clear();
@@ -490,7 +538,10 @@ impl TrainJob {
         overrides: &TrainOverrides,
     ) -> Result<PresetConfig> {
         if let Some(b) = overrides.batch_size {
-            anyhow::ensure!(b >= 1, "--batch-size must be at least 1");
+            crate::limits::check_range("--batch-size", b, 1, crate::limits::MAX_BATCH)?;
+        }
+        if let Some(e) = overrides.epochs {
+            crate::limits::check_range("--epochs", e, 1, crate::limits::MAX_EPOCHS)?;
         }
         if preset == TrainPreset::Paper {
             anyhow::ensure!(
@@ -513,6 +564,8 @@ impl TrainJob {
         if overrides.budget.is_some() {
             cfg.budget_s = overrides.budget;
         }
+        let prefix = config.map_or_else(String::new, |p| format!("{}: ", p.display()));
+        cfg.validate(&prefix)?;
         Ok(PresetConfig::Tiny(cfg))
     }
 
@@ -564,33 +617,15 @@ pub fn run_train(
     if ds.split(Split::Train).is_empty() {
         bail!("{}: the train split is empty", data.display());
     }
-    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
     let vocab = cofl_annotate::vocabulary_for(ds.labels())?;
     let words = instruction_words(&vocab, TOKENIZER_SAMPLES);
     let mut cfg = cfg.clone();
     cfg.encoders.vocab_size = words.len() + 2;
     let tok = build_word_tokenizer(&words, cfg.encoders.max_text_len)
         .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
-    if cfg.goal_weight > 0.0 && !cfg.encoders.goal_head {
-        bail!("goal_weight > 0 needs encoders.goal_head = true");
-    }
-    if cfg.dense_goal_weight > 0.0 {
-        if cfg.encoders.pixel_channels == 0 {
-            bail!("dense_goal_weight > 0 needs encoders.pixel_channels > 0");
-        }
-        let g4 = cfg.image_size / 4;
-        if cfg.goal_weight > 0.0 && (g4 == 0 || g4 % cfg.encoders.grid_size != 0) {
-            bail!(
-                "goal_weight and dense_goal_weight together need image_size/4 = {g4} to be a multiple of encoders.grid_size = {}",
-                cfg.encoders.grid_size
-            );
-        }
-    }
-    if let Some(c) = cfg.model.magnitude_relative_floor
-        && !(c.is_finite() && c > 0.0 && c <= 10.0)
-    {
-        bail!("model.magnitude_relative_floor {c}: expected a number in (0, 10]");
-    }
+    cfg.validate("")?;
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let _lock = crate::run_dir::RunLock::take(out)?;
     if cfg.semantic_weight > 0.0 {
         let labels = ds
             .labels()
@@ -606,38 +641,21 @@ pub fn run_train(
             );
         }
     }
-    if !(cfg.target_weight.is_finite() && cfg.target_weight >= 0.0) {
-        bail!(
-            "target_weight {}: expected a number >= 0",
-            cfg.target_weight
-        );
-    }
-    if cfg.target_weight > 0.0 && !(cfg.encoders.target_mask && cfg.semantic_weight > 0.0) {
-        bail!("target_weight > 0 needs encoders.target_mask = true and semantic_weight > 0");
-    }
-    if cfg.encoders.target_mask
-        && (cfg.encoders.semantic_classes == 0
-            || (cfg.image_size / 4) % cfg.encoders.grid_size != 0)
-    {
-        bail!(
-            "encoders.target_mask needs encoders.semantic_classes > 0 and image_size/4 a multiple of encoders.grid_size"
-        );
-    }
-    if let Some(b) = cfg.budget_s
-        && !(b.is_finite() && b > 0.0 && b <= 1e7)
-    {
-        bail!("budget_s {b}: expected a positive number of seconds up to 1e7");
-    }
     let mut trainer = TinyTrainer::new(&cfg.model, &cfg.encoders, cfg.optim, cfg.seed)?;
-    let resumed = resume_state(out, &cfg, |a, b| {
-        *a == TrainConfig {
-            epochs: a.epochs,
-            budget_s: a.budget_s,
-            ..b.clone()
-        }
-    })?;
-    if resumed.is_some() {
-        trainer.load(out)?;
+    let resumed = resume_state(
+        out,
+        &cfg,
+        |a, b| {
+            *a == TrainConfig {
+                epochs: a.epochs,
+                budget_s: a.budget_s,
+                ..b.clone()
+            }
+        },
+        &ds,
+    )?;
+    if let Some(r) = &resumed {
+        trainer.load(&r.dir)?;
     } else if let Some(init) = &cfg.init_from {
         let file = if init.is_dir() {
             init.join("model.safetensors")
@@ -652,7 +670,7 @@ pub fn run_train(
             file.display()
         );
     }
-    let state = resumed.unwrap_or_default();
+    let state = resumed.map(|r| r.state).unwrap_or_default();
     let settings = LoopSettings {
         epochs: cfg.epochs,
         batch_size: cfg.batch_size,
@@ -682,6 +700,7 @@ pub fn run_train(
                 0
             },
             goal_hint: cfg.goal_hint,
+            goal_hint_cells: cfg.goal_hint_cells,
             semantic_grid: if cfg.semantic_weight > 0.0 {
                 cfg.image_size / 4
             } else {

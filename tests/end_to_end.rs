@@ -35,6 +35,92 @@ fn tiny_train_config() -> TrainConfig {
     cfg
 }
 
+/// The registered methods that run with `--checkpoint` alone.
+fn single_checkpoint_methods() -> Vec<&'static str> {
+    method_names()
+        .into_iter()
+        .filter(|n| *n != "cofl-grounded")
+        .collect()
+}
+
+fn tiny_synth(data: &std::path::Path, seed: u64) {
+    let mut synth: SynthConfig = toml::from_str(
+        "val_fraction = 0.5\n[render]\nsize = 48\noblique_views = 1\n[samples]\nper_view = 1\nmin_target_pixels = 6\n",
+    )
+    .unwrap();
+    synth.scenes = 4;
+    synth.seed = seed;
+    run_synth(data, &synth, Shard::ALL, false).unwrap();
+}
+
+/// The two-stage pipeline: a goal grounder (pixel path, semantic head, target mask, grounder,
+/// dense goal loss) and a model trained on cell hints of the grounder's grid, evaluated as
+/// `cofl-grounded` beside the hinted model's diagnostic.
+#[test]
+fn grounded_pipeline_trains_both_stages_and_evaluates() {
+    let d = scratch("grounded");
+    let data = d.join("data");
+    tiny_synth(&data, 12);
+    let mut grounder = tiny_train_config();
+    grounder.encoders.pixel_channels = 8;
+    grounder.encoders.semantic_classes = 64;
+    grounder.encoders.target_mask = true;
+    grounder.encoders.goal_grounder = 8;
+    grounder.semantic_weight = 0.5;
+    grounder.target_weight = 0.5;
+    grounder.dense_goal_weight = 1.0;
+    let g = run_train(&data, &grounder, &d.join("grounder"), false, None).unwrap();
+    assert!(g.state.step > 0);
+    let log = std::fs::read_to_string(d.join("grounder").join("log.jsonl")).unwrap();
+    let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
+    let ce = first["loss_dense_goal"].as_f64().unwrap();
+    assert!(ce.is_finite() && ce > 0.0, "{first}");
+    let mut hinted = tiny_train_config();
+    hinted.goal_hint = true;
+    hinted.goal_hint_cells = 8; // image_size 32 / 4: the grounder's grid
+    hinted.model.magnitude_log_weight = 0.3;
+    run_train(&data, &hinted, &d.join("hinted"), false, None).unwrap();
+    let json = d.join("eval.json");
+    let mut options = std::collections::BTreeMap::new();
+    let mut o = serde_json::Map::new();
+    o.insert(
+        "grounder".into(),
+        serde_json::Value::String(d.join("grounder").display().to_string()),
+    );
+    options.insert("cofl-grounded".to_string(), o);
+    let job = EvalJob {
+        data: data.clone(),
+        split: Split::Val,
+        checkpoint: Some(d.join("hinted")),
+        methods: vec!["cofl-grounded".into()],
+        settings: MethodSettings {
+            grid: 24,
+            rollout: RolloutParams::default(),
+            ..MethodSettings::default()
+        },
+        method_options: options,
+        limit: Some(4),
+        json: Some(json.clone()),
+        episodes: None,
+        out: None,
+        gallery_rows: 1,
+        goal_hint: false,
+    };
+    run_eval(&job, false).unwrap();
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let m = &doc["methods"]["cofl-grounded"];
+    for key in ["fge", "cr", "ae", "latency_ms"] {
+        let v = m[key].as_f64().unwrap_or(f64::NAN);
+        assert!(v.is_finite() && v >= 0.0, "{key} = {}", m[key]);
+    }
+    // A hinted model without cell hints, or a grounder without a pixel path, is refused.
+    let mut wrong = job.clone();
+    wrong.checkpoint = Some(d.join("grounder"));
+    let e = run_eval(&wrong, false).unwrap_err();
+    assert!(format!("{e:#}").contains("goal_hint_cells"), "{e:#}");
+}
+
 #[test]
 fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
     let d = scratch("train_eval");
@@ -65,8 +151,12 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
         data: data.clone(),
         split: Split::Val,
         checkpoint: Some(run.clone()),
-        // Every registered method: the defaults and the diagnostics.
-        methods: method_names().iter().map(|s| s.to_string()).collect(),
+        // Every registered method: the defaults and the diagnostics (the grounded pipeline needs
+        // two checkpoints of its own and has its own test below).
+        methods: single_checkpoint_methods()
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
         settings: MethodSettings {
             grid: 24,
             rollout: RolloutParams::default(),
@@ -88,7 +178,7 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
     assert!(gallery.width() > 5 * 224 && gallery.height() > 3 * 224);
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    for name in method_names() {
+    for name in single_checkpoint_methods() {
         let m = &doc["methods"][name];
         for key in ["fge", "cr", "curv", "latency_ms"] {
             let v = m[key].as_f64().unwrap_or(f64::NAN);
@@ -115,7 +205,7 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
     // The naive line ends on the true goal by construction.
     assert!(doc["methods"]["naive"]["fge"].as_f64().unwrap() < 1e-9);
     assert_eq!(doc["methods"]["naive"]["outcomes"]["success"], 1.0);
-    for name in method_names() {
+    for name in single_checkpoint_methods() {
         let shares = doc["methods"][name]["outcomes"].as_object().unwrap();
         let total: f64 = shares.values().map(|v| v.as_f64().unwrap()).sum();
         assert!((total - 1.0).abs() < 1e-9, "{name}: {shares:?}");

@@ -22,6 +22,6 @@ pub use error::{AnnotateError, Result};
 pub use goal::{Goal, Instance, TargetSpec};
 pub use instruction::{Descriptor, Instruction, InstructionError, Meaning, Region, Vocabulary};
 pub use labels::{LabelEntry, LabelMap, Role};
-pub use params::{AnnotateParams, MAX_SIGMA};
+pub use params::{AnnotateParams, MAX_BAND_PX, MAX_POINTS, MAX_SIGMA};
 pub use side::Side;
 pub use target::{target_from_instruction, vocabulary_for};

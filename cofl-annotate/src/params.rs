@@ -64,6 +64,13 @@ impl Default for AnnotateParams {
 /// Largest accepted smoothing σ, in pixels.
 pub const MAX_SIGMA: f64 = 64.0;
 
+/// Largest accepted goal band width and safety radius, in pixels (the band's cost grows with the
+/// square of its width; a map has at most 4096 pixels a side).
+pub const MAX_BAND_PX: f64 = 256.0;
+
+/// Largest accepted number of points of a resampled reference trajectory.
+pub const MAX_POINTS: usize = 100_000;
+
 impl AnnotateParams {
     /// Check every parameter's domain.
     pub fn validate(&self) -> Result<()> {
@@ -88,8 +95,8 @@ impl AnnotateParams {
         check(
             "rho_safe",
             v.rho_safe,
-            v.rho_safe >= 0.0,
-            "must be finite and >= 0",
+            (0.0..=MAX_BAND_PX).contains(&v.rho_safe),
+            "must be in [0, 256] pixels",
         )?;
         check("w_goal", v.w_goal, v.w_goal > 0.0, "must be finite and > 0")?;
         check("w_obs", v.w_obs, v.w_obs > 0.0, "must be finite and > 0")?;
@@ -102,8 +109,8 @@ impl AnnotateParams {
         check(
             "band",
             v.band,
-            v.band >= 1.0,
-            "must be finite and >= 1 pixel",
+            (1.0..=MAX_BAND_PX).contains(&v.band),
+            "must be in [1, 256] pixels",
         )?;
         check(
             "epsilon",
@@ -114,8 +121,8 @@ impl AnnotateParams {
         check(
             "points",
             v.points as f64,
-            v.points >= 2,
-            "must be at least 2",
+            (2..=MAX_POINTS).contains(&v.points),
+            "must be in [2, 100000]",
         )?;
         check(
             "min_start_goal_px",

@@ -385,6 +385,8 @@ pub fn synth(
     validate_config(cfg)?;
     fs::create_dir_all(root.join("scenes")).map_err(|e| io_err(root, e))?;
     check_compatible(root, cfg)?;
+    record_generator(root, cfg)?;
+    remove_stale_stages(&root.join("scenes"))?;
     let indices = shard.scenes(cfg.scenes);
     let total = indices.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -417,9 +419,40 @@ pub fn generate_scene_id(index: usize) -> String {
     format!("scene_{index:05}")
 }
 
+/// Largest number of scenes of one synthesis.
+pub const MAX_SCENES: usize = 1_000_000;
+/// Smallest and largest side of a synthesised view, in pixels (`render.size`, `--size`).
+pub const VIEW_SIZE_RANGE: (u32, u32) = (32, 2048);
+/// Largest number of oblique views per region (`render.oblique_views`; `--views` is one more).
+pub const MAX_OBLIQUE_VIEWS: usize = 63;
+/// Largest number of samples per view (`samples.per_view`, `--samples-per-view`).
+pub const MAX_SAMPLES_PER_VIEW: usize = 64;
+
 fn validate_config(cfg: &SynthConfig) -> Result<()> {
-    if cfg.scenes == 0 {
-        return Err(DataError::Config("scenes must be at least 1".into()));
+    if !(1..=MAX_SCENES).contains(&cfg.scenes) {
+        return Err(DataError::Config(format!(
+            "scenes = {} must be in [1, {MAX_SCENES}]",
+            cfg.scenes
+        )));
+    }
+    let (lo, hi) = VIEW_SIZE_RANGE;
+    if !(lo..=hi).contains(&cfg.render.size) {
+        return Err(DataError::Config(format!(
+            "render.size = {} must be in [{lo}, {hi}] pixels",
+            cfg.render.size
+        )));
+    }
+    if cfg.render.oblique_views > MAX_OBLIQUE_VIEWS {
+        return Err(DataError::Config(format!(
+            "render.oblique_views = {} must be at most {MAX_OBLIQUE_VIEWS}",
+            cfg.render.oblique_views
+        )));
+    }
+    if !(1..=MAX_SAMPLES_PER_VIEW).contains(&cfg.samples.per_view) {
+        return Err(DataError::Config(format!(
+            "samples.per_view = {} must be in [1, {MAX_SAMPLES_PER_VIEW}]",
+            cfg.samples.per_view
+        )));
     }
     if !(0.0..=1.0).contains(&cfg.val_fraction) {
         return Err(DataError::Config(format!(
@@ -428,6 +461,62 @@ fn validate_config(cfg: &SynthConfig) -> Result<()> {
         )));
     }
     cfg.samples.annotate.validate()?;
+    Ok(())
+}
+
+/// The generator configuration of an unfinished synthesis, written before its first scene.
+const GENERATOR_FILE: &str = "generator.json";
+
+/// Record `cfg` in `root/generator.json` before the first scene is written, or — when a
+/// synthesis was started there before and did not finish — refuse a different configuration, so
+/// that a resumed synthesis never mixes scenes of two generators (the manifest only exists once
+/// one finished).
+fn record_generator(root: &Path, cfg: &SynthConfig) -> Result<()> {
+    let path = root.join(GENERATOR_FILE);
+    if path.exists() {
+        let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+        let prev: SynthConfig =
+            serde_json::from_str(&text).map_err(|e| format_err(&path, e.to_string()))?;
+        if prev.seed != cfg.seed
+            || prev.scene != cfg.scene
+            || prev.heightfield != cfg.heightfield
+            || prev.render != cfg.render
+            || prev.samples != cfg.samples
+        {
+            return Err(format_err(
+                &path,
+                format!(
+                    "an unfinished synthesis with another generator configuration (seed {}) is in this directory; use a new --out directory",
+                    prev.seed
+                ),
+            ));
+        }
+        return Ok(());
+    }
+    let text = serde_json::to_string_pretty(cfg).map_err(|e| io_err(&path, e))?;
+    atomic_write(&path, text.as_bytes())
+}
+
+/// Remove the staging directories (`.ID.partial-PID`) that a killed synthesis left behind: those
+/// whose process is gone.
+fn remove_stale_stages(scenes: &Path) -> Result<()> {
+    for e in fs::read_dir(scenes)
+        .map_err(|e| io_err(scenes, e))?
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .strip_prefix('.')
+            .and_then(|n| n.rsplit_once(".partial-"))
+            .and_then(|(_, pid)| pid.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let alive = pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists();
+        if !alive {
+            fs::remove_dir_all(e.path()).map_err(|err| io_err(&e.path(), err))?;
+        }
+    }
     Ok(())
 }
 

@@ -67,9 +67,72 @@ pub fn paint_goal_hint(image: &mut RgbImage, sources: &Array2<bool>, free: &Arra
     }
 }
 
+/// The cells of a `g × g` grid over a map of `sources`' size that hold at least one source pixel,
+/// row-major (cell `(i, j)` covers rows `⌊i·H/g⌋..⌊(i+1)·H/g⌋` and the same for columns).
+pub fn goal_cells(sources: &Array2<bool>, g: usize) -> Vec<bool> {
+    let (h, w) = sources.dim();
+    let mut cells = vec![false; g * g];
+    if g == 0 || h == 0 || w == 0 {
+        return cells;
+    }
+    for ((r, c), &s) in sources.indexed_iter() {
+        if s {
+            cells[((r * g) / h) * g + (c * g) / w] = true;
+        }
+    }
+    cells
+}
+
+/// Paint whole cells of a `g × g` grid over `image` (row-major `cells`, `g·g` entries) in
+/// [`HINT_COLOR`]: the hint of a model that is told, or predicts, the goal at the resolution of a
+/// grid — the format a goal predictor's output can be painted in without knowing free space. A
+/// `cells` of the wrong length or without a `true` leaves the image unchanged.
+pub fn paint_cell_hint(image: &mut RgbImage, cells: &[bool], g: usize) {
+    if g == 0 || cells.len() != g * g {
+        return;
+    }
+    let (iw, ih) = (image.width() as usize, image.height() as usize);
+    for y in 0..ih {
+        let i = (y * g) / ih;
+        for x in 0..iw {
+            if cells[i * g + (x * g) / iw] {
+                image.put_pixel(x as u32, y as u32, image::Rgb(HINT_COLOR));
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cell_hints_paint_the_cells_that_hold_a_source() {
+        let mut sources = Array2::from_elem((8, 12), false);
+        sources[[1, 2]] = true; // cell (0, 0) of a 4 × 4 grid (2 × 3 pixels per cell)
+        sources[[7, 11]] = true; // cell (3, 3)
+        let cells = goal_cells(&sources, 4);
+        let set: Vec<usize> = (0..16).filter(|&k| cells[k]).collect();
+        assert_eq!(set, vec![0, 15]);
+        // Brute force against the cell bounds on an image of another size.
+        let mut img = RgbImage::from_pixel(10, 6, image::Rgb([9, 9, 9]));
+        paint_cell_hint(&mut img, &cells, 4);
+        for y in 0..6u32 {
+            for x in 0..10u32 {
+                let (i, j) = ((y as usize * 4) / 6, (x as usize * 4) / 10);
+                let want = if cells[i * 4 + j] {
+                    HINT_COLOR
+                } else {
+                    [9, 9, 9]
+                };
+                assert_eq!(img.get_pixel(x, y).0, want, "({x}, {y})");
+            }
+        }
+        let mut same = RgbImage::from_pixel(10, 6, image::Rgb([9, 9, 9]));
+        paint_cell_hint(&mut same, &cells[..15], 4);
+        paint_cell_hint(&mut same, &[false; 16], 4);
+        assert!(same.pixels().all(|p| p.0 == [9, 9, 9]));
+    }
 
     #[test]
     fn the_mask_is_the_brute_force_dilation_restricted_to_free_space() {

@@ -66,6 +66,10 @@ pub struct LoaderConfig {
     pub goal_grid: usize,
     /// Paint the true goal into every view ([`crate::hint`]; the goal-input diagnostic).
     pub goal_hint: bool,
+    /// With [`Self::goal_hint`]: `0` paints the goal band itself ([`crate::hint::paint_goal_hint`]);
+    /// `g > 0` paints the cells of a `g × g` grid that hold goal pixels
+    /// ([`crate::hint::paint_cell_hint`]), the format of a goal predictor's output.
+    pub goal_hint_cells: usize,
     /// Side of the grid of [`Example::semantic`] (0: none).
     pub semantic_grid: usize,
 }
@@ -81,6 +85,7 @@ impl Default for LoaderConfig {
             prefetch: 32,
             goal_grid: 0,
             goal_hint: false,
+            goal_hint_cells: 0,
             semantic_grid: 0,
         }
     }
@@ -268,7 +273,12 @@ impl Dataset {
         };
         let mut img = self.image(rec)?;
         if let Some((sources, free)) = &hint {
-            crate::hint::paint_goal_hint(&mut img, sources, free);
+            if cfg.goal_hint_cells > 0 {
+                let cells = crate::hint::goal_cells(sources, cfg.goal_hint_cells);
+                crate::hint::paint_cell_hint(&mut img, &cells, cfg.goal_hint_cells);
+            } else {
+                crate::hint::paint_goal_hint(&mut img, sources, free);
+            }
         }
         let image =
             if img.width() as usize == cfg.image_size && img.height() as usize == cfg.image_size {

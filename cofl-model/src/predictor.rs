@@ -124,6 +124,20 @@ impl TinyPredictor {
     pub fn model(&self) -> &TinyCofl {
         &self.model
     }
+
+    /// The dense goal distribution of `input` over the stride-4 cells (row-major, sums to 1) and
+    /// the grid side, for a model with a pixel path (its goal grounder's, when it has one);
+    /// `None` without a pixel path.
+    pub fn goal_distribution(&self, input: &HostInput<'_>) -> Result<Option<(Vec<f32>, usize)>> {
+        let (img, ids, mask) = input.tensors(&self.device)?;
+        let encoded = self.model.encode(&img, &ids, mask.as_ref())?;
+        let Some(px) = encoded.pixel else {
+            return Ok(None);
+        };
+        let side = px.query_map.dim(1)?;
+        let p = candle_nn::ops::softmax(&px.goal_logits, candle_core::D::Minus1)?;
+        Ok(Some((p.flatten_all()?.to_vec1::<f32>()?, side)))
+    }
 }
 
 impl Predictor for TinyPredictor {

@@ -6,8 +6,8 @@ use std::time::Instant;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarMap};
 use cofl_model::cofl::{
-    Activation, CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConfig, flow_loss,
-    flow_loss_with, seeded_var_builder,
+    Activation, CoflConfig, CoflModel, ContextField, SpeedLoss, TinyCofl, TinyEncoderConfig,
+    flow_loss, flow_loss_with, seeded_var_builder,
 };
 use cofl_rollout::{DenseGrid, FlowField, LazyGrid, grid_node_point};
 
@@ -394,7 +394,11 @@ fn loss_definitions() {
     assert!((scalar(&l.total) - (dir + 0.25)).abs() < 1e-12);
     assert!(flow_loss(&pred, &target.narrow(1, 0, 1).unwrap(), 1.0, 1e-6).is_err());
     // The relative magnitude term: query 0 has (1 − 2)/(2 + 0.5), query 1 zero error.
-    let r = flow_loss_with(&pred, &target, 0.5, 1e-6, Some(0.5)).unwrap();
+    let rel = |c| SpeedLoss {
+        relative_floor: c,
+        ..SpeedLoss::default()
+    };
+    let r = flow_loss_with(&pred, &target, 0.5, 1e-6, rel(Some(0.5))).unwrap();
     let want = (1.0f64 / 2.5).powi(2) / 2.0;
     assert!((scalar(&r.magnitude) - want).abs() < 1e-12);
     assert!((scalar(&r.direction) - dir).abs() < 1e-12);
@@ -404,10 +408,43 @@ fn loss_definitions() {
     let near_t = Tensor::new(&[[[0.01f64, 0.0]]], &CPU).unwrap();
     let far = Tensor::new(&[[[0.54f64, 0.0]]], &CPU).unwrap();
     let far_t = Tensor::new(&[[[0.5f64, 0.0]]], &CPU).unwrap();
-    let m =
-        |p: &Tensor, t: &Tensor, c| scalar(&flow_loss_with(p, t, 1.0, 1e-6, c).unwrap().magnitude);
+    let m = |p: &Tensor, t: &Tensor, c| {
+        scalar(&flow_loss_with(p, t, 1.0, 1e-6, rel(c)).unwrap().magnitude)
+    };
     assert!((m(&near, &near_t, None) - m(&far, &far_t, None)).abs() < 1e-12);
     assert!(m(&near, &near_t, Some(0.02)) > 20.0 * m(&far, &far_t, Some(0.02)));
+}
+
+#[test]
+fn log_ratio_speed_term() {
+    let log = SpeedLoss {
+        relative_floor: None,
+        log_weight: 0.3,
+        log_offset: 0.02,
+    };
+    let l = |p: f64, t: f64| {
+        let p = Tensor::new(&[[[p, 0.0f64]]], &CPU).unwrap();
+        let t = Tensor::new(&[[[t, 0.0f64]]], &CPU).unwrap();
+        let with = scalar(&flow_loss_with(&p, &t, 1.0, 1e-6, log).unwrap().magnitude);
+        let without = scalar(&flow_loss(&p, &t, 1.0, 1e-6).unwrap().magnitude);
+        with - without
+    };
+    // Hand value: 0.3·ln(0.07/0.03)².
+    let want = 0.3 * (0.07f64 / 0.03).ln().powi(2);
+    assert!((l(0.05, 0.01) - want).abs() < 1e-12, "{}", l(0.05, 0.01));
+    // Symmetric in the ratio: (|V̂| + c) twice too high costs what half costs.
+    assert!((l(0.08, 0.03) - l(0.005, 0.03)).abs() < 1e-12);
+    // Exact speed costs nothing; near the goal the same absolute error costs more than far away.
+    assert!(l(0.4, 0.4).abs() < 1e-15);
+    assert!(l(0.05, 0.01) > 30.0 * l(0.54, 0.5));
+    // Bounded where the target vanishes: a zero speed at ‖V*‖ = 0 costs nothing.
+    assert!(l(0.0, 0.0).abs() < 1e-15);
+    // The total adds λ times the whole speed term.
+    let p = Tensor::new(&[[[0.3f64, 0.4]]], &CPU).unwrap();
+    let t = Tensor::new(&[[[0.0f64, 1.0]]], &CPU).unwrap();
+    let f = flow_loss_with(&p, &t, 0.5, 1e-6, log).unwrap();
+    let total = scalar(&f.direction) + 0.5 * scalar(&f.magnitude);
+    assert!((scalar(&f.total) - total).abs() < 1e-12);
 }
 
 #[test]

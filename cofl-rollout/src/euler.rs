@@ -123,6 +123,26 @@ pub struct RolloutParams {
     pub rule: TimeRule,
 }
 
+/// Largest accepted number of Euler steps `T`.
+pub const MAX_STEPS: usize = 100_000;
+
+/// Largest accepted number of trajectory points of one rollout, `N·(T + 1)` over all starts
+/// (16 bytes each).
+pub const MAX_TRAJECTORY_POINTS: usize = 50_000_000;
+
+impl RolloutParams {
+    /// Checks the step count (`1..=`[`MAX_STEPS`]) and the rule's parameters.
+    pub fn validate(&self) -> Result<()> {
+        if !(1..=MAX_STEPS).contains(&self.steps) {
+            return Err(RolloutError::InvalidParameter(format!(
+                "steps = {} must be in [1, {MAX_STEPS}]",
+                self.steps
+            )));
+        }
+        self.rule.validate()
+    }
+}
+
 impl Default for RolloutParams {
     fn default() -> Self {
         Self {
@@ -189,15 +209,15 @@ pub fn rollout<F: FlowField + ?Sized>(
     params: &RolloutParams,
 ) -> Result<Trajectories> {
     check_starts(starts)?;
-    params.rule.validate()?;
+    params.validate()?;
     let t_steps = params.steps;
-    if t_steps == 0 {
-        return Err(RolloutError::InvalidParameter(
-            "steps must be at least 1".into(),
-        ));
-    }
     let n = starts.len();
     let len = t_steps + 1;
+    if n.saturating_mul(len) > MAX_TRAJECTORY_POINTS {
+        return Err(RolloutError::InvalidParameter(format!(
+            "{n} starts × {len} points exceed the limit of {MAX_TRAJECTORY_POINTS} trajectory points"
+        )));
+    }
     let mut points = vec![[0.0; 2]; n * len];
     let mut current = starts.to_vec();
     let mut v = vec![[0.0; 2]; n];

@@ -19,8 +19,8 @@ mod replan;
 
 pub use error::{Result, RolloutError};
 pub use euler::{
-    DEFAULT_ALPHA, DEFAULT_BETA, DEFAULT_STEPS, RolloutParams, TimeRule, Trajectories,
-    check_starts, rollout,
+    DEFAULT_ALPHA, DEFAULT_BETA, DEFAULT_STEPS, MAX_STEPS, MAX_TRAJECTORY_POINTS, RolloutParams,
+    TimeRule, Trajectories, check_starts, rollout,
 };
 pub use field::{DenseGrid, FlowField, FnField, LazyGrid, RasterField, grid_node_point};
 pub use lazy::{DEFAULT_HALO, LazyRollout, lazy_rollout};

@@ -8,7 +8,7 @@
 //! line there; a method that needs its own kind asks [`Checkpoint::model`] for it by downcasting.
 
 mod paper;
-mod tiny;
+pub mod tiny;
 
 use std::any::Any;
 use std::path::{Path, PathBuf};

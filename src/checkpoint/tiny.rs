@@ -36,6 +36,7 @@ fn open_tiny(
 ) -> Result<Box<dyn CheckpointModel>> {
     let config: TrainConfig = serde_json::from_value(value)
         .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
+    config.validate(&format!("{}: ", cfg_path.display()))?;
     let tok_path = dir.join("tokenizer.json");
     let tokenizer = tokenizers::Tokenizer::from_str(&read_file(&tok_path)?)
         .map_err(|e| anyhow::anyhow!("{}: {e}", tok_path.display()))?;
@@ -57,6 +58,42 @@ fn open_tiny(
     }))
 }
 
+impl TinyModel {
+    /// Pixels, token ids and mask of (`image`, `instruction`) as the model reads them.
+    fn inputs(
+        &self,
+        image: &RgbImage,
+        instruction: &str,
+    ) -> Result<(Vec<f32>, Vec<u32>, Vec<f32>)> {
+        let pixels = model_pixels(image, self.config.image_size);
+        let (ids, mask) =
+            encode(&self.tokenizer, instruction).map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+        Ok((pixels, ids, mask.into_iter().map(|m| m as f32).collect()))
+    }
+
+    fn host<'a>(&self, pixels: &'a [f32], ids: &'a [u32], mask: &'a [f32]) -> HostInput<'a> {
+        HostInput {
+            size: self.config.image_size,
+            pixels,
+            ids,
+            mask,
+        }
+    }
+
+    /// The model's dense goal distribution over its stride-4 cells (row-major, sums to 1) and
+    /// the grid side; `None` for a model without a pixel path.
+    pub fn goal_distribution(
+        &self,
+        image: &RgbImage,
+        instruction: &str,
+    ) -> Result<Option<(Vec<f32>, usize)>> {
+        let (pixels, ids, mask) = self.inputs(image, instruction)?;
+        self.predictor
+            .goal_distribution(&self.host(&pixels, &ids, &mask))
+            .map_err(|e| anyhow::anyhow!("model forward failed: {e}"))
+    }
+}
+
 impl CheckpointModel for TinyModel {
     fn kind(&self) -> &'static str {
         KIND.name
@@ -68,18 +105,9 @@ impl CheckpointModel for TinyModel {
         self.predictor.head_param_count()
     }
     fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
-        let size = self.config.image_size;
-        let pixels = model_pixels(image, size);
-        let (ids, mask) =
-            encode(&self.tokenizer, instruction).map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
-        let mask: Vec<f32> = mask.into_iter().map(|m| m as f32).collect();
+        let (pixels, ids, mask) = self.inputs(image, instruction)?;
         self.predictor
-            .field(&HostInput {
-                size,
-                pixels: &pixels,
-                ids: &ids,
-                mask: &mask,
-            })
+            .field(&self.host(&pixels, &ids, &mask))
             .map_err(|e| anyhow::anyhow!("model forward failed: {e}"))
     }
     fn as_any(&self) -> &dyn Any {

@@ -17,6 +17,7 @@
 
 mod cofl;
 mod ground_truth;
+mod grounded;
 mod oracle_mix;
 mod oracle_planner;
 mod straight_line;
@@ -211,6 +212,7 @@ pub const REGISTRY: &[MethodEntry] = &[
     oracle_planner::ENTRY,
     oracle_mix::TRUE_SPEED,
     oracle_mix::TRUE_DIRECTION,
+    grounded::ENTRY,
 ];
 
 /// The registered method names, in table order.

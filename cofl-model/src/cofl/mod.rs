@@ -27,6 +27,7 @@
 //! d = 512 / 1024 rows agree as well) and a fusion stack of 38,991,360 (the paper's encoder column,
 //! 414.18 M, minus SigLIP 2 B/16's 375.19 M).
 
+pub mod ground;
 pub mod pixel;
 pub mod target;
 mod tiny;
@@ -41,6 +42,12 @@ pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoded, TinyEncoderConfig, TinyTex
 
 use crate::nn::fused;
 use crate::nn::layers::{self, Attention, FeedForward, KeysValues, LayerNorm, LinearNorm, Mlp};
+
+/// Largest width (`hidden_size`, `intermediate_size`, token widths, Fourier features, head MLP
+/// sizes) a configuration may ask for: checked before any weight is allocated.
+pub const MAX_WIDTH: usize = 16_384;
+/// Largest number of fusion, decoder or head MLP layers.
+pub const MAX_LAYERS: usize = 64;
 
 /// Hyper-parameters of the CoFL fusion stack, query decoder, heads and loss.
 ///
@@ -86,6 +93,15 @@ pub struct CoflConfig {
     /// distance remains (near the goal, where the stabilized rule's `1/β` gain turns it into
     /// overshoot) as much as a proportional one far away. Training only.
     pub magnitude_relative_floor: Option<f64>,
+    /// μ of the log-ratio speed term added to `L_mag`:
+    /// `μ·mean (ln((‖V̂‖ + c)/(‖V*‖ + c)))²` with `c` = [`Self::magnitude_log_offset`]. It is
+    /// symmetric in over- and under-estimation (a speed twice too high costs what half costs) and
+    /// bounded by the offset where `‖V*‖ → 0`, so near the goal it asks the speed to fall with the
+    /// remaining distance without pulling the whole field slow. 0 (the paper) leaves it out.
+    /// Training only.
+    pub magnitude_log_weight: f64,
+    /// The offset `c` of the log-ratio speed term (normalized units; default 0.02).
+    pub magnitude_log_offset: f64,
 }
 
 impl Default for CoflConfig {
@@ -115,6 +131,8 @@ impl CoflConfig {
             eps: 1e-6,
             loss_lambda: 1.0,
             magnitude_relative_floor: None,
+            magnitude_log_weight: 0.0,
+            magnitude_log_offset: 0.02,
         }
     }
 
@@ -139,6 +157,8 @@ impl CoflConfig {
             eps: 1e-6,
             loss_lambda: 1.0,
             magnitude_relative_floor: None,
+            magnitude_log_weight: 0.0,
+            magnitude_log_offset: 0.02,
         }
     }
 
@@ -153,8 +173,26 @@ impl CoflConfig {
             ("num_fourier_features", self.num_fourier_features),
         ];
         for (name, v) in positive {
-            if v == 0 {
-                candle_core::bail!("CoflConfig.{name} must be positive");
+            if v == 0 || v > MAX_WIDTH {
+                candle_core::bail!("{name} = {v} must be in [1, {MAX_WIDTH}]");
+            }
+        }
+        for (name, v) in [
+            ("num_fusion_layers", self.num_fusion_layers),
+            ("num_decoder_layers", self.num_decoder_layers),
+        ] {
+            if v > MAX_LAYERS {
+                candle_core::bail!("{name} = {v} must be at most {MAX_LAYERS}");
+            }
+        }
+        for (name, sizes) in [
+            ("magnitude_hidden_sizes", &self.magnitude_hidden_sizes),
+            ("direction_hidden_sizes", &self.direction_hidden_sizes),
+        ] {
+            if sizes.len() > MAX_LAYERS || sizes.iter().any(|&s| s == 0 || s > MAX_WIDTH) {
+                candle_core::bail!(
+                    "{name} = {sizes:?}: at most {MAX_LAYERS} sizes, each in [1, {MAX_WIDTH}]"
+                );
             }
         }
         if self.hidden_size % self.num_attention_heads != 0 {
@@ -169,6 +207,23 @@ impl CoflConfig {
         }
         if !(self.fourier_scale.is_finite() && self.loss_lambda.is_finite()) {
             candle_core::bail!("CoflConfig.fourier_scale and loss_lambda must be finite");
+        }
+        if !(self.magnitude_log_weight.is_finite()
+            && (0.0..=100.0).contains(&self.magnitude_log_weight))
+        {
+            candle_core::bail!(
+                "CoflConfig.magnitude_log_weight {}: expected a number in [0, 100]",
+                self.magnitude_log_weight
+            );
+        }
+        if !(self.magnitude_log_offset.is_finite()
+            && self.magnitude_log_offset > 0.0
+            && self.magnitude_log_offset <= 10.0)
+        {
+            candle_core::bail!(
+                "CoflConfig.magnitude_log_offset {}: expected a number in (0, 10]",
+                self.magnitude_log_offset
+            );
         }
         Ok(())
     }
@@ -613,25 +668,37 @@ pub struct FlowLoss {
     pub total: Tensor,
     /// L_dir = mean(1 − v·v* / (‖v‖‖v*‖ + ε)) (paper eq. 13).
     pub direction: Tensor,
-    /// L_mag = mean((‖v‖ − ‖v*‖)²) (paper eq. 14).
+    /// L_mag = mean((‖v‖ − ‖v*‖)²) (paper eq. 14), plus the terms of [`SpeedLoss`].
     pub magnitude: Tensor,
+}
+
+/// The speed term of the loss: the paper's squared error, optionally relative
+/// ([`CoflConfig::magnitude_relative_floor`]), plus an optional log-ratio term
+/// ([`CoflConfig::magnitude_log_weight`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SpeedLoss {
+    /// `Some(c)`: the squared error of each query is divided by `(‖V*‖ + c)²`.
+    pub relative_floor: Option<f64>,
+    /// μ of `μ·mean (ln((‖V̂‖ + c)/(‖V*‖ + c)))²` (0: left out).
+    pub log_weight: f64,
+    /// `c` of the log-ratio term.
+    pub log_offset: f64,
 }
 
 /// The paper's loss (eqs. 12–14), averaged over the batch and the queries.
 ///
 /// pred: (B, Q, 2) predicted velocities v, target: (B, Q, 2) supervision v* (same dtype).
 pub fn flow_loss(pred: &Tensor, target: &Tensor, lambda: f64, eps: f64) -> Result<FlowLoss> {
-    flow_loss_with(pred, target, lambda, eps, None)
+    flow_loss_with(pred, target, lambda, eps, SpeedLoss::default())
 }
 
-/// [`flow_loss`] with the magnitude term of [`CoflConfig::magnitude_relative_floor`]: with
-/// `Some(c)` the squared speed error of each query is divided by `(‖V*‖ + c)²`.
+/// [`flow_loss`] with the speed term `speed` (see [`SpeedLoss`]).
 pub fn flow_loss_with(
     pred: &Tensor,
     target: &Tensor,
     lambda: f64,
     eps: f64,
-    relative_floor: Option<f64>,
+    speed: SpeedLoss,
 ) -> Result<FlowLoss> {
     if pred.dims() != target.dims() {
         candle_core::bail!(
@@ -646,11 +713,16 @@ pub fn flow_loss_with(
     let norm_target = target.sqr()?.sum(D::Minus1)?.sqrt()?;
     let cos = (dot / ((&norm_pred * &norm_target)? + eps)?)?;
     let direction = cos.affine(-1.0, 1.0)?.mean_all()?;
-    let error = (norm_pred - &norm_target)?;
-    let magnitude = match relative_floor {
+    let error = (&norm_pred - &norm_target)?;
+    let mut magnitude = match speed.relative_floor {
         None => error.sqr()?.mean_all()?,
-        Some(c) => (error / (norm_target + c)?)?.sqr()?.mean_all()?,
+        Some(c) => (error / (&norm_target + c)?)?.sqr()?.mean_all()?,
     };
+    if speed.log_weight > 0.0 {
+        let c = speed.log_offset;
+        let ratio = ((norm_pred + c)?.log()? - (norm_target + c)?.log()?)?;
+        magnitude = (magnitude + (ratio.sqr()?.mean_all()? * speed.log_weight)?)?;
+    }
     let total = (&direction + (&magnitude * lambda)?)?;
     Ok(FlowLoss {
         total,
@@ -730,7 +802,11 @@ impl CoflModel {
             target,
             self.config.loss_lambda,
             self.config.eps,
-            self.config.magnitude_relative_floor,
+            SpeedLoss {
+                relative_floor: self.config.magnitude_relative_floor,
+                log_weight: self.config.magnitude_log_weight,
+                log_offset: self.config.magnitude_log_offset,
+            },
         )
     }
 

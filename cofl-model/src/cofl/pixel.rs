@@ -164,6 +164,8 @@ pub struct PixelOutput {
     /// Dense semantic logits, row-major over the stride-4 cells: (B, H4·W4, K), with a semantic
     /// head.
     pub semantic_logits: Option<Tensor>,
+    /// The map P itself: (B, H4, W4, Cp).
+    pub features: Tensor,
 }
 
 impl PixelHead {
@@ -239,6 +241,7 @@ impl PixelHead {
             query_map,
             goal_logits,
             semantic_logits,
+            features: p,
         })
     }
 }

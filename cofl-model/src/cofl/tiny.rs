@@ -7,6 +7,7 @@ use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::{Conv2d, Conv2dConfig, Embedding, Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
+use super::ground::GoalGrounder;
 use super::pixel::{Film, PixelHead, PixelOutput};
 use super::target::{TargetMask, TargetOutput};
 use super::{Activation, CoflConfig, CoflModel, ContextField, FlowOutput};
@@ -61,6 +62,11 @@ pub struct TinyEncoderConfig {
     /// the target's cells, and that mask is added to the context tokens and the query map
     /// (zero-initialised). Off by default.
     pub target_mask: bool,
+    /// Channels of the goal grounder (keys `ground.*`, see [`super::ground`]; needs the target
+    /// mask): a small FiLM-modulated convolutional network over the mask, the pixel features and
+    /// the mask's directional shares whose logits replace the pixel path's dense goal logits. 0
+    /// (the default) = off.
+    pub goal_grounder: usize,
 }
 
 impl Default for TinyEncoderConfig {
@@ -70,6 +76,47 @@ impl Default for TinyEncoderConfig {
 }
 
 impl TinyEncoderConfig {
+    /// Checks every size against the limits (widths and counts up to
+    /// [`super::MAX_WIDTH`] / [`super::MAX_LAYERS`], a vocabulary of at most 1 000 000 tokens, at
+    /// most 4 096 text positions, a token grid of at most 64²), before any weight is allocated.
+    pub fn validate(&self) -> Result<()> {
+        use super::{MAX_LAYERS, MAX_WIDTH};
+        let within = |name: &str, v: usize, lo: usize, hi: usize| -> Result<()> {
+            if v < lo || v > hi {
+                candle_core::bail!("{name} = {v} must be in [{lo}, {hi}]");
+            }
+            Ok(())
+        };
+        if self.cnn_channels.is_empty()
+            || self.cnn_channels.len() > 8
+            || self.cnn_channels.iter().any(|&c| c == 0 || c > MAX_WIDTH)
+        {
+            candle_core::bail!(
+                "cnn_channels = {:?}: 1 to 8 stages, each of 1 to {MAX_WIDTH} channels",
+                self.cnn_channels
+            );
+        }
+        within("cnn_blocks", self.cnn_blocks, 0, MAX_LAYERS)?;
+        within("grid_size", self.grid_size, 1, 64)?;
+        within("vocab_size", self.vocab_size, 2, 1_000_000)?;
+        within("max_text_len", self.max_text_len, 1, 4096)?;
+        within("num_text_layers", self.num_text_layers, 0, MAX_LAYERS)?;
+        within("num_text_heads", self.num_text_heads, 1, MAX_WIDTH)?;
+        within(
+            "text_intermediate_size",
+            self.text_intermediate_size,
+            1,
+            MAX_WIDTH,
+        )?;
+        within("pixel_channels", self.pixel_channels, 0, MAX_WIDTH)?;
+        within("semantic_classes", self.semantic_classes, 0, 65_536)?;
+        within("goal_grounder", self.goal_grounder, 0, MAX_WIDTH)?;
+        if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0) {
+            candle_core::bail!("layer_norm_eps = {} must be positive", self.layer_norm_eps);
+        }
+        Ok(())
+    }
+
     /// CNN 3 → 32 (stride 4) → 64 (stride 2) → D_v (stride 2), 8×8 tokens; 512-token vocabulary,
     /// 32 tokens, one text layer with 4 heads and FFN 256.
     pub fn tiny() -> Self {
@@ -89,11 +136,12 @@ impl TinyEncoderConfig {
             pixel_channels: 0,
             semantic_classes: 0,
             target_mask: false,
+            goal_grounder: 0,
         }
     }
 }
 
-fn conv(
+pub(super) fn conv(
     c_in: usize,
     c_out: usize,
     k: usize,
@@ -373,6 +421,7 @@ pub struct TinyCofl {
     goal_head: Option<crate::nn::layers::Dense>,
     pixel: Option<PixelHead>,
     target: Option<TargetMask>,
+    ground: Option<GoalGrounder>,
     encoder_config: TinyEncoderConfig,
 }
 
@@ -391,6 +440,8 @@ pub struct TinyEncoded {
 impl TinyCofl {
     /// Builds the encoders and the model.
     pub fn new(cfg: &CoflConfig, encoders: &TinyEncoderConfig, vb: VarBuilder) -> Result<Self> {
+        cfg.validate()?;
+        encoders.validate()?;
         let stem_channels = encoders.cnn_channels.first().copied().unwrap_or(0);
         Ok(Self {
             image_encoder: TinyCnnEncoder::new(
@@ -439,6 +490,22 @@ impl TinyCofl {
             } else {
                 None
             },
+            ground: if encoders.goal_grounder > 0 {
+                if !encoders.target_mask {
+                    candle_core::bail!(
+                        "the goal grounder needs the target mask (target_mask = true)"
+                    );
+                }
+                Some(GoalGrounder::new(
+                    encoders.pixel_channels,
+                    encoders.goal_grounder,
+                    cfg.text_hidden_size,
+                    encoders.hidden_act,
+                    vb.pp("ground"),
+                )?)
+            } else {
+                None
+            },
             model: CoflModel::new(cfg, vb)?,
             encoder_config: encoders.clone(),
         })
@@ -479,6 +546,7 @@ impl TinyCofl {
             .map_or(0, crate::nn::layers::Dense::param_count)
             + self.pixel.as_ref().map_or(0, PixelHead::param_count)
             + self.target.as_ref().map_or(0, TargetMask::param_count)
+            + self.ground.as_ref().map_or(0, GoalGrounder::param_count)
             + self.image_encoder.param_count()
             + self.text_encoder.param_count()
             + self.model.fusion_param_count()
@@ -507,6 +575,9 @@ impl TinyCofl {
                     candle_core::bail!("the target mask needs the semantic head");
                 };
                 let out = t.forward(&pooled, sem)?;
+                if let Some(g) = &self.ground {
+                    px.goal_logits = g.forward(&px.features, &out.mask, &pooled)?;
+                }
                 let h4 = px.query_map.dim(1)?;
                 let context = t.inject_tokens(&context, &out.mask, h4)?;
                 px.query_map = t.inject_queries(&px.query_map, &out.mask)?;

@@ -1,0 +1,137 @@
+//! The size limits: every number a user gives (a flag, a config key, a checkpoint's
+//! `config.json`) that sizes an allocation is checked against one of these where it is parsed,
+//! before anything is allocated, with an error that names the flag or the key. The limits of the
+//! lower crates (annotation, rollout, maps) are re-exported here so that [`TABLE`] lists them all.
+
+use anyhow::{Result, bail};
+
+pub use cofl_annotate::{MAX_BAND_PX, MAX_PIXELS, MAX_POINTS, MAX_SIGMA};
+pub use cofl_rollout::{MAX_STEPS, MAX_TRAJECTORY_POINTS};
+
+/// Largest query grid side g̃ (`--grid`, `--grids`, the planner's grid): g̃² nodes.
+pub const MAX_GRID: usize = 1024;
+/// Largest `k` of the metrics' resampling (`cofl metrics --k`).
+pub const MAX_METRICS_K: usize = 100_000;
+/// Largest canvas scale of `cofl render --scale`.
+pub const MAX_RENDER_SCALE: usize = 32;
+/// Largest canvas of `cofl render`, in pixels (scale × map side, squared).
+pub const MAX_RENDER_PIXELS: usize = 8192 * 8192;
+/// Largest training batch (`--batch-size`, `batch_size`).
+pub const MAX_BATCH: usize = 4096;
+/// Largest number of queries per training or validation example (`queries`, `val_queries`).
+pub const MAX_QUERIES: usize = 65_536;
+/// Largest model input side (`image_size` of a train config or a checkpoint).
+pub const MAX_IMAGE_SIZE: usize = 1024;
+/// Largest number of epochs (`--epochs`, `epochs`).
+pub const MAX_EPOCHS: usize = 100_000;
+/// Largest warm-up (`warmup_steps`).
+pub const MAX_WARMUP_STEPS: usize = 10_000_000;
+
+/// One line of the limits table: what is limited, its largest value, where it is checked.
+#[derive(Debug, Clone, Copy)]
+pub struct Limit {
+    /// The flags and keys it applies to.
+    pub what: &'static str,
+    /// The largest accepted value.
+    pub max: f64,
+}
+
+/// Every size limit, for the documentation (`ARCHITECTURE.md` prints this table) and the tests.
+pub const TABLE: &[Limit] = &[
+    Limit {
+        what: "map or image pixels (--semantic, --image, views)",
+        max: MAX_PIXELS as f64,
+    },
+    Limit {
+        what: "annotation band / rho_safe in pixels (--band, --rho-safe)",
+        max: MAX_BAND_PX,
+    },
+    Limit {
+        what: "annotation smoothing sigma in pixels (--sigma)",
+        max: MAX_SIGMA,
+    },
+    Limit {
+        what: "trajectory points (--points, annotate.points)",
+        max: MAX_POINTS as f64,
+    },
+    Limit {
+        what: "Euler steps T (--steps)",
+        max: MAX_STEPS as f64,
+    },
+    Limit {
+        what: "trajectory points of one rollout, starts x (T + 1)",
+        max: MAX_TRAJECTORY_POINTS as f64,
+    },
+    Limit {
+        what: "query grid side (--grid, --grids)",
+        max: MAX_GRID as f64,
+    },
+    Limit {
+        what: "metrics resampling (--k)",
+        max: MAX_METRICS_K as f64,
+    },
+    Limit {
+        what: "render scale (--scale)",
+        max: MAX_RENDER_SCALE as f64,
+    },
+    Limit {
+        what: "render canvas pixels",
+        max: MAX_RENDER_PIXELS as f64,
+    },
+    Limit {
+        what: "batch size (--batch-size, batch_size)",
+        max: MAX_BATCH as f64,
+    },
+    Limit {
+        what: "queries per example (queries, val_queries)",
+        max: MAX_QUERIES as f64,
+    },
+    Limit {
+        what: "model input side (image_size)",
+        max: MAX_IMAGE_SIZE as f64,
+    },
+    Limit {
+        what: "epochs (--epochs, epochs)",
+        max: MAX_EPOCHS as f64,
+    },
+    Limit {
+        what: "warm-up steps (warmup_steps)",
+        max: MAX_WARMUP_STEPS as f64,
+    },
+];
+
+/// `value` in `[min, max]`, else one error line naming `what` (a flag such as `--grid` or a key
+/// such as `config.toml: batch_size`).
+pub fn check_range(what: &str, value: usize, min: usize, max: usize) -> Result<()> {
+    if value < min || value > max {
+        bail!("{what} = {value}: expected a whole number in [{min}, {max}]");
+    }
+    Ok(())
+}
+
+/// A finite `value` in `[min, max]`, else one error line naming `what`.
+pub fn check_real(what: &str, value: f64, min: f64, max: f64) -> Result<()> {
+    if !(value.is_finite() && value >= min && value <= max) {
+        bail!("{what} = {value}: expected a finite number in [{min}, {max}]");
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranges_name_what_they_check() {
+        assert!(check_range("--grid", 100, 2, MAX_GRID).is_ok());
+        let e = check_range("--grid", 1_000_000, 2, MAX_GRID)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "--grid = 1000000: expected a whole number in [2, 1024]");
+        assert!(check_range("--grid", 1, 2, MAX_GRID).is_err());
+        assert!(check_real("lr", f64::NAN, 0.0, 1.0).is_err());
+        assert!(check_real("lr", 0.5, 0.0, 1.0).is_ok());
+        assert!(check_real("lr", f64::INFINITY, 0.0, f64::MAX).is_err());
+        assert!(TABLE.iter().all(|l| l.max > 0.0 && !l.what.is_empty()));
+    }
+}
