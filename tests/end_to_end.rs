@@ -119,6 +119,72 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
     wrong.checkpoint = Some(d.join("grounder"));
     let e = run_eval(&wrong, false).unwrap_err();
     assert!(format!("{e:#}").contains("goal_hint_cells"), "{e:#}");
+    // The same two stages as one checkpoint of kind `grounded`: the plain `cofl` method on it
+    // scores exactly what `cofl-grounded` scored.
+    let both = d.join("both");
+    std::fs::create_dir_all(&both).unwrap();
+    std::fs::write(
+        both.join("config.json"),
+        format!(
+            "{{\"preset\": \"grounded\", \"grounder\": {:?}, \"hinted\": {:?}, \"threshold\": 0.3}}",
+            d.join("grounder").display().to_string(),
+            d.join("hinted").display().to_string()
+        ),
+    )
+    .unwrap();
+    let ck = cofl::checkpoint::Checkpoint::open(&both).unwrap();
+    assert_eq!(ck.preset(), "grounded");
+    let mut plain = job.clone();
+    plain.checkpoint = Some(both.clone());
+    plain.methods = vec!["cofl".into()];
+    plain.method_options = Default::default();
+    let json2 = d.join("eval2.json");
+    plain.json = Some(json2.clone());
+    run_eval(&plain, false).unwrap();
+    let doc2: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json2).unwrap()).unwrap();
+    for key in ["fge", "cr", "ae"] {
+        assert_eq!(doc2["methods"]["cofl"][key], m[key], "{key}");
+    }
+    // A grounded checkpoint whose second stage is not a cell-hinted model is refused.
+    std::fs::write(
+        both.join("config.json"),
+        format!(
+            "{{\"preset\": \"grounded\", \"grounder\": {:?}, \"hinted\": {:?}}}",
+            d.join("grounder").display().to_string(),
+            d.join("grounder").display().to_string()
+        ),
+    )
+    .unwrap();
+    let e = cofl::checkpoint::Checkpoint::open(&both).unwrap_err();
+    assert!(format!("{e:#}").contains("goal_hint_cells"), "{e:#}");
+}
+
+/// The shipped grounded pipeline (`models/cofl-grounded`) opens as one checkpoint and navigates
+/// the shipped example.
+#[test]
+fn the_shipped_grounded_pipeline_navigates_the_shipped_example() {
+    let ckpt = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/cofl-grounded");
+    let ex = shipped_example();
+    let job = NavigateJob {
+        checkpoint: ckpt,
+        image: ex.image.clone(),
+        instruction: ex.instruction.clone(),
+        starts: vec![ex.start],
+        grid: 100,
+        rollout: RolloutParams::default(),
+        dense: false,
+        halo: cofl::methods::DEFAULT_HALO,
+        repeat: 1,
+        render: None,
+        json: None,
+    };
+    let r = run_navigate(&job).unwrap();
+    let t = &r.trajectories[0];
+    assert_eq!(t.len(), 101);
+    assert!(t.iter().all(|p| p.iter().all(|v| (0.0..=1.0).contains(v))));
+    let end = t.last().unwrap();
+    assert!((end[0] - ex.start[0]).abs() + (end[1] - ex.start[1]).abs() > 1e-3);
 }
 
 #[test]

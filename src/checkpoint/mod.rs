@@ -7,6 +7,7 @@
 //! [`CHECKPOINT_KINDS`] maps it to a loader. A trained baseline is one more file and one more
 //! line there; a method that needs its own kind asks [`Checkpoint::model`] for it by downcasting.
 
+pub mod grounded;
 mod paper;
 pub mod tiny;
 
@@ -31,7 +32,7 @@ pub const SHIPPED_CHECKPOINT: &str = "models/cofl-tiny";
 /// exists there, else under this crate's source tree (for `cargo run` from anywhere in it).
 pub fn shipped_checkpoint_dir() -> PathBuf {
     let local = PathBuf::from(SHIPPED_CHECKPOINT);
-    if local.join("model.safetensors").is_file() {
+    if local.join("config.json").is_file() {
         return local;
     }
     Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_CHECKPOINT)
@@ -66,12 +67,15 @@ pub type OpenCheckpoint = fn(
 pub struct CheckpointKind {
     /// The `"preset"` value of `config.json`.
     pub name: &'static str,
+    /// Whether the directory itself holds `model.safetensors` (a composite kind keeps its
+    /// weights in sub-checkpoints).
+    pub weights: bool,
     /// The loader.
     pub open: OpenCheckpoint,
 }
 
 /// Every checkpoint kind.
-pub const CHECKPOINT_KINDS: &[CheckpointKind] = &[tiny::KIND, paper::KIND];
+pub const CHECKPOINT_KINDS: &[CheckpointKind] = &[tiny::KIND, paper::KIND, grounded::KIND];
 
 /// The kind assumed when `config.json` has no `"preset"`.
 pub const DEFAULT_KIND: &str = "tiny";
@@ -122,10 +126,6 @@ impl Checkpoint {
         }
         let cfg_path = dir.join("config.json");
         let cfg_text = read_file(&cfg_path)?;
-        let weights = dir.join("model.safetensors");
-        if !weights.is_file() {
-            bail!("{}: missing", weights.display());
-        }
         let value: serde_json::Value = serde_json::from_str(&cfg_text)
             .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
         let kind = match value.get("preset") {
@@ -150,6 +150,10 @@ impl Checkpoint {
                         .join(", ")
                 )
             })?;
+        let weights = dir.join("model.safetensors");
+        if entry.weights && !weights.is_file() {
+            bail!("{}: missing", weights.display());
+        }
         let model = (entry.open)(dir, &cfg_path, value)?;
         Ok(Self {
             dir: dir.to_path_buf(),

@@ -17,6 +17,7 @@ use crate::presets::PaperTrainConfig;
 /// The registry line.
 pub(super) const KIND: CheckpointKind = CheckpointKind {
     name: "paper",
+    weights: true,
     open: open_paper,
 };
 

@@ -18,6 +18,7 @@ use crate::presets::TrainConfig;
 /// The registry line.
 pub(super) const KIND: CheckpointKind = CheckpointKind {
     name: "tiny",
+    weights: true,
     open: open_tiny,
 };
 

@@ -3,18 +3,22 @@
 //! instruction; they are painted into the view as a cell hint (`cofl_data::hint::paint_cell_hint`)
 //! and the hinted model of `--checkpoint` (trained with `goal_hint = true`, `goal_hint_cells` =
 //! the grounder's grid) turns the painted view into the field. Unlike `cofl --goal-hint`, nothing
-//! here reads the annotation: it is a method, not a diagnostic.
+//! here reads the annotation: it is a method, not a diagnostic. It takes any two checkpoints (a
+//! study row); a shipped pipeline is one checkpoint of kind `grounded`
+//! ([`crate::checkpoint::grounded`]), which the plain `cofl` method runs.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use serde::Deserialize;
 
 use super::cofl::roll_out_field;
 use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
 use crate::checkpoint::Checkpoint;
-use crate::checkpoint::tiny::TinyModel;
+use crate::checkpoint::grounded::{
+    DEFAULT_THRESHOLD, check_threshold, hint_cells, paint_predicted_goal,
+};
 
 /// The registry line.
 pub(super) const ENTRY: MethodEntry = MethodEntry {
@@ -46,7 +50,7 @@ pub struct GroundedOptions {
 }
 
 fn default_threshold() -> f64 {
-    0.3
+    DEFAULT_THRESHOLD
 }
 
 /// The pipeline: the grounder's checkpoint and the hinted model.
@@ -65,32 +69,14 @@ impl<'a> Grounded<'a> {
         settings: MethodSettings,
         opts: &GroundedOptions,
     ) -> Result<Self> {
-        if !(opts.threshold.is_finite() && opts.threshold > 0.0 && opts.threshold <= 1.0) {
-            bail!(
-                "--method-opt cofl-grounded.threshold={}: expected a number in (0, 1]",
-                opts.threshold
-            );
-        }
-        let cells = match hinted.tiny_config() {
-            Some(c) if c.goal_hint && c.goal_hint_cells > 0 => c.goal_hint_cells,
-            _ => bail!(
-                "{}: method cofl-grounded needs a model trained with goal_hint = true and \
-                 goal_hint_cells > 0",
-                hinted.dir().display()
-            ),
-        };
+        check_threshold("--method-opt cofl-grounded.threshold", opts.threshold)?;
+        let cells = hint_cells(hinted)?;
         let grounder = Checkpoint::open(&opts.grounder).with_context(|| {
             format!(
                 "--method-opt cofl-grounded.grounder={}",
                 opts.grounder.display()
             )
         })?;
-        if grounder.model::<TinyModel>().is_none() {
-            bail!(
-                "{}: the grounder must be a tiny checkpoint",
-                opts.grounder.display()
-            );
-        }
         Ok(Self {
             hinted,
             grounder,
@@ -101,14 +87,6 @@ impl<'a> Grounded<'a> {
     }
 }
 
-/// The cells to paint: those whose probability is at least `threshold` times the largest.
-pub fn painted_cells(p: &[f32], threshold: f64) -> Vec<bool> {
-    let max = p.iter().copied().fold(0.0f32, f32::max);
-    p.iter()
-        .map(|&v| max > 0.0 && f64::from(v) >= threshold * f64::from(max))
-        .collect()
-}
-
 impl Method for Grounded<'_> {
     fn name(&self) -> &str {
         "cofl-grounded"
@@ -117,44 +95,18 @@ impl Method for Grounded<'_> {
         "CoFL, grounded (two stages)"
     }
     fn head_params(&self) -> Option<usize> {
-        Some(self.hinted.head_param_count())
+        Some(self.hinted.head_param_count() + self.grounder.head_param_count())
     }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
-        let tiny = self
-            .grounder
-            .model::<TinyModel>()
-            .context("the grounder is a tiny checkpoint")?;
-        let Some((p, side)) = tiny.goal_distribution(&ep.image, &ep.instruction)? else {
-            bail!(
-                "{}: the grounder has no pixel path (no dense goal logits)",
-                self.grounder.dir().display()
-            );
-        };
-        if side != self.cells {
-            bail!(
-                "the grounder predicts a {side}×{side} goal grid; {} was trained with \
-                 goal_hint_cells = {}",
-                self.hinted.dir().display(),
-                self.cells
-            );
-        }
-        let mut image = ep.image.clone();
-        cofl_data::hint::paint_cell_hint(&mut image, &painted_cells(&p, self.threshold), side);
+        let image = paint_predicted_goal(
+            &self.grounder,
+            &ep.image,
+            &ep.instruction,
+            self.cells,
+            self.threshold,
+        )?;
         let field = self.hinted.field(&image, &ep.instruction)?;
         roll_out_field(field, ep, &self.settings, t)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::painted_cells;
-
-    #[test]
-    fn cells_at_or_above_the_threshold_of_the_largest_are_painted() {
-        let p = [0.1f32, 0.4, 0.2, 0.3];
-        assert_eq!(painted_cells(&p, 0.5), vec![false, true, true, true]);
-        assert_eq!(painted_cells(&p, 1.0), vec![false, true, false, false]);
-        assert_eq!(painted_cells(&[0.0; 3], 0.3), vec![false; 3]);
     }
 }
