@@ -19,7 +19,7 @@
 //! ```
 
 use anyhow::Result;
-use cofl::checkpoint::shipped_checkpoint_dir;
+use cofl::checkpoint::tiny_checkpoint_dir;
 use cofl::data::dataset::{Shard, SynthConfig};
 use cofl::data::loader::Split;
 use cofl::data_job::run_synth;
@@ -51,7 +51,7 @@ fn main() -> Result<()> {
     );
     // The shipped model's configuration, one epoch.
     let shipped: TrainConfig = serde_json::from_str(&std::fs::read_to_string(
-        shipped_checkpoint_dir().join("config.json"),
+        tiny_checkpoint_dir().join("config.json"),
     )?)?;
     let cfg = TrainConfig {
         epochs: 1,

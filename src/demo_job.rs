@@ -11,7 +11,7 @@ use anyhow::Result;
 use cofl_data::dataset::{Shard, SynthConfig};
 use cofl_data::loader::Split;
 
-use crate::checkpoint::shipped_checkpoint_dir;
+use crate::checkpoint::{shipped_checkpoint_dir, tiny_checkpoint_dir};
 
 /// Peak learning rate of `cofl demo --train` (the from-scratch recipe of
 /// `models/cofl-tiny/train.toml`).
@@ -136,7 +136,7 @@ pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
         };
         run_synth(&train_data, &cfg, Shard::ALL, job.progress)?;
         let shipped: TrainConfig = {
-            let p = shipped_checkpoint_dir().join("config.json");
+            let p = tiny_checkpoint_dir().join("config.json");
             std::fs::read_to_string(&p)
                 .ok()
                 .and_then(|t| serde_json::from_str(&t).ok())

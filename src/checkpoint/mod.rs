@@ -25,17 +25,32 @@ pub use tiny::TinyModel;
 
 use crate::presets::{PaperTrainConfig, TrainConfig};
 
-/// The checkpoint shipped with the repository (relative to the workspace root).
-pub const SHIPPED_CHECKPOINT: &str = "models/cofl-tiny";
+/// The checkpoint shipped with the repository and used by default (relative to the workspace
+/// root): the grounded two-stage pipeline ([`grounded`]).
+pub const SHIPPED_CHECKPOINT: &str = "models/cofl-grounded";
 
-/// The shipped checkpoint's directory: `models/cofl-tiny` under the current directory when it
-/// exists there, else under this crate's source tree (for `cargo run` from anywhere in it).
-pub fn shipped_checkpoint_dir() -> PathBuf {
-    let local = PathBuf::from(SHIPPED_CHECKPOINT);
+/// The shipped single-stage tiny model, whose `config.json` is also the tiny preset's recipe
+/// (`cofl demo --train`, the `train_tiny` example).
+pub const TINY_CHECKPOINT: &str = "models/cofl-tiny";
+
+/// `rel` under the current directory when it holds a checkpoint there, else under this crate's
+/// source tree (for `cargo run` from anywhere in it).
+fn find_shipped(rel: &str) -> PathBuf {
+    let local = PathBuf::from(rel);
     if local.join("config.json").is_file() {
         return local;
     }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_CHECKPOINT)
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+/// The shipped checkpoint's directory ([`SHIPPED_CHECKPOINT`]).
+pub fn shipped_checkpoint_dir() -> PathBuf {
+    find_shipped(SHIPPED_CHECKPOINT)
+}
+
+/// The shipped single-stage tiny checkpoint's directory ([`TINY_CHECKPOINT`]).
+pub fn tiny_checkpoint_dir() -> PathBuf {
+    find_shipped(TINY_CHECKPOINT)
 }
 
 /// A model loaded from a checkpoint directory.
