@@ -101,8 +101,69 @@ pub fn read_npy<A: ReadableElement, D: Dimension>(
     path: &Path,
     what: &str,
 ) -> Result<ndarray::Array<A, D>> {
+    check_npy_size(path)?;
     ndarray_npy::read_npy(path)
         .map_err(|e| anyhow::anyhow!("{}: cannot read {what} ({e})", path.display()))
+}
+
+/// Refuse an `.npy` file whose header declares more data than the file holds, before anything
+/// is allocated for it (a header of a few bytes can declare terabytes). Files that are not
+/// `.npy`, or whose header this check cannot read, are left to the reader's own errors.
+pub fn check_npy_size(path: &Path) -> Result<()> {
+    use std::io::Read;
+    let mut f = fs::File::open(path).with_context(|| format!("{}: cannot open", path.display()))?;
+    let file_len = f.metadata().map(|m| m.len()).unwrap_or(u64::MAX);
+    let mut head = vec![0u8; 4096];
+    let n = f.read(&mut head).unwrap_or(0);
+    head.truncate(n);
+    if n < 10 || &head[..6] != b"\x93NUMPY" {
+        return Ok(());
+    }
+    let (len, start) = match head[6] {
+        1 => (usize::from(u16::from_le_bytes([head[8], head[9]])), 10),
+        _ if n >= 12 => (
+            u32::from_le_bytes([head[8], head[9], head[10], head[11]]) as usize,
+            12,
+        ),
+        _ => return Ok(()),
+    };
+    let Some(text) = head
+        .get(start..start + len)
+        .and_then(|h| std::str::from_utf8(h).ok())
+    else {
+        return Ok(());
+    };
+    let item: u64 = text
+        .split("'descr'")
+        .nth(1)
+        .and_then(|r| r.split('\'').nth(1))
+        .and_then(|d| d.trim_start_matches(['<', '>', '|', '=']).get(1..))
+        .and_then(|bytes| bytes.parse().ok())
+        .unwrap_or(1);
+    let Some(shape) = text
+        .split("'shape'")
+        .nth(1)
+        .and_then(|r| r.split_once('('))
+        .and_then(|(_, r)| r.split_once(')'))
+        .map(|(dims, _)| dims)
+    else {
+        return Ok(());
+    };
+    let mut bytes = item;
+    for d in shape.split(',').map(str::trim).filter(|d| !d.is_empty()) {
+        let Ok(d) = d.parse::<u64>() else {
+            return Ok(());
+        };
+        bytes = bytes.saturating_mul(d);
+    }
+    let data = file_len.saturating_sub((start + len) as u64);
+    if bytes > data {
+        bail!(
+            "{}: the .npy header declares shape ({shape}) = {bytes} bytes, but the file holds {data}",
+            path.display()
+        );
+    }
+    Ok(())
 }
 
 /// An output directory filled in a hidden staging directory next to it and moved into place by

@@ -59,6 +59,7 @@ pub fn read_obstacle_mask(path: &Path) -> Result<Array2<bool>> {
     if is_png {
         return Ok(read_label_png(path)?.mapv(|v| v != 0));
     }
+    crate::io::check_npy_size(path)?;
     if let Ok(a) = ndarray_npy::read_npy::<_, Array2<bool>>(path) {
         return Ok(a);
     }
