@@ -39,3 +39,4 @@ pub mod rollout_job;
 pub mod run_dir;
 pub mod siglip_job;
 pub mod train_job;
+pub mod vlm;

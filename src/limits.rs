@@ -27,6 +27,21 @@ pub const MAX_EPOCHS: usize = 100_000;
 /// Largest warm-up (`warmup_steps`).
 pub const MAX_WARMUP_STEPS: usize = 10_000_000;
 
+/// Longest VLM model name (`--vlm-model`), in characters.
+pub const MAX_VLM_MODEL_CHARS: usize = 256;
+/// Longest VLM base URL (`--vlm-base-url`), in characters.
+pub const MAX_VLM_URL_CHARS: usize = 2048;
+/// Longest VLM request timeout (`--vlm-timeout`), in seconds.
+pub const MAX_VLM_TIMEOUT_S: usize = 3600;
+/// Largest VLM reply body read (HTTP or `--vlm-replay`), in bytes.
+pub const MAX_VLM_REPLY_BYTES: usize = 4 << 20;
+/// Largest logged VLM request read back by `--vlm-replay` (it holds the image), in bytes.
+pub const MAX_VLM_REQUEST_BYTES: usize = 256 << 20;
+/// Most waypoints a Pure VLM reply may hold, and most it may be asked for (`vlm.waypoints`).
+pub const MAX_VLM_WAYPOINTS: usize = 10_000;
+/// Most obstacle boxes a VLM+Planner reply may hold.
+pub const MAX_VLM_BOXES: usize = 1000;
+
 /// One line of the limits table: what is limited, its largest value, where it is checked.
 #[derive(Debug, Clone, Copy)]
 pub struct Limit {
@@ -97,6 +112,34 @@ pub const TABLE: &[Limit] = &[
     Limit {
         what: "warm-up steps (warmup_steps)",
         max: MAX_WARMUP_STEPS as f64,
+    },
+    Limit {
+        what: "VLM model name characters (--vlm-model)",
+        max: MAX_VLM_MODEL_CHARS as f64,
+    },
+    Limit {
+        what: "VLM base URL characters (--vlm-base-url)",
+        max: MAX_VLM_URL_CHARS as f64,
+    },
+    Limit {
+        what: "VLM request timeout in seconds (--vlm-timeout)",
+        max: MAX_VLM_TIMEOUT_S as f64,
+    },
+    Limit {
+        what: "VLM reply bytes (HTTP body, --vlm-replay reply files)",
+        max: MAX_VLM_REPLY_BYTES as f64,
+    },
+    Limit {
+        what: "VLM logged request bytes (--vlm-replay request files)",
+        max: MAX_VLM_REQUEST_BYTES as f64,
+    },
+    Limit {
+        what: "Pure VLM waypoints (a reply's trajectory, vlm.waypoints)",
+        max: MAX_VLM_WAYPOINTS as f64,
+    },
+    Limit {
+        what: "VLM+Planner obstacle boxes in a reply",
+        max: MAX_VLM_BOXES as f64,
     },
 ];
 

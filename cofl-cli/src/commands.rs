@@ -153,7 +153,7 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
 }
 
 pub(super) fn eval(a: EvalArgs) -> Result<()> {
-    use cofl::eval_job::{EvalJob, check_grid, default_methods, run_eval};
+    use cofl::eval_job::{EvalJob, check_grid, default_methods, run_eval_with};
     use cofl::methods::{MethodSettings, parse_method_opts};
     let methods = a
         .methods
@@ -177,7 +177,11 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
         gallery_rows: a.gallery,
         goal_hint: a.goal_hint,
     };
-    print!("{}", run_eval(&job, !a.quiet)?.summary_text(&job));
+    let vlm = a.vlm.options();
+    print!(
+        "{}",
+        run_eval_with(&job, &vlm, !a.quiet)?.summary_text(&job)
+    );
     Ok(())
 }
 

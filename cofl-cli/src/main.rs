@@ -131,6 +131,8 @@ struct EvalArgs {
     /// Diagnostic: paint the true goal into every view (for models trained with goal_hint = true).
     #[arg(long)]
     goal_hint: bool,
+    #[command(flatten)]
+    vlm: vlm_args::VlmArgs,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -592,6 +594,7 @@ fn default_sigpipe() {
 }
 
 mod commands;
+mod vlm_args;
 use commands::{annotate, bench, data, demo, eval, metrics, navigate, render, rollout, train};
 
 fn main() -> ExitCode {

@@ -14,13 +14,18 @@
 //! | `naive` | a straight line from the start to the true goal |
 //! | `planner` | Appendix C.2's planner fed with ground-truth boxes ("oracle perception") |
 //! | `cofl-true-speed`, `cofl-true-direction` | diagnostics: half of the model's field replaced by the annotation's |
+//! | `vlm` | the paper's Pure VLM baseline: a VLM behind an OpenAI-compatible endpoint returns the waypoints |
+//! | `vlm-planner` | the paper's VLM+Planner baseline: the VLM's target and obstacle boxes, `planner`'s A* |
 
+mod box_planner;
 mod cofl;
 mod ground_truth;
 mod grounded;
 mod oracle_mix;
 mod oracle_planner;
 mod straight_line;
+mod vlm;
+mod vlm_planner;
 
 use anyhow::{Context, Result, bail};
 use image::RgbImage;
@@ -34,12 +39,16 @@ use cofl_geom::bilinear::VectorSampler;
 use cofl_rollout::{RolloutParams, grid_node_point};
 
 use crate::checkpoint::Checkpoint;
+use crate::vlm::{ReplyCounts, VlmOptions};
 
 pub use self::cofl::CoflMethod;
+pub use box_planner::{BoxPlanner, MAX_PLANNER_GRID, NormBox, PlannerSettings};
 pub use cofl_rollout::{DEFAULT_HALO, lazy_rollout};
 pub use ground_truth::GroundTruth;
-pub use oracle_planner::{OraclePlanner, PlannerSettings};
+pub use oracle_planner::OraclePlanner;
 pub use straight_line::StraightLine;
+pub use vlm::{PureVlm, PureVlmSettings};
+pub use vlm_planner::{VlmPlanner, VlmPlannerSettings};
 
 /// Everything about one evaluation episode. Methods read `image`, `instruction` and `start`;
 /// oracles and the metrics also read the annotation.
@@ -136,6 +145,11 @@ pub trait Method {
     }
     /// Run on one episode.
     fn run(&mut self, episode: &Episode) -> Result<MethodOutput>;
+    /// For a method that asks a remote model: its counts so far (failed episodes, episodes
+    /// parsed after a retry, …), reported in `cofl eval`'s JSON. Default: `None`.
+    fn reply_counts(&self) -> Option<ReplyCounts> {
+        None
+    }
 }
 
 /// Settings shared by every method.
@@ -173,6 +187,8 @@ pub struct MethodContext<'a> {
     pub labels: &'a LabelMap,
     /// This method's own options.
     pub options: &'a MethodOptions,
+    /// The VLM endpoint flags (`--vlm-*`) for the `vlm` methods.
+    pub vlm: &'a VlmOptions,
 }
 
 impl MethodContext<'_> {
@@ -213,6 +229,8 @@ pub const REGISTRY: &[MethodEntry] = &[
     oracle_mix::TRUE_SPEED,
     oracle_mix::TRUE_DIRECTION,
     grounded::ENTRY,
+    vlm::ENTRY,
+    vlm_planner::ENTRY,
 ];
 
 /// The registered method names, in table order.
@@ -265,6 +283,7 @@ pub fn method_by_name<'a>(
 ) -> Result<Box<dyn Method + 'a>> {
     static NO_OPTIONS: std::sync::LazyLock<MethodOptions> =
         std::sync::LazyLock::new(MethodOptions::new);
+    static NO_VLM: std::sync::LazyLock<VlmOptions> = std::sync::LazyLock::new(VlmOptions::default);
     build_method(
         name,
         &MethodContext {
@@ -272,6 +291,7 @@ pub fn method_by_name<'a>(
             settings,
             labels,
             options: &NO_OPTIONS,
+            vlm: &NO_VLM,
         },
     )
 }
@@ -350,6 +370,7 @@ mod tests {
             settings: MethodSettings::default(),
             labels: &labels,
             options: &o["planner"],
+            vlm: &VlmOptions::default(),
         };
         let s: PlannerSettings = ctx.options("planner").unwrap();
         assert_eq!((s.grid, s.margin_px), (64, 4.5));

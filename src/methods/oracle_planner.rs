@@ -2,39 +2,14 @@
 
 use std::time::Instant;
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use ndarray::Array2;
-use serde::Deserialize;
 
 use cofl_annotate::{LabelMap, Role};
-use cofl_geom::astar::{AstarParams, astar_grid, inflate_obstacles, nearest_traversable};
 use cofl_geom::connected_components::{Connectivity, instances_of};
-use cofl_geom::polyline::resample_by_arc_length;
-use cofl_geom::reachability::{nearest_reachable, snap_within_walls};
 
+use super::box_planner::{BoxPlanner, NormBox, PlannerSettings};
 use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
-
-/// The planner's own settings (`--method-opt planner.KEY=VALUE`).
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PlannerSettings {
-    /// Occupancy grid side `G`.
-    pub grid: usize,
-    /// Obstacle inflation `r`, in image pixels.
-    pub margin_px: f64,
-}
-
-impl Default for PlannerSettings {
-    fn default() -> Self {
-        Self {
-            grid: 128,
-            margin_px: 10.0,
-        }
-    }
-}
-
-/// Largest occupancy grid side the planner accepts.
-pub const MAX_PLANNER_GRID: usize = 4096;
 
 /// The registry line.
 pub(super) const ENTRY: MethodEntry = MethodEntry {
@@ -45,18 +20,7 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
     default: true,
     build: |ctx| {
         let planner: PlannerSettings = ctx.options("planner")?;
-        if planner.grid < 2 || planner.grid > MAX_PLANNER_GRID {
-            bail!(
-                "--method-opt planner.grid={}: must be in 2..={MAX_PLANNER_GRID}",
-                planner.grid
-            );
-        }
-        if !(planner.margin_px.is_finite() && (0.0..=1000.0).contains(&planner.margin_px)) {
-            bail!(
-                "--method-opt planner.margin_px={}: must be in [0, 1000]",
-                planner.margin_px
-            );
-        }
+        planner.validate("planner")?;
         Ok(Box::new(OraclePlanner::new(
             ctx.settings,
             planner,
@@ -113,11 +77,6 @@ impl OraclePlanner {
     fn occupancy_layers(&self, semantic: &Array2<u16>) -> Result<(Array2<bool>, Array2<bool>)> {
         let g = self.planner.grid;
         let (h, w) = semantic.dim();
-        let (mx, my) = (
-            self.planner.margin_px / w as f64,
-            self.planner.margin_px / h as f64,
-        );
-        let mut occ = Array2::from_elem((g, g), false);
         // Structure: a cell is blocked when its centre's pixel is structure.
         let mut structure = Array2::from_elem((g, g), false);
         for ((i, j), s) in structure.indexed_iter_mut() {
@@ -129,31 +88,31 @@ impl OraclePlanner {
                 .structure
                 .contains(&semantic[[r.min(h - 1), c.min(w - 1)]]);
         }
-        let radius_cells = self.planner.margin_px / w.max(h) as f64 * g as f64;
-        let structure_free = inflate_obstacles(&structure.view(), radius_cells)?;
-        for (o, f) in occ.iter_mut().zip(structure_free.iter()) {
-            *o = !f;
+        let occ = BoxPlanner {
+            settings: self.planner,
         }
-        // Objects: inflated boxes.
-        let cell = |v: f64| ((v * g as f64).floor().max(0.0) as usize).min(g - 1);
+        .occupancy(&structure, &self.object_boxes(semantic)?, (w, h))?;
+        Ok((occ, structure))
+    }
+
+    /// The bounding box of every object instance (8-connected components of each object
+    /// label) of `semantic`, in normalized coordinates: the boxes a perfect perception returns.
+    pub fn object_boxes(&self, semantic: &Array2<u16>) -> Result<Vec<NormBox>> {
+        let (h, w) = semantic.dim();
+        let mut boxes = Vec::new();
         for &label in &self.objects {
             let inst = instances_of(&semantic.view(), label, Connectivity::Eight)?;
             for c in &inst.components {
                 let b = c.bbox;
-                let x0 = b.min_col as f64 / w as f64 - mx;
-                let x1 = (b.max_col + 1) as f64 / w as f64 + mx;
-                let y0 = b.min_row as f64 / h as f64 - my;
-                let y1 = (b.max_row + 1) as f64 / h as f64 + my;
-                let (c0, c1) = (cell(x0), cell(x1 - 1e-12));
-                let (r0, r1) = (cell(y0), cell(y1 - 1e-12));
-                for r in r0..=r1 {
-                    for cc in c0..=c1 {
-                        occ[[r, cc]] = true;
-                    }
-                }
+                boxes.push([
+                    b.min_col as f64 / w as f64,
+                    b.min_row as f64 / h as f64,
+                    (b.max_col + 1) as f64 / w as f64,
+                    (b.max_row + 1) as f64 / h as f64,
+                ]);
             }
         }
-        Ok((occ, structure))
+        Ok(boxes)
     }
 }
 
@@ -169,36 +128,12 @@ impl Method for OraclePlanner {
     }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
-        let g = self.planner.grid;
         let (occ, walls) = self.occupancy_layers(&ep.semantic)?;
-        let to_cell = |p: [f64; 2]| {
-            (
-                ((p[1] * g as f64) as usize).min(g - 1),
-                ((p[0] * g as f64) as usize).min(g - 1),
-            )
-        };
         let n = self.settings.rollout.steps.max(1) + 1;
-        let free = occ.mapv(|o| !o);
-        // Snap the start to the nearest free cell on its side of the walls, and the goal to the
-        // nearest cell reachable from it (a goal snapped into a pocket the start cannot reach
-        // would leave no path).
-        let snapped = snap_within_walls(&walls, &free, to_cell(ep.start))
-            .or_else(|| nearest_traversable(&free.view(), to_cell(ep.start)));
-        let points: Vec<[f64; 2]> = match snapped {
-            None => vec![ep.start],
-            Some(start) => {
-                let goal = nearest_reachable(&free, start, to_cell(ep.goal()));
-                match astar_grid(&occ.view(), start, goal, &AstarParams::default()) {
-                    Ok(Some(p)) => p
-                        .cells
-                        .iter()
-                        .map(|&(r, c)| [(c as f64 + 0.5) / g as f64, (r as f64 + 0.5) / g as f64])
-                        .collect(),
-                    Ok(None) | Err(_) => vec![ep.start],
-                }
-            }
-        };
-        let trajectory = resample_by_arc_length(&points, n)?;
+        let trajectory = BoxPlanner {
+            settings: self.planner,
+        }
+        .plan(&occ, &walls, ep.start, ep.goal(), n)?;
         Ok(MethodOutput {
             trajectory,
             field: None,
