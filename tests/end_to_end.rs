@@ -35,11 +35,12 @@ fn tiny_train_config() -> TrainConfig {
     cfg
 }
 
-/// The registered methods that run with `--checkpoint` alone.
+/// The registered methods that run with `--checkpoint` alone (the VLM baselines need an
+/// endpoint: `tests/vlm_baselines.rs` runs them against a loopback stub).
 fn single_checkpoint_methods() -> Vec<&'static str> {
     method_names()
         .into_iter()
-        .filter(|n| *n != "cofl-grounded")
+        .filter(|n| !matches!(*n, "cofl-grounded" | "vlm" | "vlm-planner"))
         .collect()
 }
 

@@ -192,7 +192,9 @@ fn oracle_answers_match_the_reference_and_the_oracle_planner_and_replay_exactly(
         );
         assert!(m[method]["latency_ms"].as_f64().unwrap() > 0.0);
     }
-    assert!(report.summary_text(&j).contains("VLM replies:"));
+    let table = report.summary_text(&j);
+    eprintln!("{table}");
+    assert!(table.contains("VLM replies:"));
 
     // The requests: endpoint, model, decoding settings, key, image, prompts.
     let reqs = stub.requests();

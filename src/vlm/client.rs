@@ -141,12 +141,22 @@ impl VlmClient {
         body
     }
 
-    /// `text` with the key (if any) replaced by `***`, on one line of at most 300 characters.
-    fn quote(&self, text: &str) -> String {
-        let t = match &self.cfg.api_key {
+    /// `text` with the key (if any) replaced by `***`.
+    fn redact(&self, text: &str) -> String {
+        match &self.cfg.api_key {
             Some(k) => k.redact(text),
             None => text.to_string(),
-        };
+        }
+    }
+
+    /// An error of `msg`, the key redacted (a key pasted into the URL would otherwise show).
+    fn fail(&self, msg: String) -> anyhow::Error {
+        anyhow::anyhow!(self.redact(&msg))
+    }
+
+    /// `text` with the key (if any) replaced by `***`, on one line of at most 300 characters.
+    fn quote(&self, text: &str) -> String {
+        let t = self.redact(text);
         let one: String = t.split_whitespace().collect::<Vec<_>>().join(" ");
         if one.chars().count() > 300 {
             format!("{}…", one.chars().take(300).collect::<String>())
@@ -174,26 +184,35 @@ impl VlmClient {
         let Some(url) = self.cfg.endpoint() else {
             bail!("--vlm-base-url URL is needed (or COFL_VLM_BASE_URL)");
         };
+        self.exchange(&key, &url, req)
+    }
+
+    /// [`VlmClient::send`] over HTTP to `url`.
+    fn exchange(&mut self, key: &ExchangeKey, url: &str, req: &ChatRequest) -> Result<Exchange> {
         let shown_url = without_credentials(&url);
         let t = Instant::now();
         let mut retried = Vec::new();
         let mut dropped_format = false;
         loop {
             let body = serde_json::to_string(&self.body(req))?;
-            let mut r = self
-                .agent
-                .post(&url)
-                .set("Content-Type", "application/json");
+            let mut r = self.agent.post(url).set("Content-Type", "application/json");
             if let Some(k) = &self.cfg.api_key {
                 r = r.set("Authorization", &format!("Bearer {}", k.expose()));
             }
             match r.send_string(&body) {
+                Ok(resp) if resp.status() != 200 => {
+                    return Err(self.fail(format!(
+                        "VLM endpoint {shown_url}: HTTP {} (expected 200; redirects are not \
+                         followed: give the final URL)",
+                        resp.status()
+                    )));
+                }
                 Ok(resp) => {
                     let bytes = self.read_body(resp, &shown_url)?;
                     let latency_ms = t.elapsed().as_secs_f64() * 1e3;
                     if let Some(log) = &self.log {
                         log.exchange(
-                            &key,
+                            key,
                             &body,
                             &bytes,
                             &ExchangeMeta {
@@ -245,10 +264,10 @@ impl VlmClient {
                     } else {
                         format!(" after {} tries", retried.len() + 1)
                     };
-                    bail!(
+                    return Err(self.fail(format!(
                         "VLM endpoint {shown_url}: HTTP {code}{hint}{tries}: {}",
                         self.quote(&text)
-                    );
+                    )));
                 }
                 Err(ureq::Error::Transport(e)) => {
                     let timed_out = std::error::Error::source(&e)
@@ -261,15 +280,15 @@ impl VlmClient {
                         })
                         || e.to_string().contains("timed out");
                     if timed_out {
-                        bail!(
+                        return Err(self.fail(format!(
                             "VLM endpoint {shown_url}: no reply within {} s (--vlm-timeout)",
                             self.cfg.timeout.as_secs()
-                        );
+                        )));
                     }
-                    bail!(
+                    return Err(self.fail(format!(
                         "VLM endpoint {shown_url}: request failed: {}",
                         self.quote(&e.to_string())
-                    );
+                    )));
                 }
             }
         }
@@ -288,18 +307,20 @@ impl VlmClient {
                 std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock
             );
             if timed_out {
-                bail!(
+                return Err(self.fail(format!(
                     "VLM endpoint {url}: no reply within {} s (--vlm-timeout)",
                     self.cfg.timeout.as_secs()
-                );
+                )));
             }
-            bail!(
+            return Err(self.fail(format!(
                 "VLM endpoint {url}: reading the reply failed: {}",
                 self.quote(&e.to_string())
-            );
+            )));
         }
         if bytes.len() > MAX_VLM_REPLY_BYTES {
-            bail!("VLM endpoint {url}: reply larger than {MAX_VLM_REPLY_BYTES} bytes");
+            return Err(self.fail(format!(
+                "VLM endpoint {url}: reply larger than {MAX_VLM_REPLY_BYTES} bytes"
+            )));
         }
         Ok(bytes)
     }
