@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 
 use cofl_data::dataset::{Shard, SynthConfig};
 use cofl_data::loader::Split;
@@ -121,7 +121,22 @@ fn synth_into(dir: &Path, scenes: usize, seed: u64, progress: bool) -> Result<()
 
 /// Run the demo.
 pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
-    std::fs::create_dir_all(&job.out)?;
+    if job.out.exists() && !job.out.is_dir() {
+        anyhow::bail!(
+            "{}: exists and is not a directory (--out)",
+            job.out.display()
+        );
+    }
+    // The checkpoint is checked before anything is synthesised or written.
+    if !job.train {
+        let dir = job
+            .checkpoint
+            .clone()
+            .unwrap_or_else(shipped_checkpoint_dir);
+        crate::checkpoint::Checkpoint::open(&dir)?;
+    }
+    std::fs::create_dir_all(&job.out)
+        .with_context(|| format!("{}: cannot create (--out)", job.out.display()))?;
     let t0 = Instant::now();
     let data = job.out.join("unseen-scenes");
     synth_into(&data, job.scenes, DEMO_SEED, job.progress)?;

@@ -90,6 +90,9 @@ pub struct MethodSummary {
     /// Fraction of episodes per [`Outcome`] (`success`, `short`, `elsewhere`, `unsettled`):
     /// what limits FGE.
     pub outcomes: BTreeMap<String, f64>,
+    /// For the methods that ask a VLM: failed episodes, episodes parsed after a retry, …
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vlm: Option<crate::vlm::ReplyCounts>,
 }
 
 /// The result of an evaluation.
@@ -156,6 +159,7 @@ pub fn summarize(
         ae_goal: mean(reg.iter().filter_map(|s| s.ae_goal)),
         goal_loc: mean(reg.iter().filter_map(|s| s.goal_loc)),
         outcomes: outcome_shares,
+        vlm: None,
     }
 }
 
@@ -223,6 +227,9 @@ impl MethodSummary {
             ),
             format!("  {}", s.outcome_line()),
         ];
+        if let Some(c) = &s.vlm {
+            lines.push(format!("  {}", c.line()));
+        }
         if s.ae.is_some() {
             let deg = |v: Option<f64>| v.map_or("--".into(), |v| format!("{v:.1}°"));
             lines.push(format!(
@@ -273,6 +280,15 @@ fn spread(n: usize, limit: Option<usize>) -> Vec<usize> {
 
 /// Run the evaluation. `progress` draws a progress bar.
 pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
+    run_eval_with(job, &crate::vlm::VlmOptions::default(), progress)
+}
+
+/// [`run_eval`] with the `--vlm-*` flags of the `vlm` methods.
+pub fn run_eval_with(
+    job: &EvalJob,
+    vlm: &crate::vlm::VlmOptions,
+    progress: bool,
+) -> Result<EvalReport> {
     if job.methods.is_empty() {
         bail!("no methods to evaluate");
     }
@@ -283,6 +299,13 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     // Output paths fail before the evaluation runs, not after.
     for p in job.json.iter().chain(&job.episodes) {
         check_output_parent(p)?;
+    }
+    if let Some(dir) = &job.out {
+        if dir.exists() && !dir.is_dir() {
+            bail!("{}: exists and is not a directory (--out)", dir.display());
+        }
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create (--out)", dir.display()))?;
     }
     let ds = Dataset::open(&job.data)?;
     let checkpoint = job
@@ -306,6 +329,7 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
                 settings: job.settings,
                 labels: ds.labels(),
                 options: job.method_options.get(m).unwrap_or(&no_options),
+                vlm,
             };
             build_method(m, &ctx)
         })
@@ -441,10 +465,9 @@ pub fn run_eval(job: &EvalJob, progress: bool) -> Result<EvalReport> {
     let summaries: Vec<(String, MethodSummary)> = methods
         .iter()
         .map(|m| {
-            (
-                m.name().to_string(),
-                summarize(&records, &outcomes, &regions, m.name()),
-            )
+            let mut s = summarize(&records, &outcomes, &regions, m.name());
+            s.vlm = m.reply_counts();
+            (m.name().to_string(), s)
         })
         .collect();
     let mut methods_json = serde_json::Map::new();

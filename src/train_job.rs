@@ -507,6 +507,7 @@ impl TrainOverrides {
 
 /// A preset's configuration.
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)] // one per command, never in a collection
 pub enum PresetConfig {
     /// The tiny preset.
     Tiny(TrainConfig),
@@ -624,8 +625,28 @@ pub fn run_train(
     let tok = build_word_tokenizer(&words, cfg.encoders.max_text_len)
         .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
     cfg.validate("")?;
+    let created = !out.exists();
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
-    let _lock = crate::run_dir::RunLock::take(out)?;
+    let lock = crate::run_dir::RunLock::take(out)?;
+    let r = train_in(&ds, data, cfg, tok, out, progress, stop_after);
+    drop(lock);
+    // A run that failed before its first checkpoint leaves no directory it created behind.
+    if r.is_err() && created && !out.join("state.json").exists() {
+        let _ = std::fs::remove_dir_all(out);
+    }
+    r
+}
+
+/// [`run_train`] once the configuration is checked and the run directory locked.
+fn train_in(
+    ds: &Arc<Dataset>,
+    data: &Path,
+    cfg: TrainConfig,
+    tok: tokenizers::Tokenizer,
+    out: &Path,
+    progress: bool,
+    stop_after: Option<usize>,
+) -> Result<TrainReport> {
     if cfg.semantic_weight > 0.0 {
         let labels = ds
             .labels()
@@ -652,7 +673,7 @@ pub fn run_train(
                 ..b.clone()
             }
         },
-        &ds,
+        ds,
     )?;
     if let Some(r) = &resumed {
         trainer.load(&r.dir)?;
@@ -709,15 +730,7 @@ pub fn run_train(
         },
     };
     let mut preset = TinyPreset { cfg, tok, trainer };
-    train_loop(
-        &ds,
-        &settings,
-        &mut preset,
-        out,
-        state,
-        progress,
-        stop_after,
-    )
+    train_loop(ds, &settings, &mut preset, out, state, progress, stop_after)
 }
 
 /// Draw the training loss (per step, grey; running mean, blue) and the validation loss (at the

@@ -293,6 +293,14 @@ fn sizes_from_flags_are_refused_before_anything_is_allocated() {
         "--scenes",
         Some("s"),
     );
+    std::fs::write(d.join("afile"), "x").unwrap();
+    refused(&d, &["demo", "--out", "afile"], "afile", None);
+    refused(
+        &d,
+        &["demo", "--checkpoint", "nowhere", "--out", "demo"],
+        "nowhere",
+        Some("demo"),
+    );
     for v in ["nan", "2"] {
         refused(
             &d,

@@ -404,14 +404,18 @@ pub fn synth(
         seed: cfg.seed,
         val_fraction: cfg.val_fraction,
     };
-    finalize(
+    let manifest = finalize(
         root,
         Some(cfg),
         &LabelMap::mpcat40(),
         rule,
         (shard.count > 1).then_some(shard),
         Some(&expected),
-    )
+    )?;
+    // Finished: the manifest records the generator from now on.
+    let g = root.join(GENERATOR_FILE);
+    fs::remove_file(&g).map_err(|e| io_err(&g, e))?;
+    Ok(manifest)
 }
 
 /// The id of scene `index`.
@@ -467,7 +471,8 @@ fn validate_config(cfg: &SynthConfig) -> Result<()> {
 /// The generator configuration of an unfinished synthesis, written before its first scene.
 const GENERATOR_FILE: &str = "generator.json";
 
-/// Record `cfg` in `root/generator.json` before the first scene is written, or — when a
+/// Record `cfg` in `root/generator.json` before the first scene is written (removed once the
+/// synthesis finishes and the manifest records it), or — when a
 /// synthesis was started there before and did not finish — refuse a different configuration, so
 /// that a resumed synthesis never mixes scenes of two generators (the manifest only exists once
 /// one finished).
