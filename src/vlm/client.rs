@@ -189,7 +189,7 @@ impl VlmClient {
 
     /// [`VlmClient::send`] over HTTP to `url`.
     fn exchange(&mut self, key: &ExchangeKey, url: &str, req: &ChatRequest) -> Result<Exchange> {
-        let shown_url = without_credentials(&url);
+        let shown_url = without_credentials(url);
         let t = Instant::now();
         let mut retried = Vec::new();
         let mut dropped_format = false;
@@ -200,7 +200,7 @@ impl VlmClient {
                 r = r.set("Authorization", &format!("Bearer {}", k.expose()));
             }
             match r.send_string(&body) {
-                Ok(resp) if resp.status() != 200 => {
+                Ok(resp) if !(200..300).contains(&resp.status()) => {
                     return Err(self.fail(format!(
                         "VLM endpoint {shown_url}: HTTP {} (expected 200; redirects are not \
                          followed: give the final URL)",
