@@ -324,7 +324,7 @@ fn malformed_replies_are_retried_twice_then_count_as_failed_episodes() {
     assert_eq!(c["parsed_after_retry"].as_u64(), Some(1), "{c}");
     let lines = episode_lines(&out.join("episodes.jsonl"), "vlm");
     assert_eq!(lines.len(), 4, "failed episodes are kept, not dropped");
-    assert_eq!(c["failed_episodes"][0][0], lines[2]["id"], "{c}");
+    assert_eq!(c["failed_episodes"][0]["id"], lines[2]["id"], "{c}");
     // A failed episode stays at its start.
     assert_eq!(lines[2]["end"], lines[2]["start"]);
     assert_eq!(
@@ -365,7 +365,7 @@ fn malformed_replies_are_retried_twice_then_count_as_failed_episodes() {
         "{c}"
     );
     assert!(
-        c["failed_episodes"][0][1]
+        c["failed_episodes"][0]["problem"]
             .as_str()
             .unwrap()
             .contains("target.bbox"),

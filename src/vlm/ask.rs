@@ -61,6 +61,15 @@ pub fn ask<T>(
     })
 }
 
+/// An episode whose every reply was malformed.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct FailedEpisode {
+    /// Episode (sample) id.
+    pub id: String,
+    /// Why the last reply was refused.
+    pub problem: String,
+}
+
 /// A VLM method's counts over its episodes (`"vlm"` in its `cofl eval --json` entry).
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct ReplyCounts {
@@ -73,8 +82,8 @@ pub struct ReplyCounts {
     pub failed: usize,
     /// Episodes answered only by a retry.
     pub parsed_after_retry: usize,
-    /// The failed episodes' ids and the last problem, in order.
-    pub failed_episodes: Vec<(String, String)>,
+    /// The failed episodes, in order.
+    pub failed_episodes: Vec<FailedEpisode>,
     /// Method-specific counts (Pure VLM: `start_off`, `target_off`: first / last waypoint more
     /// than 0.02 from the start / the reply's target; VLM+Planner: `boxes_dropped`).
     #[serde(flatten)]
@@ -89,10 +98,10 @@ impl ReplyCounts {
         match &asked.value {
             None => {
                 self.failed += 1;
-                self.failed_episodes.push((
-                    episode.to_string(),
-                    asked.problem.clone().unwrap_or_default(),
-                ));
+                self.failed_episodes.push(FailedEpisode {
+                    id: episode.to_string(),
+                    problem: asked.problem.clone().unwrap_or_default(),
+                });
             }
             Some(_) if asked.attempts > 1 => self.parsed_after_retry += 1,
             Some(_) => {}

@@ -17,6 +17,6 @@ pub mod parse;
 pub mod prompts;
 pub mod replay;
 
-pub use ask::{Asked, ReplyCounts, ask};
+pub use ask::{Asked, FailedEpisode, ReplyCounts, ask};
 pub use client::{ChatRequest, Exchange, VlmClient};
 pub use config::{ApiKey, ENV_API_KEY, ENV_BASE_URL, ENV_MODEL, VlmConfig, VlmOptions};
