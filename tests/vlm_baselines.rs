@@ -5,8 +5,6 @@
 //! the key kept out of every output, and `--vlm-replay` reproducing a logged run exactly.
 #![allow(clippy::unwrap_used)]
 
-mod vlm_stub;
-
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -17,8 +15,13 @@ use cofl::data::loader::Split;
 use cofl::data_job::run_import;
 use cofl::eval_job::{EvalJob, EvalReport, run_eval_with};
 use cofl::methods::MethodSettings;
+use cofl::vlm::stub::{Oracle, Received, Reply, Stub};
 use cofl::vlm::{ApiKey, VlmClient, VlmConfig, VlmOptions};
-use vlm_stub::{Oracle, Reply, Stub};
+
+/// The loopback stub, started.
+fn start_stub(handler: impl Fn(&Received, usize) -> Reply + Send + Sync + 'static) -> Stub {
+    Stub::start(handler).unwrap()
+}
 
 const KEY: &str = "sk-test-SECRET-0123456789";
 
@@ -113,8 +116,8 @@ fn live(stub: &Stub, log: Option<PathBuf>) -> VlmOptions {
 }
 
 fn oracle_stub(data: &Path) -> Stub {
-    let oracle = Oracle::new(data, Split::All);
-    Stub::start(move |req, _| match oracle.answer(req) {
+    let oracle = Oracle::new(data, Split::All).unwrap();
+    start_stub(move |req, _| match oracle.answer(req) {
         Some(a) => Reply::Content(a),
         None => Reply::Status(404, r#"{"error": "no such episode"}"#.into()),
     })
@@ -291,9 +294,9 @@ fn oracle_answers_match_the_reference_and_the_oracle_planner_and_replay_exactly(
 fn malformed_replies_are_retried_twice_then_count_as_failed_episodes() {
     let d = scratch("malformed");
     let data = boxes_dataset(&d);
-    let oracle = Oracle::new(&data, Split::All);
+    let oracle = Oracle::new(&data, Split::All).unwrap();
     let planner_seen = std::sync::atomic::AtomicUsize::new(0);
-    let stub = Stub::start(move |req, i| {
+    let stub = start_stub(move |req, i| {
         let good = oracle.answer(req).unwrap();
         if !req.is_pure_vlm() {
             // VLM+Planner: the first episode's three replies miss the target box.
@@ -393,9 +396,9 @@ fn first_error(stub: &Stub, data: &Path, out: &Path, timeout_s: u64) -> String {
 fn http_failures_are_retried_or_one_line_without_the_key() {
     let d = scratch("http");
     let data = boxes_dataset(&d);
-    let oracle = Oracle::new(&data, Split::All);
+    let oracle = Oracle::new(&data, Split::All).unwrap();
     // 429, then 500, then an answer: one attempt, three HTTP tries.
-    let stub = Stub::start(move |req, i| match i {
+    let stub = start_stub(move |req, i| match i {
         0 => Reply::Status(429, r#"{"error": "slow down"}"#.into()),
         1 => Reply::Status(500, r#"{"error": "oops"}"#.into()),
         _ => Reply::Content(oracle.answer(req).unwrap()),
@@ -413,8 +416,8 @@ fn http_failures_are_retried_or_one_line_without_the_key() {
     drop(stub);
 
     // A server that rejects response_format is asked again without it.
-    let oracle = Oracle::new(&data, Split::All);
-    let stub = Stub::start(move |req, _| {
+    let oracle = Oracle::new(&data, Split::All).unwrap();
+    let stub = start_stub(move |req, _| {
         if req.body.get("response_format").is_some() {
             Reply::Status(400, r#"{"error": "unknown field response_format"}"#.into())
         } else {
@@ -428,7 +431,7 @@ fn http_failures_are_retried_or_one_line_without_the_key() {
     drop(stub);
 
     // Authentication: one line, the key redacted even where the server echoes it.
-    let stub = Stub::start(|_, _| {
+    let stub = start_stub(|_, _| {
         Reply::Status(
             401,
             format!(r#"{{"error": {{"message": "Incorrect API key provided: {KEY}"}}}}"#),
@@ -450,7 +453,7 @@ fn http_failures_are_retried_or_one_line_without_the_key() {
     drop(stub);
 
     // Persistent 5xx: retried, then one line.
-    let stub = Stub::start(|_, _| Reply::Status(503, "overloaded".into()));
+    let stub = start_stub(|_, _| Reply::Status(503, "overloaded".into()));
     let line = first_error(&stub, &data, &d.join("busy"), 30);
     assert!(
         line.contains("HTTP 503") && line.contains("after 4 tries"),
@@ -460,7 +463,7 @@ fn http_failures_are_retried_or_one_line_without_the_key() {
     drop(stub);
 
     // A reply slower than --vlm-timeout.
-    let stub = Stub::start(|_, _| Reply::Slow(Duration::from_millis(2500), "{}".into()));
+    let stub = start_stub(|_, _| Reply::Slow(Duration::from_millis(2500), "{}".into()));
     let t = std::time::Instant::now();
     let line = first_error(&stub, &data, &d.join("slow"), 1);
     assert!(

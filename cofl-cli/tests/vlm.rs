@@ -1,11 +1,8 @@
 //! `cofl eval --methods vlm,vlm-planner` against a loopback stand-in of an OpenAI-compatible
-//! server (`tests/vlm_stub` of the root package, answering from the dataset's ground truth): the
+//! server (`cofl::vlm::stub`, answering from the dataset's ground truth): the
 //! flags and environment variables, a logged run replayed offline, and one-line errors that
 //! never show the key.
 #![allow(clippy::unwrap_used)]
-
-#[path = "../../tests/vlm_stub/mod.rs"]
-mod vlm_stub;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -13,7 +10,12 @@ use std::process::{Command, Output};
 use serde_json::Value;
 
 use cofl::data::loader::Split;
-use vlm_stub::{Oracle, Reply, Stub};
+use cofl::vlm::stub::{Oracle, Received, Reply, Stub};
+
+/// The loopback stub, started.
+fn start_stub(handler: impl Fn(&Received, usize) -> Reply + Send + Sync + 'static) -> Stub {
+    Stub::start(handler).unwrap()
+}
 
 const KEY: &str = "sk-cli-SECRET-9876543210";
 
@@ -87,8 +89,8 @@ fn eval_runs_the_vlm_baselines_against_a_local_server_and_replays_the_log() {
             .arg("--out")
             .arg(&data),
     );
-    let oracle = Oracle::new(&data, Split::All);
-    let stub = Stub::start(move |req, _| match oracle.answer(req) {
+    let oracle = Oracle::new(&data, Split::All).unwrap();
+    let stub = start_stub(move |req, _| match oracle.answer(req) {
         Some(a) => Reply::Content(a),
         None => Reply::Status(404, r#"{"error": "no such episode"}"#.into()),
     });
@@ -168,7 +170,7 @@ fn eval_runs_the_vlm_baselines_against_a_local_server_and_replays_the_log() {
         "--vlm-replay",
     );
     let stub =
-        Stub::start(|_, _| Reply::Status(401, format!(r#"{{"error": "invalid key {KEY}"}}"#)));
+        start_stub(|_, _| Reply::Status(401, format!(r#"{{"error": "invalid key {KEY}"}}"#)));
     run_err(
         eval(&data, "vlm")
             .args(["--vlm-base-url", &stub.base_url(), "--vlm-model", "M"])

@@ -8,7 +8,8 @@
 //! [`prompts`] (the two system prompts, the user text, the start dot, the JSON-only reminder),
 //! [`parse`] (the JSON object inside a reply, the two schemas, the waypoint normalization),
 //! [`replay`] (`--vlm-log DIR` writes every request and raw reply; `--vlm-replay DIR` answers
-//! from them offline) and [`ask`] (one question with up to two retries on malformed output).
+//! from them offline), [`ask`] (one question with up to two retries on malformed output) and
+//! [`stub`] (a loopback chat-completions server answering from the ground truth, for offline tests).
 
 pub mod ask;
 pub mod client;
@@ -16,6 +17,7 @@ pub mod config;
 pub mod parse;
 pub mod prompts;
 pub mod replay;
+pub mod stub;
 
 pub use ask::{Asked, FailedEpisode, ReplyCounts, ask};
 pub use client::{ChatRequest, Exchange, VlmClient};

@@ -1,7 +1,9 @@
 //! A loopback stand-in for an OpenAI-compatible chat-completions server (bound to 127.0.0.1 on a
-//! free port, started and stopped by the test), and oracle answers read from a dataset's ground
-//! truth. Shared by `tests/vlm_baselines.rs` and `cofl-cli/tests/vlm.rs`.
-#![allow(clippy::unwrap_used, dead_code)]
+//! free port, started by [`Stub::start`] and stopped when dropped) that answers every request
+//! with what a handler returns, and [`Oracle`], answers read from a dataset's ground truth. It
+//! lets the VLM methods, the `cofl` binary and a user's own client code be tested offline: the
+//! crate's tests (`tests/vlm_baselines.rs`) and the CLI's (`cofl-cli/tests/vlm.rs`) use it. It
+//! speaks just enough HTTP/1.1 for one request per connection; it is not a server to deploy.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
@@ -11,11 +13,12 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+use anyhow::Result;
 use serde_json::{Value, json};
 
-use cofl::data::loader::{Dataset, Split};
-use cofl::methods::{Episode, MethodSettings, OraclePlanner, PlannerSettings};
-use cofl::vlm::prompts::{planner_vlm_user, png_data_url, pure_vlm_user, with_start_dot};
+use crate::data::loader::{Dataset, Split};
+use crate::methods::{Episode, MethodSettings, OraclePlanner, PlannerSettings};
+use crate::vlm::prompts::{planner_vlm_user, png_data_url, pure_vlm_user, with_start_dot};
 
 /// One request the stub received.
 #[derive(Debug, Clone)]
@@ -31,20 +34,24 @@ pub struct Received {
 }
 
 impl Received {
+    /// The value of header `name` (lower-case).
     pub fn header(&self, name: &str) -> Option<&str> {
         self.headers
             .iter()
             .find(|(k, _)| k == name)
             .map(|(_, v)| v.as_str())
     }
+    /// The system message's text.
     pub fn system(&self) -> &str {
         self.body["messages"][0]["content"].as_str().unwrap_or("")
     }
+    /// The user message's text part.
     pub fn user_text(&self) -> &str {
         self.body["messages"][1]["content"][0]["text"]
             .as_str()
             .unwrap_or("")
     }
+    /// The user message's image URL (a `data:image/png;base64,…` URL).
     pub fn image_url(&self) -> &str {
         self.body["messages"][1]["content"][1]["image_url"]["url"]
             .as_str()
@@ -146,9 +153,11 @@ fn write_reply(stream: &mut TcpStream, status: u16, body: &str) {
 
 impl Stub {
     /// Start answering with `handler(request, index of the request)`.
-    pub fn start(handler: impl Fn(&Received, usize) -> Reply + Send + Sync + 'static) -> Self {
-        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-        let addr = listener.local_addr().unwrap();
+    pub fn start(
+        handler: impl Fn(&Received, usize) -> Reply + Send + Sync + 'static,
+    ) -> std::io::Result<Self> {
+        let listener = TcpListener::bind("127.0.0.1:0")?;
+        let addr = listener.local_addr()?;
         let stop = Arc::new(AtomicBool::new(false));
         let received = Arc::new(Mutex::new(Vec::new()));
         let handler: Arc<Handler> = Arc::new(handler);
@@ -163,7 +172,7 @@ impl Stub {
                     continue;
                 };
                 let index = {
-                    let mut all = r.lock().unwrap();
+                    let mut all = r.lock().unwrap_or_else(|e| e.into_inner());
                     all.push(req.clone());
                     all.len() - 1
                 };
@@ -178,12 +187,12 @@ impl Stub {
                 }
             }
         });
-        Self {
+        Ok(Self {
             addr,
             stop,
             handle: Some(handle),
             received,
-        }
+        })
     }
 
     /// `http://127.0.0.1:PORT/v1`.
@@ -193,7 +202,10 @@ impl Stub {
 
     /// The requests so far.
     pub fn requests(&self) -> Vec<Received> {
-        self.received.lock().unwrap().clone()
+        self.received
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
 }
 
@@ -229,8 +241,8 @@ impl Oracle {
     /// trajectory as waypoints (Pure VLM), and the ground-truth object boxes with the true goal
     /// as the target's centre and no side (VLM+Planner: the planner then plans what the
     /// oracle-perception planner plans, on maps without walls).
-    pub fn new(data: &Path, split: Split) -> Self {
-        let ds = Dataset::open(data).unwrap();
+    pub fn new(data: &Path, split: Split) -> Result<Self> {
+        let ds = Dataset::open(data)?;
         let oracle = OraclePlanner::new(
             MethodSettings::default(),
             PlannerSettings::default(),
@@ -240,7 +252,7 @@ impl Oracle {
             .split(split)
             .into_iter()
             .map(|rec| {
-                let ep = Episode::from_record(&ds, rec).unwrap();
+                let ep = Episode::from_record(&ds, rec)?;
                 let goal = ep.goal();
                 let traj: Vec<Value> = ep
                     .reference
@@ -254,8 +266,7 @@ impl Oracle {
                 })
                 .to_string();
                 let obstacles: Vec<Value> = oracle
-                    .object_boxes(&ep.semantic)
-                    .unwrap()
+                    .object_boxes(&ep.semantic)?
                     .iter()
                     .map(|b| {
                         json!({"name": "object", "center": [(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0],
@@ -270,17 +281,17 @@ impl Oracle {
                     "notes": "oracle",
                 })
                 .to_string();
-                OracleEntry {
+                Ok(OracleEntry {
                     pure_user: pure_vlm_user(&ep.instruction, ep.start),
-                    pure_image: png_data_url(&with_start_dot(&ep.image, ep.start)).unwrap(),
-                    plain_image: png_data_url(&ep.image).unwrap(),
+                    pure_image: png_data_url(&with_start_dot(&ep.image, ep.start))?,
+                    plain_image: png_data_url(&ep.image)?,
                     planner_user: planner_vlm_user(&ep.instruction),
                     waypoints,
                     boxes,
-                }
+                })
             })
-            .collect();
-        Self { entries }
+            .collect::<Result<_>>()?;
+        Ok(Self { entries })
     }
 
     /// The oracle's JSON answer to `req` (`None`: no episode matches).
