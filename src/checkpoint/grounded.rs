@@ -8,8 +8,12 @@
 //! eval --methods cofl`, `cofl demo`, `cofl bench`) it is one model: `field(image, instruction)`.
 //!
 //! ```json
-//! {"preset": "grounded", "grounder": "grounder", "hinted": "hinted", "threshold": 0.3}
+//! {"preset": "grounded", "grounder": "grounder", "hinted": "hinted", "threshold": 0.3, "cells": "all"}
 //! ```
+//!
+//! `cells` chooses among the cells at or above the threshold ([`GoalCells`]): `all` of them (the
+//! default), or only the 8-connected group of them that holds the most probability (`mass`), so
+//! that a grounder torn between two instances paints one.
 
 use std::any::Any;
 use std::path::{Path, PathBuf};
@@ -18,6 +22,7 @@ use anyhow::{Context, Result, bail};
 use image::RgbImage;
 use serde::Deserialize;
 
+use cofl_geom::connected_components::{Connectivity, connected_components};
 use cofl_model::cofl::ContextField;
 
 use super::tiny::TinyModel;
@@ -44,6 +49,30 @@ struct GroundedConfig {
     /// Cells whose probability is at least this fraction of the largest are painted.
     #[serde(default = "default_threshold")]
     threshold: f64,
+    /// Which of the cells at or above the threshold are painted.
+    #[serde(default)]
+    cells: GoalCells,
+}
+
+/// Which of the cells at or above the painting threshold are painted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GoalCells {
+    /// Every one.
+    #[default]
+    All,
+    /// The 8-connected group of them with the largest summed probability (ties: the first in
+    /// raster order).
+    Mass,
+}
+
+/// How a predicted goal distribution becomes painted cells.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PaintRule {
+    /// Cells whose probability is at least this fraction of the largest are candidates.
+    pub threshold: f64,
+    /// Which candidates are painted.
+    pub cells: GoalCells,
 }
 
 /// The default painting threshold (a fraction of the most likely cell's probability).
@@ -58,14 +87,37 @@ pub struct GroundedModel {
     grounder: Checkpoint,
     hinted: Checkpoint,
     cells: usize,
-    threshold: f64,
+    rule: PaintRule,
 }
 
-/// The cells to paint: those whose probability is at least `threshold` times the largest.
-pub fn painted_cells(p: &[f32], threshold: f64) -> Vec<bool> {
+/// The cells to paint of a `side × side` goal distribution `p` (row-major): those whose
+/// probability is at least `rule.threshold` times the largest, all of them or the most probable
+/// 8-connected group of them (`rule.cells`).
+pub fn painted_cells(p: &[f32], side: usize, rule: PaintRule) -> Vec<bool> {
     let max = p.iter().copied().fold(0.0f32, f32::max);
-    p.iter()
-        .map(|&v| max > 0.0 && f64::from(v) >= threshold * f64::from(max))
+    let above: Vec<bool> = p
+        .iter()
+        .map(|&v| max > 0.0 && f64::from(v) >= rule.threshold * f64::from(max))
+        .collect();
+    if rule.cells == GoalCells::All || side == 0 || side * side != p.len() {
+        return above;
+    }
+    let mask = ndarray::ArrayView2::from_shape((side, side), &above).expect("side² cells");
+    let Ok(groups) = connected_components(&mask, Connectivity::Eight) else {
+        return above;
+    };
+    let mut mass = vec![0.0f64; groups.components.len() + 1];
+    for (l, &v) in groups.labels.iter().zip(p) {
+        mass[*l as usize] += f64::from(v);
+    }
+    let best = (1..mass.len()).fold(
+        0usize,
+        |b, l| if b == 0 || mass[l] > mass[b] { l } else { b },
+    );
+    groups
+        .labels
+        .iter()
+        .map(|&l| best != 0 && l as usize == best)
         .collect()
 }
 
@@ -88,7 +140,7 @@ pub fn paint_predicted_goal(
     image: &RgbImage,
     instruction: &str,
     cells: usize,
-    threshold: f64,
+    rule: PaintRule,
 ) -> Result<RgbImage> {
     let tiny = grounder.model::<TinyModel>().with_context(|| {
         format!(
@@ -110,7 +162,7 @@ pub fn paint_predicted_goal(
         );
     }
     let mut painted = image.clone();
-    cofl_data::hint::paint_cell_hint(&mut painted, &painted_cells(&p, threshold), side);
+    cofl_data::hint::paint_cell_hint(&mut painted, &painted_cells(&p, side, rule), side);
     Ok(painted)
 }
 
@@ -140,7 +192,10 @@ fn open_grounded(
         grounder,
         hinted,
         cells,
-        threshold: cfg.threshold,
+        rule: PaintRule {
+            threshold: cfg.threshold,
+            cells: cfg.cells,
+        },
     }))
 }
 
@@ -155,13 +210,8 @@ impl CheckpointModel for GroundedModel {
         self.grounder.head_param_count() + self.hinted.head_param_count()
     }
     fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
-        let painted = paint_predicted_goal(
-            &self.grounder,
-            image,
-            instruction,
-            self.cells,
-            self.threshold,
-        )?;
+        let painted =
+            paint_predicted_goal(&self.grounder, image, instruction, self.cells, self.rule)?;
         self.hinted.field(&painted, instruction)
     }
     fn as_any(&self) -> &dyn Any {
@@ -171,13 +221,45 @@ impl CheckpointModel for GroundedModel {
 
 #[cfg(test)]
 mod tests {
-    use super::painted_cells;
+    use super::{GoalCells, PaintRule, painted_cells};
+
+    fn rule(threshold: f64, cells: GoalCells) -> PaintRule {
+        PaintRule { threshold, cells }
+    }
 
     #[test]
     fn cells_at_or_above_the_threshold_of_the_largest_are_painted() {
         let p = [0.1f32, 0.4, 0.2, 0.3];
-        assert_eq!(painted_cells(&p, 0.5), vec![false, true, true, true]);
-        assert_eq!(painted_cells(&p, 1.0), vec![false, true, false, false]);
-        assert_eq!(painted_cells(&[0.0; 3], 0.3), vec![false; 3]);
+        let all = |t| painted_cells(&p, 2, rule(t, GoalCells::All));
+        assert_eq!(all(0.5), vec![false, true, true, true]);
+        assert_eq!(all(1.0), vec![false, true, false, false]);
+        assert_eq!(
+            painted_cells(&[0.0; 4], 2, rule(0.3, GoalCells::All)),
+            vec![false; 4]
+        );
+        assert_eq!(
+            painted_cells(&[0.0; 4], 2, rule(0.3, GoalCells::Mass)),
+            vec![false; 4]
+        );
+    }
+
+    #[test]
+    fn the_group_with_the_most_probability_is_kept_not_the_peak() {
+        // 3 × 3: a single peak in the top-left corner (0.30) against a group of two cells on the
+        // right (0.25 + 0.25 = 0.50), the middle column empty.
+        let p = [0.30f32, 0.0, 0.25, 0.0, 0.0, 0.25, 0.05, 0.0, 0.0];
+        let want = [false, false, true, false, false, true, false, false, false];
+        assert_eq!(painted_cells(&p, 3, rule(0.5, GoalCells::Mass)), want);
+        // Diagonal neighbours join a group (8-connectivity): the 0.05 cell is below threshold.
+        let all = painted_cells(&p, 3, rule(0.5, GoalCells::All));
+        assert_eq!(
+            all,
+            [true, false, true, false, false, true, false, false, false]
+        );
+        let q = [0.3f32, 0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.5];
+        assert_eq!(
+            painted_cells(&q, 3, rule(0.5, GoalCells::Mass)),
+            [true, false, false, false, true, false, false, false, true]
+        );
     }
 }

@@ -17,7 +17,7 @@ use super::cofl::roll_out_field;
 use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
 use crate::checkpoint::Checkpoint;
 use crate::checkpoint::grounded::{
-    DEFAULT_THRESHOLD, check_threshold, hint_cells, paint_predicted_goal,
+    DEFAULT_THRESHOLD, GoalCells, PaintRule, check_threshold, hint_cells, paint_predicted_goal,
 };
 
 /// The registry line.
@@ -26,7 +26,8 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
     help: "two stages: the goal grounder of grounder=DIR predicts the goal cells, painted into \
            the view of the hinted model of --checkpoint",
     options: "grounder=DIR (a tiny checkpoint with a goal grounder; required), threshold=0.3 \
-              (cells whose probability is at least this fraction of the largest are painted)",
+              (cells whose probability is at least this fraction of the largest are painted), cells=all \
+              (all of those, or mass: only their 8-connected group of largest probability)",
     needs_checkpoint: true,
     default: false,
     build: |ctx| {
@@ -47,6 +48,9 @@ pub struct GroundedOptions {
     /// Cells whose probability is at least this fraction of the most likely cell's are painted.
     #[serde(default = "default_threshold")]
     pub threshold: f64,
+    /// Which of the cells at or above the threshold are painted.
+    #[serde(default)]
+    pub cells: GoalCells,
 }
 
 fn default_threshold() -> f64 {
@@ -58,7 +62,7 @@ pub struct Grounded<'a> {
     hinted: &'a Checkpoint,
     grounder: Checkpoint,
     cells: usize,
-    threshold: f64,
+    rule: PaintRule,
     settings: MethodSettings,
 }
 
@@ -81,7 +85,10 @@ impl<'a> Grounded<'a> {
             hinted,
             grounder,
             cells,
-            threshold: opts.threshold,
+            rule: PaintRule {
+                threshold: opts.threshold,
+                cells: opts.cells,
+            },
             settings,
         })
     }
@@ -104,7 +111,7 @@ impl Method for Grounded<'_> {
             &ep.image,
             &ep.instruction,
             self.cells,
-            self.threshold,
+            self.rule,
         )?;
         let field = self.hinted.field(&image, &ep.instruction)?;
         roll_out_field(field, ep, &self.settings, t)
