@@ -38,5 +38,7 @@ pub mod render_job;
 pub mod rollout_job;
 pub mod run_dir;
 pub mod siglip_job;
+pub mod sim;
+pub mod sim_job;
 pub mod train_job;
 pub mod vlm;

@@ -42,6 +42,15 @@ pub const MAX_VLM_WAYPOINTS: usize = 10_000;
 /// Most obstacle boxes a VLM+Planner reply may hold.
 pub const MAX_VLM_BOXES: usize = 1000;
 
+/// Most trials per case of `cofl sim` (`--trials`).
+pub const MAX_SIM_TRIALS: usize = 100;
+/// Largest view side of `cofl sim` (`--size`), pixels.
+pub const MAX_VIEW_SIZE: usize = 1024;
+/// Largest scene JSON read by `cofl sim --scene`, bytes.
+pub const MAX_SCENE_BYTES: usize = 64 << 20;
+/// Highest replanning rate of `cofl sim` (`--replan-hz`), Hz (the control rate).
+pub const MAX_REPLAN_HZ: f64 = 30.0;
+
 /// One line of the limits table: what is limited, its largest value, where it is checked.
 #[derive(Debug, Clone, Copy)]
 pub struct Limit {
@@ -140,6 +149,22 @@ pub const TABLE: &[Limit] = &[
     Limit {
         what: "VLM+Planner obstacle boxes in a reply",
         max: MAX_VLM_BOXES as f64,
+    },
+    Limit {
+        what: "simulated trials per case (cofl sim --trials)",
+        max: MAX_SIM_TRIALS as f64,
+    },
+    Limit {
+        what: "simulated view side in pixels (cofl sim --size)",
+        max: MAX_VIEW_SIZE as f64,
+    },
+    Limit {
+        what: "scene JSON bytes (cofl sim --scene)",
+        max: MAX_SCENE_BYTES as f64,
+    },
+    Limit {
+        what: "replanning rate in Hz (cofl sim --replan-hz)",
+        max: MAX_REPLAN_HZ,
     },
 ];
 

@@ -64,6 +64,9 @@ enum Command {
     Train(TrainArgs),
     /// Evaluate methods on a dataset split: the paper's Table I (Markdown, JSON) and a gallery.
     Eval(EvalArgs),
+    /// Closed-loop simulation of the paper's real-robot protocol (E1/E2) for registry methods:
+    /// results.json, table.md, trials.jsonl and, with --render, a PNG strip per trial.
+    Sim(sim_args::SimArgs),
     /// Trajectories of a checkpoint from one or many starts on one BEV image and instruction.
     Navigate(NavigateArgs),
     /// Latency sweep over query-grid sizes (dense vs lazy; tiny and paper configurations).
@@ -594,6 +597,7 @@ fn default_sigpipe() {
 }
 
 mod commands;
+mod sim_args;
 mod vlm_args;
 use commands::{annotate, bench, data, demo, eval, metrics, navigate, render, rollout, train};
 
@@ -642,6 +646,7 @@ fn main() -> ExitCode {
         Command::Data(c) => data(c),
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
+        Command::Sim(a) => a.run(),
         Command::Navigate(a) => navigate(a),
         Command::Bench(a) => bench(a),
         Command::Demo(a) => demo(a),
