@@ -106,6 +106,12 @@ pub struct SimReport {
     pub settings: SimSettings,
     /// Trials per case.
     pub trials_per_case: usize,
+    /// The methods' query grid side.
+    pub grid: usize,
+    /// Euler steps of a rollout.
+    pub steps: usize,
+    /// Seed of renders, starts and instructions.
+    pub seed: u64,
     /// Wall-clock seconds.
     pub seconds: f64,
     /// Method order as given.
@@ -378,6 +384,9 @@ pub fn run_sim(job: &SimJob) -> Result<SimReport> {
         methods: by_method,
         settings: job.settings,
         trials_per_case: job.trials,
+        grid: job.method_settings.grid,
+        steps: job.method_settings.rollout.steps,
+        seed: job.seed,
         seconds: t_start.elapsed().as_secs_f64(),
         order,
         table: String::new(),

@@ -37,6 +37,7 @@ pub const CONTROL_HZ: f64 = 30.0;
 
 /// Settings of the closed loop.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SimSettings {
     /// Control (and integration) rate, Hz.
     pub control_hz: f64,
