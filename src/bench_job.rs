@@ -3,7 +3,7 @@
 //! touches), for the tiny checkpoint and the paper configuration (SigLIP 2 base/16 towers + the
 //! d = 768 head, freshly initialised: same shapes and cost, no download).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -172,6 +172,16 @@ pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
     if job.checkpoint.is_none() && !job.paper {
         bail!("nothing to measure: give --checkpoint and/or --paper");
     }
+    // Every output is checked before the sweep, so a failure leaves nothing behind.
+    if job.out.exists() && !job.out.is_dir() {
+        bail!(
+            "{}: exists and is not a directory (--out)",
+            job.out.display()
+        );
+    }
+    if let Some(p) = &job.append {
+        check_appendable(p)?;
+    }
     let image = read_rgb(&job.image)?;
     let mut rows = Vec::new();
     if let Some(dir) = &job.checkpoint {
@@ -206,29 +216,47 @@ pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
         measure("paper", &field, job, (job.repeat / 5).max(1), &mut rows)?;
     }
     let markdown = to_markdown(&rows, job);
-    std::fs::create_dir_all(&job.out)
-        .with_context(|| format!("{}: cannot create", job.out.display()))?;
     let report = BenchReport {
         rows,
         machine: machine(),
         markdown,
     };
-    write_atomic(
-        &job.out.join("bench.json"),
-        serde_json::to_string_pretty(&report)?.as_bytes(),
-    )?;
-    write_png(&job.out.join("bench.png"), &plot(&report.rows)?)?;
+    let json = serde_json::to_string_pretty(&report)?;
+    let png = plot(&report.rows)?;
+    std::fs::create_dir_all(&job.out)
+        .with_context(|| format!("{}: cannot create (--out)", job.out.display()))?;
+    write_atomic(&job.out.join("bench.json"), json.as_bytes())?;
+    write_png(&job.out.join("bench.png"), &png)?;
     if let Some(p) = &job.append {
         use std::io::Write;
         let mut f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(p)
-            .with_context(|| format!("{}: cannot open for appending", p.display()))?;
+            .with_context(|| format!("{}: cannot open for appending (--append)", p.display()))?;
         f.write_all(report.markdown.as_bytes())
-            .with_context(|| format!("{}: cannot append", p.display()))?;
+            .with_context(|| format!("{}: cannot append (--append)", p.display()))?;
     }
     Ok(report)
+}
+
+/// Whether `--append FILE` can be appended to, checked without creating or changing it: an
+/// existing regular file opened for appending, or a missing one in an existing directory.
+fn check_appendable(p: &Path) -> Result<()> {
+    if p.exists() {
+        if !p.is_file() {
+            bail!("{}: not a regular file (--append)", p.display());
+        }
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(p)
+            .with_context(|| format!("{}: cannot open for appending (--append)", p.display()))?;
+        return Ok(());
+    }
+    match p.parent().filter(|d| !d.as_os_str().is_empty()) {
+        Some(d) if !d.is_dir() => bail!("{}: no such directory (--append)", d.display()),
+        _ => Ok(()),
+    }
 }
 
 fn to_markdown(rows: &[BenchRow], job: &BenchJob) -> String {

@@ -274,6 +274,22 @@ fn sizes_from_flags_are_refused_before_anything_is_allocated() {
         "--grids",
         Some("b"),
     );
+    // An --append target that cannot be written is found before the sweep: no bench.json left.
+    refused(
+        &d,
+        &[
+            "bench",
+            "--no-paper",
+            "--grids",
+            "8",
+            "--append",
+            "nodir/b.md",
+            "--out",
+            "b",
+        ],
+        "--append",
+        Some("b"),
+    );
     for (flag, value) in [
         ("--size", "100000"),
         ("--size", "8"),
@@ -318,6 +334,23 @@ fn sizes_from_flags_are_refused_before_anything_is_allocated() {
             Some("imp"),
         );
     }
+    // A layout whose every view is corrupt: the error names the layout and the first reason.
+    let lay = d.join("layout");
+    for sub in ["rgb", "semantic"] {
+        std::fs::create_dir_all(lay.join(sub)).unwrap();
+        std::fs::write(lay.join(sub).join("v0.png"), "not a png").unwrap();
+    }
+    std::fs::write(
+        lay.join("labels.tsv"),
+        "index\tname\trole\n0\tfloor\tfree\n1\twall\tobstacle\n",
+    )
+    .unwrap();
+    refused(
+        &d,
+        &["data", "import", "--layout", "layout", "--out", "imp"],
+        "no view could be imported (1 skipped",
+        Some("imp"),
+    );
 }
 
 #[test]

@@ -113,6 +113,16 @@ pub fn import(
             Err(e) => return Err(e),
         }
     }
+    if per_scene.is_empty() {
+        return Err(format_err(
+            layout,
+            format!(
+                "no view could be imported ({} skipped; the first: {})",
+                skipped.len(),
+                skipped.first().map_or("-", String::as_str)
+            ),
+        ));
+    }
     for (scene, records) in &per_scene {
         let dir = out.join("scenes").join(scene);
         let mut text = String::new();

@@ -29,6 +29,7 @@ pub enum RoomType {
 
 /// An axis-aligned room `[x0, x1] × [y0, y1]` in metres (inside the walls).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Room {
     /// Room index in the scene (also its region id).
     pub index: usize,
@@ -40,6 +41,7 @@ pub struct Room {
 
 /// A straight wall segment of some thickness and height.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Wall {
     /// One end `(x, y)`, metres.
     pub a: [f64; 2],
@@ -53,6 +55,7 @@ pub struct Wall {
 
 /// A doorway: an opening in a wall, drawn as a `door` (free) strip.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Door {
     /// Centre `(x, y)`, metres.
     pub center: [f64; 2],
@@ -74,6 +77,7 @@ pub enum Shape {
 
 /// A piece of furniture or an object standing on the floor.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Object {
     /// mpcat40 label index (see `cofl_annotate::LabelMap::mpcat40`).
     pub label: u16,
@@ -100,6 +104,7 @@ pub struct Object {
 
 /// A decoration on an object's top surface, in the object's local frame (metres).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Detail {
     /// Centre in the object's frame.
     pub center: [f64; 2],
@@ -115,6 +120,7 @@ pub struct Detail {
 
 /// Surface materials of a scene (textures are procedural, seeded).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Materials {
     /// Floor base colour per room (index = room index).
     pub floor_colors: Vec<[u8; 3]>,
@@ -128,6 +134,7 @@ pub struct Materials {
 
 /// A generated scene.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Scene {
     /// Scene id (`scene_00042`).
     pub id: String,

@@ -888,3 +888,24 @@ fn preview() {
         std::fs::write(format!("{dir}/{}.ppm", s.id), out).unwrap();
     }
 }
+
+#[test]
+fn scene_json_round_trips_and_rejects_unknown_keys() {
+    let scene = &scenes(1)[0];
+    let text = serde_json::to_string(scene).unwrap();
+    // serde_json's default float parsing may differ from the written value in the last bit, so
+    // the round trip is compared structurally, not bit for bit.
+    let back: Scene = serde_json::from_str(&text).unwrap();
+    assert_eq!(back.id, scene.id);
+    assert_eq!(back.objects.len(), scene.objects.len());
+    assert_eq!(back.walls.len(), scene.walls.len());
+    assert!((back.width_m - scene.width_m).abs() < 1e-12);
+    // A misspelt key anywhere (top level, or inside an object) is an error, not ignored.
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["wals"] = serde_json::json!([]);
+    let err = serde_json::from_value::<Scene>(v).unwrap_err().to_string();
+    assert!(err.contains("wals"), "{err}");
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["objects"][0]["colour"] = serde_json::json!(1);
+    assert!(serde_json::from_value::<Scene>(v).is_err());
+}
