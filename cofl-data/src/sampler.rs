@@ -1,6 +1,7 @@
 //! Training-query samplers of the paper (§III-C and the §V-C ablation): stratified over a grid,
 //! within a tube around the reference path, and on the path itself.
 
+use cofl_geom::polyline::project_on_segment;
 use rand::{Rng, RngExt};
 use serde::{Deserialize, Serialize};
 
@@ -103,17 +104,7 @@ pub fn distance_to_polyline(p: [f64; 2], line: &[[f32; 2]]) -> f64 {
         }
         _ => line
             .windows(2)
-            .map(|s| {
-                let (a, b) = (pt(s[0]), pt(s[1]));
-                let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-                let l2 = dx * dx + dy * dy;
-                let t = if l2 > 0.0 {
-                    (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                (a[0] + t * dx - p[0]).hypot(a[1] + t * dy - p[1])
-            })
+            .map(|s| project_on_segment(p, pt(s[0]), pt(s[1])).1)
             .fold(f64::INFINITY, f64::min),
     }
 }

@@ -1,4 +1,4 @@
-//! Polylines: arc length and resampling to equally spaced points.
+//! Polylines: arc length, resampling to equally spaced points, the nearest point of a segment.
 
 use crate::error::{GeomError, Result};
 
@@ -8,6 +8,19 @@ pub fn polyline_length(points: &[[f64; 2]]) -> f64 {
         .windows(2)
         .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
         .sum()
+}
+
+/// The nearest point of segment `a`–`b` to `p`, as `(t, distance)`: the point is `a + t·(b − a)`,
+/// `t ∈ [0, 1]` (`t = 0` for a segment of zero length).
+pub fn project_on_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> (f64, f64) {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let l2 = dx * dx + dy * dy;
+    let t = if l2 > 0.0 {
+        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (t, (a[0] + t * dx - p[0]).hypot(a[1] + t * dy - p[1]))
 }
 
 /// Resample a polyline to `k ≥ 2` points equally spaced in arc length: point `i` lies at arc
@@ -72,6 +85,15 @@ pub fn resample_by_arc_length(points: &[[f64; 2]], k: usize) -> Result<Vec<[f64;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn projection_on_a_segment_clamps_to_its_ends() {
+        let (a, b) = ([0.0, 0.0], [4.0, 0.0]);
+        assert_eq!(project_on_segment([1.0, 3.0], a, b), (0.25, 3.0));
+        assert_eq!(project_on_segment([-3.0, 4.0], a, b), (0.0, 5.0));
+        assert_eq!(project_on_segment([7.0, 4.0], a, b), (1.0, 5.0));
+        assert_eq!(project_on_segment([3.0, 4.0], a, a), (0.0, 5.0));
+    }
 
     #[test]
     fn straight_line_is_evenly_spaced() {

@@ -5,6 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use cofl_geom::polyline::project_on_segment;
+
 use super::robot::{DiffDrive, wrap_angle};
 
 /// Pure-pursuit settings.
@@ -39,15 +41,7 @@ impl Default for FollowerSettings {
 fn carrot(path: &[[f64; 2]], p: [f64; 2], lookahead: f64) -> [f64; 2] {
     let mut best = (f64::INFINITY, 0usize, 0.0f64);
     for i in 0..path.len().saturating_sub(1) {
-        let (a, b) = (path[i], path[i + 1]);
-        let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-        let l2 = dx * dx + dy * dy;
-        let t = if l2 > 0.0 {
-            (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let d = (a[0] + t * dx - p[0]).hypot(a[1] + t * dy - p[1]);
+        let (t, d) = project_on_segment(p, path[i], path[i + 1]);
         if d < best.0 {
             best = (d, i, t);
         }
