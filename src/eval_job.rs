@@ -13,11 +13,12 @@ use cofl_data::loader::{Dataset, Split};
 use cofl_geom::bilinear::VectorSampler;
 pub use cofl_metrics::Outcome;
 use cofl_metrics::{
-    DEFAULT_K, EpisodeRecord, OutcomeThresholds, Table, classify, classify_path, episode_metrics,
-    mean,
+    DEFAULT_K, EpisodeMetrics, EpisodeRecord, OutcomeThresholds, Table, classify, classify_path,
+    episode_metrics, mean,
 };
 
 use crate::checkpoint::Checkpoint;
+use crate::eval_grounding::GroundingScore;
 use crate::eval_regions::{RegionMasks, RegionScores, region_scores};
 use crate::io::{write_atomic, write_png};
 use crate::methods::{
@@ -93,6 +94,9 @@ pub struct MethodSummary {
     /// For the methods that ask a VLM: failed episodes, episodes parsed after a retry, …
     #[serde(skip_serializing_if = "Option::is_none")]
     pub vlm: Option<crate::vlm::ReplyCounts>,
+    /// For the methods that predict the goal first: how well it matched the annotation's goal.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub grounding: Option<crate::eval_grounding::GroundingSummary>,
 }
 
 /// The result of an evaluation.
@@ -160,6 +164,7 @@ pub fn summarize(
         goal_loc: mean(reg.iter().filter_map(|s| s.goal_loc)),
         outcomes: outcome_shares,
         vlm: None,
+        grounding: None,
     }
 }
 
@@ -239,6 +244,9 @@ impl MethodSummary {
                 deg(s.ae_goal),
                 s.goal_loc.map_or("--".into(), |v| format!("{v:.3}"))
             ));
+        }
+        if let Some(g) = &s.grounding {
+            lines.push(format!("  {}", g.line()));
         }
         lines
     }
@@ -354,6 +362,7 @@ pub fn run_eval_with(
     let mut records = Vec::new();
     let mut outcomes = Vec::new();
     let mut regions: Vec<Option<RegionScores>> = Vec::new();
+    let mut groundings: Vec<Option<GroundingScore>> = Vec::new();
     let mut lines = String::new();
     let mut gallery_rows: Vec<Vec<RgbImage>> = Vec::new();
     for (k, &i) in chosen.iter().enumerate() {
@@ -408,6 +417,9 @@ pub fn run_eval_with(
                 .map(|f| region_scores(f, &reference_grid, &masks, goal))
                 .transpose()
                 .with_context(|| format!("{}: region scores of {}", rec.id, m.name()))?;
+            let grounding = m
+                .predicted_goal()
+                .map(|g| crate::eval_grounding::score(g, &ep.annotation.goal.sources));
             if job.episodes.is_some() {
                 let line = json!({
                     "id": rec.id,
@@ -421,12 +433,14 @@ pub fn run_eval_with(
                     "goal": ep.reference.last(),
                     "latency_ms": out.latency_ms,
                     "regions": region,
+                    "grounding": grounding,
                 });
                 lines.push_str(&serde_json::to_string(&line)?);
                 lines.push('\n');
             }
             outcomes.push(outcome);
             regions.push(region);
+            groundings.push(grounding);
             records.push(EpisodeRecord {
                 dataset: dataset_name.clone(),
                 section: ep.section.clone(),
@@ -467,6 +481,13 @@ pub fn run_eval_with(
         .map(|m| {
             let mut s = summarize(&records, &outcomes, &regions, m.name());
             s.vlm = m.reply_counts();
+            let scored: Vec<(GroundingScore, EpisodeMetrics)> = records
+                .iter()
+                .zip(&groundings)
+                .filter(|(r, _)| r.method == m.name())
+                .filter_map(|(r, g)| g.map(|g| (g, r.metrics.clone())))
+                .collect();
+            s.grounding = crate::eval_grounding::summarize(&scored);
             (m.name().to_string(), s)
         })
         .collect();

@@ -115,6 +115,15 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
         let v = m[key].as_f64().unwrap_or(f64::NAN);
         assert!(v.is_finite() && v >= 0.0, "{key} = {}", m[key]);
     }
+    // The predicted goal is scored against the annotation's goal cells.
+    let g = &m["grounding"];
+    assert_eq!(g["episodes"].as_u64(), Some(4), "{g}");
+    for key in ["top1_hit", "goal_mass", "painted"] {
+        let v = g[key].as_f64().unwrap_or(f64::NAN);
+        assert!(v.is_finite() && v >= 0.0, "grounding.{key} = {}", g[key]);
+    }
+    assert!(g["top1_hit"].as_f64().unwrap() <= 1.0);
+    assert!(g["goal_mass"].as_f64().unwrap() <= 1.0 + 1e-6);
     // A hinted model without cell hints, or a grounder without a pixel path, is refused.
     let mut wrong = job.clone();
     wrong.checkpoint = Some(d.join("grounder"));
@@ -147,6 +156,7 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
     for key in ["fge", "cr", "ae"] {
         assert_eq!(doc2["methods"]["cofl"][key], m[key], "{key}");
     }
+    assert_eq!(doc2["methods"]["cofl"]["grounding"], m["grounding"]);
     // A grounded checkpoint whose second stage is not a cell-hinted model is refused.
     std::fs::write(
         both.join("config.json"),

@@ -133,15 +133,27 @@ pub fn hint_cells(hinted: &Checkpoint) -> Result<usize> {
     }
 }
 
-/// `image` with the goal the grounder of `grounder` predicts for `instruction` painted in, as a
-/// cell hint of a `cells × cells` grid (the hinted model's).
-pub fn paint_predicted_goal(
+/// A goal the grounder predicted: its distribution over a `side × side` grid of cells
+/// (row-major) and the cells the painting rule chose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictedGoal {
+    /// Cells per side.
+    pub side: usize,
+    /// The goal distribution, `side²` probabilities.
+    pub probs: Vec<f32>,
+    /// The painted cells, `side²` flags.
+    pub painted: Vec<bool>,
+}
+
+/// The goal the grounder of `grounder` predicts for `instruction` on `image`, on a `cells × cells`
+/// grid (the hinted model's), with the cells `rule` paints.
+pub fn predict_goal(
     grounder: &Checkpoint,
     image: &RgbImage,
     instruction: &str,
     cells: usize,
     rule: PaintRule,
-) -> Result<RgbImage> {
+) -> Result<PredictedGoal> {
     let tiny = grounder.model::<TinyModel>().with_context(|| {
         format!(
             "{}: the grounder must be a tiny checkpoint",
@@ -161,9 +173,19 @@ pub fn paint_predicted_goal(
             grounder.dir().display()
         );
     }
+    let painted = painted_cells(&p, side, rule);
+    Ok(PredictedGoal {
+        side,
+        probs: p,
+        painted,
+    })
+}
+
+/// `image` with the painted cells of `goal` painted in.
+pub fn paint_goal(image: &RgbImage, goal: &PredictedGoal) -> RgbImage {
     let mut painted = image.clone();
-    cofl_data::hint::paint_cell_hint(&mut painted, &painted_cells(&p, side, rule), side);
-    Ok(painted)
+    cofl_data::hint::paint_cell_hint(&mut painted, &goal.painted, goal.side);
+    painted
 }
 
 /// Check a painting threshold.
@@ -199,6 +221,19 @@ fn open_grounded(
     }))
 }
 
+impl GroundedModel {
+    /// The field, and the goal the grounder predicted and painted for it.
+    pub fn field_and_goal(
+        &self,
+        image: &RgbImage,
+        instruction: &str,
+    ) -> Result<(ContextField, PredictedGoal)> {
+        let goal = predict_goal(&self.grounder, image, instruction, self.cells, self.rule)?;
+        let field = self.hinted.field(&paint_goal(image, &goal), instruction)?;
+        Ok((field, goal))
+    }
+}
+
 impl CheckpointModel for GroundedModel {
     fn kind(&self) -> &'static str {
         KIND.name
@@ -210,9 +245,7 @@ impl CheckpointModel for GroundedModel {
         self.grounder.head_param_count() + self.hinted.head_param_count()
     }
     fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
-        let painted =
-            paint_predicted_goal(&self.grounder, image, instruction, self.cells, self.rule)?;
-        self.hinted.field(&painted, instruction)
+        Ok(self.field_and_goal(image, instruction)?.0)
     }
     fn as_any(&self) -> &dyn Any {
         self

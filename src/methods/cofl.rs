@@ -7,6 +7,7 @@ use cofl_rollout::{DenseGrid, FlowField, lazy_rollout};
 
 use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
 use crate::checkpoint::Checkpoint;
+use crate::checkpoint::grounded::{GroundedModel, PredictedGoal};
 
 /// The registry line.
 pub(super) const ENTRY: MethodEntry = MethodEntry {
@@ -27,6 +28,8 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
 pub struct CoflMethod<'a> {
     checkpoint: &'a Checkpoint,
     settings: MethodSettings,
+    /// The goal a grounded checkpoint predicted in the last episode.
+    last_goal: Option<PredictedGoal>,
 }
 
 impl<'a> CoflMethod<'a> {
@@ -35,6 +38,7 @@ impl<'a> CoflMethod<'a> {
         Self {
             checkpoint,
             settings,
+            last_goal: None,
         }
     }
 }
@@ -51,8 +55,18 @@ impl Method for CoflMethod<'_> {
     }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
+        self.last_goal = None;
+        if let Some(grounded) = self.checkpoint.model::<GroundedModel>() {
+            let (field, goal) = grounded.field_and_goal(&ep.image, &ep.instruction)?;
+            let out = roll_out_field(field, ep, &self.settings, t)?;
+            self.last_goal = Some(goal);
+            return Ok(out);
+        }
         let field = self.checkpoint.field(&ep.image, &ep.instruction)?;
         roll_out_field(field, ep, &self.settings, t)
+    }
+    fn predicted_goal(&self) -> Option<&PredictedGoal> {
+        self.last_goal.as_ref()
     }
 }
 

@@ -17,7 +17,8 @@ use super::cofl::roll_out_field;
 use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
 use crate::checkpoint::Checkpoint;
 use crate::checkpoint::grounded::{
-    DEFAULT_THRESHOLD, GoalCells, PaintRule, check_threshold, hint_cells, paint_predicted_goal,
+    DEFAULT_THRESHOLD, GoalCells, PaintRule, PredictedGoal, check_threshold, hint_cells,
+    paint_goal, predict_goal,
 };
 
 /// The registry line.
@@ -64,6 +65,7 @@ pub struct Grounded<'a> {
     cells: usize,
     rule: PaintRule,
     settings: MethodSettings,
+    last_goal: Option<PredictedGoal>,
 }
 
 impl<'a> Grounded<'a> {
@@ -90,6 +92,7 @@ impl<'a> Grounded<'a> {
                 cells: opts.cells,
             },
             settings,
+            last_goal: None,
         })
     }
 }
@@ -106,14 +109,22 @@ impl Method for Grounded<'_> {
     }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
-        let image = paint_predicted_goal(
+        self.last_goal = None;
+        let goal = predict_goal(
             &self.grounder,
             &ep.image,
             &ep.instruction,
             self.cells,
             self.rule,
         )?;
-        let field = self.hinted.field(&image, &ep.instruction)?;
-        roll_out_field(field, ep, &self.settings, t)
+        let field = self
+            .hinted
+            .field(&paint_goal(&ep.image, &goal), &ep.instruction)?;
+        let out = roll_out_field(field, ep, &self.settings, t)?;
+        self.last_goal = Some(goal);
+        Ok(out)
+    }
+    fn predicted_goal(&self) -> Option<&PredictedGoal> {
+        self.last_goal.as_ref()
     }
 }

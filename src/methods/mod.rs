@@ -150,6 +150,12 @@ pub trait Method {
     fn reply_counts(&self) -> Option<ReplyCounts> {
         None
     }
+    /// For a method that predicts the goal before the field (the grounded pipeline): the goal it
+    /// predicted in its last [`Method::run`], which `cofl eval` scores against the annotation's
+    /// goal cells ([`crate::eval_grounding`]). Default: `None`.
+    fn predicted_goal(&self) -> Option<&crate::checkpoint::grounded::PredictedGoal> {
+        None
+    }
 }
 
 /// Settings shared by every method.

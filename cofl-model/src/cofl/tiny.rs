@@ -23,7 +23,9 @@ pub struct TinyEncoderConfig {
     /// `vision_hidden_size` (total stride 4·2^len).
     pub cnn_channels: Vec<usize>,
     /// Residual 3×3 stride-1 convolutions after each strided one (`x + act(conv(x))`, keys
-    /// `blocks.{i}.{j}`); 0 (the default) gives the plain strided CNN.
+    /// `blocks.{i}.{j}`); 0 (the default) gives the plain strided CNN. Their weights start at a
+    /// tenth of the plain convolutions' scale, so a block starts near the identity and a warm start
+    /// from a model without blocks keeps the features it loads.
     pub cnn_blocks: usize,
     /// The feature map is average-pooled (adaptively) to `grid_size × grid_size` tokens.
     pub grid_size: usize,
@@ -149,7 +151,23 @@ pub(super) fn conv(
     padding: usize,
     vb: VarBuilder,
 ) -> Result<Conv2d> {
-    let bound = 1.0 / ((c_in * k * k) as f64).sqrt();
+    conv_scaled(c_in, c_out, k, stride, padding, 1.0, vb)
+}
+
+/// The initial scale of the residual blocks' weights against a plain convolution's.
+const BLOCK_INIT_SCALE: f64 = 0.1;
+
+/// [`conv`] with its initial weights and bias scaled by `scale`.
+fn conv_scaled(
+    c_in: usize,
+    c_out: usize,
+    k: usize,
+    stride: usize,
+    padding: usize,
+    scale: f64,
+    vb: VarBuilder,
+) -> Result<Conv2d> {
+    let bound = scale / ((c_in * k * k) as f64).sqrt();
     let init = Init::Uniform {
         lo: -bound,
         up: bound,
@@ -224,7 +242,17 @@ impl TinyCnnEncoder {
             });
             blocks.push(
                 (0..cfg.cnn_blocks)
-                    .map(|j| conv(c, c, 3, 1, 1, vb.pp(format!("blocks.{i}.{j}"))))
+                    .map(|j| {
+                        conv_scaled(
+                            c,
+                            c,
+                            3,
+                            1,
+                            1,
+                            BLOCK_INIT_SCALE,
+                            vb.pp(format!("blocks.{i}.{j}")),
+                        )
+                    })
                     .collect::<Result<Vec<_>>>()?,
             );
             c_in = c;
