@@ -8,13 +8,36 @@
 //! the precision and recall of the painted cells. Averaged over episodes, with the navigation
 //! metrics split by `top1_hit`: what the pipeline scores when the grounder finds the goal and
 //! when it does not — which separates grounding errors from what the field does with a hint.
+//!
+//! A miss is sorted by the instances of the instructed category ([`Miss`]): near the goal, at
+//! another instance of the category, or at no instance of it (the category was not recognised).
 
 use ndarray::Array2;
 use serde::Serialize;
 
+use cofl_annotate::Goal;
 use cofl_metrics::EpisodeMetrics;
 
 use crate::checkpoint::grounded::PredictedGoal;
+
+/// Where a top cell that is not a goal cell lies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Miss {
+    /// Within [`NEAR`] of a goal cell.
+    NearGoal,
+    /// Not near the goal, nearer to an instance of the instructed category that is not a goal
+    /// instance than to a goal instance, and within [`NEAR`] of its box: the wrong instance.
+    OtherInstance,
+    /// Not near the goal, within [`NEAR`] of a goal instance's box and nearer to it than to any
+    /// other instance: the right object, the wrong side of it.
+    GoalInstance,
+    /// Farther than [`NEAR`] from every instance of the category: the category was not found.
+    OffCategory,
+}
+
+/// The distance (normalized units) under which a miss counts as near a goal cell or an instance.
+pub const NEAR: f64 = 0.1;
 
 /// The grounding of one episode.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -34,10 +57,58 @@ pub struct GroundingScore {
     pub precision: Option<f64>,
     /// Share of the goal cells that were painted (`None` when there is no goal cell).
     pub recall: Option<f64>,
+    /// Where the top cell lies when it is not a goal cell.
+    pub miss: Option<Miss>,
 }
 
-/// Score `goal` against the goal sources `sources` of the annotation (any resolution).
-pub fn score(goal: &PredictedGoal, sources: &Array2<bool>) -> GroundingScore {
+/// Score `goal` against the annotation's goal (`truth`: its sources at any resolution, and the
+/// category's instances on the same map).
+pub fn score(goal: &PredictedGoal, truth: &Goal) -> GroundingScore {
+    let mut s = score_cells(goal, &truth.sources);
+    if s.top1_hit || s.top1_distance.is_none() {
+        return s;
+    }
+    let (h, w) = truth.sources.dim();
+    let side = goal.side.max(1) as f64;
+    let t = [
+        ((s.top_cell % goal.side.max(1)) as f64 + 0.5) / side,
+        ((s.top_cell / goal.side.max(1)) as f64 + 0.5) / side,
+    ];
+    // Distance from t to an instance's box, in normalized units.
+    let to_box = |b: [usize; 4]| {
+        let x0 = b[1] as f64 / w as f64;
+        let x1 = (b[3] + 1) as f64 / w as f64;
+        let y0 = b[0] as f64 / h as f64;
+        let y1 = (b[2] + 1) as f64 / h as f64;
+        let dx = (x0 - t[0]).max(t[0] - x1).max(0.0);
+        let dy = (y0 - t[1]).max(t[1] - y1).max(0.0);
+        dx.hypot(dy)
+    };
+    let nearest = |chosen: bool| {
+        truth
+            .instances
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| truth.chosen.contains(k) == chosen)
+            .map(|(_, i)| to_box(i.bbox))
+            .min_by(f64::total_cmp)
+    };
+    let inf = f64::INFINITY;
+    let (other, mine) = (nearest(false).unwrap_or(inf), nearest(true).unwrap_or(inf));
+    s.miss = Some(if s.top1_distance.is_some_and(|d| d <= NEAR) {
+        Miss::NearGoal
+    } else if other.min(mine) > NEAR {
+        Miss::OffCategory
+    } else if mine <= other {
+        Miss::GoalInstance
+    } else {
+        Miss::OtherInstance
+    });
+    s
+}
+
+/// Score `goal` against goal sources alone (any resolution); `miss` is left `None`.
+pub fn score_cells(goal: &PredictedGoal, sources: &Array2<bool>) -> GroundingScore {
     let side = goal.side;
     let truth = cofl_data::hint::goal_cells(sources, side);
     let n = side * side;
@@ -51,6 +122,7 @@ pub fn score(goal: &PredictedGoal, sources: &Array2<bool>) -> GroundingScore {
             painted: 0,
             precision: None,
             recall: None,
+            miss: None,
         };
     }
     let top = goal
@@ -92,6 +164,7 @@ pub fn score(goal: &PredictedGoal, sources: &Array2<bool>) -> GroundingScore {
         painted,
         precision: (painted > 0).then(|| both as f64 / painted as f64),
         recall: (goal_count > 0).then(|| both as f64 / goal_count as f64),
+        miss: None,
     }
 }
 
@@ -114,7 +187,10 @@ pub struct GroundingSummary {
     pub precision: Option<f64>,
     /// Mean recall of the goal cells.
     pub recall: Option<f64>,
-    /// Mean FGE over the hits / the misses.
+    /// Fraction of the episodes per [`Miss`] kind (`near_goal`, `other_instance`,
+    /// `goal_instance`, `off_category`).
+    pub misses: std::collections::BTreeMap<String, f64>,
+    /// Mean FGE over the hits.
     pub fge_hit: Option<f64>,
     /// Mean FGE over the misses.
     pub fge_miss: Option<f64>,
@@ -134,10 +210,15 @@ impl GroundingSummary {
         let f = |v: Option<f64>, p: usize| v.map_or("--".into(), |v| format!("{v:.p$}"));
         let pct = |v: Option<f64>| v.map_or("--".into(), |v| format!("{:.0}%", 100.0 * v));
         format!(
-            "grounding: top cell on the goal {} (misses {} away), goal mass {:.3}, {:.1} cells \
-             painted (precision {}, recall {}); FGE {} / {} and within 0.1 {} / {} on hits / misses",
+            "grounding: top cell on the goal {} (misses {} away: near it {}, at another instance {}, \
+             at the goal instance {}, off the category {}), goal mass {:.3}, {:.1} cells painted \
+             (precision {}, recall {}); FGE {} / {} and within 0.1 {} / {} on hits / misses",
             pct(Some(self.top1_hit)),
             f(self.top1_distance_miss, 3),
+            pct(self.misses.get("near_goal").copied()),
+            pct(self.misses.get("other_instance").copied()),
+            pct(self.misses.get("goal_instance").copied()),
+            pct(self.misses.get("off_category").copied()),
             self.goal_mass,
             self.painted,
             pct(self.precision),
@@ -170,6 +251,22 @@ pub fn summarize(scored: &[(GroundingScore, EpisodeMetrics)]) -> Option<Groundin
         goal_mass: mean(scored.iter().map(|(s, _)| s.goal_mass)).unwrap_or(0.0),
         painted: mean(scored.iter().map(|(s, _)| s.painted as f64)).unwrap_or(0.0),
         precision: mean(scored.iter().filter_map(|(s, _)| s.precision)),
+        misses: [
+            Miss::NearGoal,
+            Miss::OtherInstance,
+            Miss::GoalInstance,
+            Miss::OffCategory,
+        ]
+        .iter()
+        .map(|&k| {
+            let n = scored.iter().filter(|(s, _)| s.miss == Some(k)).count();
+            let name = serde_json::to_value(k)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default();
+            (name, n as f64 / scored.len() as f64)
+        })
+        .collect(),
         recall: mean(scored.iter().filter_map(|(s, _)| s.recall)),
         fge_hit: split(true, |m| m.fge),
         fge_miss: split(false, |m| m.fge),
@@ -205,7 +302,7 @@ mod tests {
 
     #[test]
     fn a_hit_scores_zero_distance_and_exact_precision() {
-        let s = score(&goal(4, 6, &[6, 7]), &sources());
+        let s = score_cells(&goal(4, 6, &[6, 7]), &sources());
         assert!(s.top1_hit);
         assert_eq!(s.top_cell, 6);
         assert_eq!(s.top1_distance, Some(0.0));
@@ -218,12 +315,50 @@ mod tests {
     #[test]
     fn a_miss_is_measured_to_the_nearest_goal_cell() {
         // Top cell (row 3, col 0); the goal cell is (row 1, col 2): √8 cells of a 4-cell side.
-        let s = score(&goal(4, 12, &[12]), &sources());
+        let s = score_cells(&goal(4, 12, &[12]), &sources());
         assert!(!s.top1_hit);
         let d = s.top1_distance.unwrap();
         assert!((d - 8f64.sqrt() / 4.0).abs() < 1e-12, "{d}");
         assert_eq!(s.precision, Some(0.0));
         assert_eq!(s.recall, Some(0.0));
+    }
+
+    /// A 40×40 map with two instances of the category: the goal instance (box rows 4–7, cols
+    /// 20–23; its goal pixels in cell row 1, col 2 of a 4-cell grid: rows 10–19, cols 20–29) and
+    /// another one (box rows 32–35, cols 4–7).
+    fn two_instances() -> Goal {
+        let inst = |index, bbox: [usize; 4]| cofl_annotate::Instance {
+            index,
+            pixel_count: 16,
+            bbox,
+            centroid_px: [0.0, 0.0],
+            centroid: [0.0, 0.0],
+            sources: 1,
+            fallback: false,
+        };
+        Goal {
+            instances: vec![inst(0, [4, 20, 7, 23]), inst(1, [32, 4, 35, 7])],
+            chosen: vec![0],
+            sources: Array2::from_shape_fn((40, 40), |(r, c)| r / 10 == 1 && c / 10 == 2),
+            role: cofl_annotate::Role::Obstacle,
+        }
+    }
+
+    #[test]
+    fn misses_are_sorted_by_the_instances_of_the_category() {
+        let g = two_instances();
+        let at = |cell| score(&goal(4, cell, &[cell]), &g);
+        // Cell (1, 2) holds the goal pixels.
+        assert!(at(6).top1_hit);
+        assert_eq!(at(6).miss, None);
+        // Cell (3, 0) (centre 0.125, 0.875) lies on the other instance's box (0.1–0.2, 0.8–0.9).
+        assert_eq!(at(12).miss, Some(Miss::OtherInstance));
+        // Cell (0, 2) (centre 0.625, 0.125) lies on the goal instance's box, 0.25 from the goal cell
+        // centres of row 1 (the wrong side of the right object).
+        assert_eq!(at(2).top1_distance, Some(0.25));
+        assert_eq!(at(2).miss, Some(Miss::GoalInstance));
+        // Cell (3, 3) (centre 0.875, 0.875) is far from both boxes.
+        assert_eq!(at(15).miss, Some(Miss::OffCategory));
     }
 
     #[test]
@@ -236,8 +371,11 @@ mod tests {
             ae: None,
             me: None,
         };
-        let hit = score(&goal(4, 6, &[6]), &sources());
-        let miss = score(&goal(4, 12, &[12]), &sources());
+        let hit = score_cells(&goal(4, 6, &[6]), &sources());
+        let miss = GroundingScore {
+            miss: Some(Miss::OffCategory),
+            ..score_cells(&goal(4, 12, &[12]), &sources())
+        };
         let s = summarize(&[(hit, m(0.05, 0)), (miss, m(0.4, 1)), (miss, m(0.2, 0))]).unwrap();
         assert_eq!(s.episodes, 3);
         assert!((s.top1_hit - 1.0 / 3.0).abs() < 1e-12);
@@ -246,6 +384,8 @@ mod tests {
         assert_eq!(s.success_hit, Some(1.0));
         assert_eq!(s.success_miss, Some(0.0));
         assert_eq!(s.cr_miss, Some(0.5));
+        assert!((s.misses["off_category"] - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(s.misses["near_goal"], 0.0);
         assert!(summarize(&[]).is_none());
     }
 }

@@ -419,7 +419,7 @@ pub fn run_eval_with(
                 .with_context(|| format!("{}: region scores of {}", rec.id, m.name()))?;
             let grounding = m
                 .predicted_goal()
-                .map(|g| crate::eval_grounding::score(g, &ep.annotation.goal.sources));
+                .map(|g| crate::eval_grounding::score(g, &ep.annotation.goal));
             if job.episodes.is_some() {
                 let line = json!({
                     "id": rec.id,
