@@ -22,11 +22,12 @@
 //! pipeline paints into the view of a hinted model (`cofl_data::hint::paint_cell_hint`).
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
-use candle_nn::{Conv2d, VarBuilder};
+use candle_nn::VarBuilder;
 
 use super::Activation;
 use super::pixel::{Film, resize_bilinear};
 use super::tiny::conv;
+use crate::nn::conv::Conv;
 
 /// Factor by which the coarse stage pools the grid.
 const COARSE: usize = 4;
@@ -34,9 +35,9 @@ const COARSE: usize = 4;
 /// The grounder. Keys `conv.{0..3}`, `film.{0..2}`, `out`.
 #[derive(Debug, Clone)]
 pub struct GoalGrounder {
-    convs: Vec<Conv2d>,
+    convs: Vec<Conv>,
     films: Vec<Film>,
-    out: Conv2d,
+    out: Conv,
     act: Activation,
 }
 

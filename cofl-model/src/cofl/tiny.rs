@@ -4,13 +4,14 @@
 //! token ids with a masked-mean pooled embedding.
 
 use candle_core::{DType, Device, Module, Result, Tensor};
-use candle_nn::{Conv2d, Conv2dConfig, Embedding, Init, VarBuilder};
+use candle_nn::{Embedding, Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use super::ground::GoalGrounder;
 use super::pixel::{Film, PixelHead, PixelOutput};
 use super::target::{TargetMask, TargetOutput};
 use super::{Activation, CoflConfig, CoflModel, ContextField, FlowOutput};
+use crate::nn::conv::Conv;
 use crate::nn::layers::{EncoderLayer, LayerNorm, key_padding_bias};
 
 /// Hyper-parameters of the tiny image and text encoders. Their token widths are the
@@ -150,7 +151,7 @@ pub(super) fn conv(
     stride: usize,
     padding: usize,
     vb: VarBuilder,
-) -> Result<Conv2d> {
+) -> Result<Conv> {
     conv_scaled(c_in, c_out, k, stride, padding, 1.0, vb)
 }
 
@@ -166,7 +167,7 @@ fn conv_scaled(
     padding: usize,
     scale: f64,
     vb: VarBuilder,
-) -> Result<Conv2d> {
+) -> Result<Conv> {
     let bound = scale / ((c_in * k * k) as f64).sqrt();
     let init = Init::Uniform {
         lo: -bound,
@@ -174,15 +175,7 @@ fn conv_scaled(
     };
     let w = vb.get_with_hints((c_out, c_in, k, k), "weight", init)?;
     let b = vb.get_with_hints(c_out, "bias", init)?;
-    Ok(Conv2d::new(
-        w,
-        Some(b),
-        Conv2dConfig {
-            padding,
-            stride,
-            ..Default::default()
-        },
-    ))
+    Ok(Conv::new(w, Some(b), stride, padding))
 }
 
 /// (n_out, n_in) averaging matrix of adaptive average pooling (PyTorch's windows
@@ -203,8 +196,8 @@ fn adaptive_pool_matrix(n_in: usize, n_out: usize, dtype: DType, dev: &Device) -
 /// `convs.{i}`, `pos_embed` (grid², D_v), `norm`.
 #[derive(Debug, Clone)]
 pub struct TinyCnnEncoder {
-    convs: Vec<Conv2d>,
-    blocks: Vec<Vec<Conv2d>>,
+    convs: Vec<Conv>,
+    blocks: Vec<Vec<Conv>>,
     films: Vec<Film>,
     pos_embed: Tensor,
     norm: LayerNorm,

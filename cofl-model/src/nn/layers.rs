@@ -11,7 +11,7 @@
 use std::sync::Arc;
 
 use candle_core::{D, DType, Device, Module, Result, Tensor};
-use candle_nn::{Init, Linear, VarBuilder};
+use candle_nn::{Init, VarBuilder};
 
 use super::Activation;
 use super::fused::{Act, Epilogue, LinearOp, Panels, WeightRef};
@@ -128,7 +128,7 @@ impl Dense {
             DenseWeight::Tensor(w) => w.clone(),
             DenseWeight::Panels(p) => p.to_weight(x.device())?,
         };
-        let mut y = Linear::new(weight, self.bias.clone()).forward(x)?;
+        let mut y = super::rows::linear_2d(x, &weight, self.bias.as_ref())?;
         if epilogue.scale != 1.0 {
             y = (y * f64::from(epilogue.scale))?;
         }
@@ -232,7 +232,7 @@ impl Module for LayerNorm {
         let xc = x.broadcast_sub(&mean)?;
         let var = xc.sqr()?.mean_keepdim(D::Minus1)?;
         let xn = xc.broadcast_div(&(var + self.eps)?.sqrt()?)?;
-        xn.broadcast_mul(&self.weight)?.broadcast_add(&self.bias)
+        super::rows::scale_shift(&xn, &self.weight, &self.bias)
     }
 }
 

@@ -5,9 +5,11 @@
 //! they run on when nothing tracks gradients.
 
 mod activation;
+pub mod conv;
 pub(crate) mod fused;
 mod init;
 pub(crate) mod layers;
+pub mod rows;
 
 pub use activation::Activation;
 pub use init::{frozen_var_builder, seeded_var_builder};
