@@ -3,6 +3,7 @@
 
 pub mod cofl;
 pub mod device;
+pub mod dp;
 pub mod nn;
 pub mod optim;
 pub mod paper_trainer;
