@@ -75,6 +75,9 @@ pub struct MethodSummary {
     pub latency_ms: Option<f64>,
     /// Episodes.
     pub episodes: usize,
+    /// Sampling seeds per episode (1 for a deterministic method): every mean is over episodes
+    /// and seeds.
+    pub seeds: usize,
     /// Fraction of episodes with FGE ≤ 0.1.
     pub success_01: f64,
     /// Median FGE.
@@ -151,6 +154,7 @@ pub fn summarize(
         me: mean(rs.iter().filter_map(|r| r.metrics.me)),
         latency_ms: mean(rs.iter().filter_map(|r| r.latency_ms)),
         episodes: rs.len(),
+        seeds: 1,
         success_01: mean(rs.iter().map(|r| f64::from(u8::from(r.metrics.fge <= 0.1))))
             .unwrap_or(f64::NAN),
         fge_median: fges.get(fges.len() / 2).copied().unwrap_or(f64::NAN),
@@ -376,65 +380,73 @@ pub fn run_eval_with(
         let goal = ep.reference.last().copied().unwrap_or(ep.start);
         let mut outputs: Vec<MethodOutput> = Vec::with_capacity(methods.len());
         for m in methods.iter_mut() {
-            let out = m
-                .run(&ep)
-                .with_context(|| format!("{}: method {}", rec.id, m.name()))?;
-            let fields = out
-                .field
-                .as_ref()
-                .map(|f| (f.view(), reference_grid.view()));
-            let metrics = episode_metrics(
-                &out.trajectory,
-                &ep.reference,
-                ep.obstacles.view(),
-                fields,
-                DEFAULT_K,
-            )
-            .with_context(|| format!("{}: scoring {}", rec.id, m.name()))?;
-            let sort = if m.is_rollout() {
-                classify
-            } else {
-                classify_path
-            };
-            let outcome = sort(
-                &out.trajectory,
-                &ep.reference,
-                &OutcomeThresholds::default(),
-            )
-            .with_context(|| format!("{}: classifying {}", rec.id, m.name()))?;
-            let region = out
-                .field
-                .as_ref()
-                .map(|f| region_scores(f, &reference_grid, &masks, goal))
-                .transpose()
-                .with_context(|| format!("{}: region scores of {}", rec.id, m.name()))?;
-            if job.episodes.is_some() {
-                let line = json!({
-                    "id": rec.id,
-                    "section": ep.section,
-                    "instruction": ep.instruction,
-                    "method": m.name(),
-                    "metrics": metrics,
-                    "outcome": outcome,
-                    "start": ep.start,
-                    "end": out.trajectory.last(),
-                    "goal": ep.reference.last(),
-                    "latency_ms": out.latency_ms,
-                    "regions": region,
+            let mut first = None;
+            for seed in 0..m.sampling_seeds().max(1) {
+                let out = m
+                    .run_seeded(&ep, seed)
+                    .with_context(|| format!("{}: method {}", rec.id, m.name()))?;
+                let fields = out
+                    .field
+                    .as_ref()
+                    .map(|f| (f.view(), reference_grid.view()));
+                let metrics = episode_metrics(
+                    &out.trajectory,
+                    &ep.reference,
+                    ep.obstacles.view(),
+                    fields,
+                    DEFAULT_K,
+                )
+                .with_context(|| format!("{}: scoring {}", rec.id, m.name()))?;
+                let sort = if m.is_rollout() {
+                    classify
+                } else {
+                    classify_path
+                };
+                let outcome = sort(
+                    &out.trajectory,
+                    &ep.reference,
+                    &OutcomeThresholds::default(),
+                )
+                .with_context(|| format!("{}: classifying {}", rec.id, m.name()))?;
+                let region = out
+                    .field
+                    .as_ref()
+                    .map(|f| region_scores(f, &reference_grid, &masks, goal))
+                    .transpose()
+                    .with_context(|| format!("{}: region scores of {}", rec.id, m.name()))?;
+                if job.episodes.is_some() {
+                    let line = json!({
+                        "id": rec.id,
+                        "section": ep.section,
+                        "instruction": ep.instruction,
+                        "method": m.name(),
+                        "metrics": metrics,
+                        "outcome": outcome,
+                        "start": ep.start,
+                        "end": out.trajectory.last(),
+                        "goal": ep.reference.last(),
+                        "latency_ms": out.latency_ms,
+                        "regions": region,
+                        "seed": seed,
+                    });
+                    lines.push_str(&serde_json::to_string(&line)?);
+                    lines.push('\n');
+                }
+                outcomes.push(outcome);
+                regions.push(region);
+                records.push(EpisodeRecord {
+                    dataset: dataset_name.clone(),
+                    section: ep.section.clone(),
+                    method: m.name().to_string(),
+                    metrics,
+                    latency_ms: Some(out.latency_ms),
                 });
-                lines.push_str(&serde_json::to_string(&line)?);
-                lines.push('\n');
+                first.get_or_insert(out);
             }
-            outcomes.push(outcome);
-            regions.push(region);
-            records.push(EpisodeRecord {
-                dataset: dataset_name.clone(),
-                section: ep.section.clone(),
-                method: m.name().to_string(),
-                metrics,
-                latency_ms: Some(out.latency_ms),
-            });
-            outputs.push(out);
+            // The gallery shows the first seed's trajectory.
+            if let Some(out) = first {
+                outputs.push(out);
+            }
         }
         if job.out.is_some() && gallery_at.contains(&k) {
             gallery_rows.push(gallery_row(&ep, &outputs)?);
@@ -466,6 +478,8 @@ pub fn run_eval_with(
         .iter()
         .map(|m| {
             let mut s = summarize(&records, &outcomes, &regions, m.name());
+            s.seeds = m.sampling_seeds().max(1);
+            s.episodes /= s.seeds;
             s.vlm = m.reply_counts();
             (m.name().to_string(), s)
         })

@@ -22,6 +22,7 @@ pub mod bench_job;
 pub mod checkpoint;
 pub mod data_job;
 pub mod demo_job;
+pub mod dp_train;
 pub mod eval_job;
 pub mod eval_regions;
 pub mod gt_eval;

@@ -50,6 +50,15 @@ pub const MAX_VIEW_SIZE: usize = 1024;
 pub const MAX_SCENE_BYTES: usize = 64 << 20;
 /// Highest replanning rate of `cofl sim` (`--replan-hz`), Hz (the control rate).
 pub const MAX_REPLAN_HZ: f64 = 30.0;
+/// Largest DP horizon T and number of diffusion levels (a DP checkpoint's `dp.horizon`,
+/// `dp.diffusion_steps`).
+pub use cofl_model::dp::MAX_HORIZON as MAX_DP_HORIZON;
+/// Largest number of DP sampler steps (`--dp-steps`).
+pub const MAX_DP_STEPS: usize = 1000;
+/// Largest number of DP sampling seeds per episode (`--dp-seeds`).
+pub const MAX_DP_SEEDS: usize = 100;
+/// Largest number of pseudo receding-horizon segments (`--rh-segments`).
+pub const MAX_RH_SEGMENTS: usize = 100;
 
 /// One line of the limits table: what is limited, its largest value, where it is checked.
 #[derive(Debug, Clone, Copy)]
@@ -165,6 +174,22 @@ pub const TABLE: &[Limit] = &[
     Limit {
         what: "replanning rate in Hz (cofl sim --replan-hz)",
         max: MAX_REPLAN_HZ,
+    },
+    Limit {
+        what: "DP horizon T and diffusion levels (a DP config's dp.horizon, dp.diffusion_steps)",
+        max: MAX_DP_HORIZON as f64,
+    },
+    Limit {
+        what: "DP sampler steps (cofl eval --dp-steps)",
+        max: MAX_DP_STEPS as f64,
+    },
+    Limit {
+        what: "DP sampling seeds per episode (cofl eval --dp-seeds)",
+        max: MAX_DP_SEEDS as f64,
+    },
+    Limit {
+        what: "pseudo receding-horizon segments (cofl eval --rh-segments)",
+        max: MAX_RH_SEGMENTS as f64,
     },
 ];
 

@@ -1,4 +1,4 @@
-//! The training configurations of the two presets, as a run's `config.json` holds them: what a
+//! The training configurations of the presets (tiny, paper and the DP baselines), as a run's `config.json` holds them: what a
 //! checkpoint is made of. Inference (`checkpoint`) reads these without importing the training
 //! jobs; `train_job` and `paper_train` run them.
 
@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use cofl_data::sampler::QuerySampler;
 use cofl_model::cofl::{CoflConfig, TinyEncoderConfig};
+use cofl_model::dp::{DpConfig, DpMethod, DpSize};
 use cofl_model::optim::AdamWConfig;
 
 /// Everything a training run is made of (saved as the run's `config.json`).
@@ -269,6 +270,164 @@ impl TrainConfig {
         if enc.goal_grounder > 0 && (!enc.target_mask || g4 % 4 != 0) {
             anyhow::bail!(
                 "{}encoders.goal_grounder needs encoders.target_mask = true and image_size a multiple of 16",
+                key("")
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Configuration of a Diffusion-Policy baseline run (its `config.json`, kind `"dp"`): the
+/// denoiser, the tiny encoders and fusion stack it shares with CoFL, the loop, and `s_Δ`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DpTrainConfig {
+    /// Always `"dp"` (the checkpoint kind).
+    pub preset: String,
+    /// Which baseline.
+    pub method: DpMethod,
+    /// Denoiser sizes: `tiny` or `paper`.
+    pub size: DpSize,
+    /// Denoiser and sampler.
+    pub dp: DpConfig,
+    /// The fusion stack's widths (the query-decoder keys are unused).
+    pub model: CoflConfig,
+    /// The tiny image and text encoders.
+    pub encoders: TinyEncoderConfig,
+    /// Optimiser.
+    pub optim: AdamWConfig,
+    /// Epochs over the training split.
+    pub epochs: usize,
+    /// Examples per step.
+    pub batch_size: usize,
+    /// Image side given to the model.
+    pub image_size: usize,
+    /// Linear warmup steps.
+    pub warmup_steps: usize,
+    /// Final learning rate as a fraction of the peak.
+    pub min_lr_ratio: f64,
+    /// Global gradient-norm clip.
+    pub clip: f64,
+    /// Seed of the weights, the data order and the training noise.
+    pub seed: u64,
+    /// Wall-clock budget in seconds (as [`TrainConfig::budget_s`]).
+    pub budget_s: Option<f64>,
+    /// `s_Δ = median ‖Δx‖` over every step of every training trajectory resampled to
+    /// `dp.horizon + 1` points; computed when the run starts (`None` before).
+    pub s_delta: Option<f64>,
+}
+
+impl Default for DpTrainConfig {
+    fn default() -> Self {
+        Self::recipe(DpMethod::CDdpm, DpSize::Tiny)
+    }
+}
+
+impl DpTrainConfig {
+    /// The recipe of `method` at `size`: the encoders, fusion widths and training loop of the
+    /// shipped tiny CoFL (`models/cofl-tiny/train.toml`: d = 128, CNN 32/64 with 8×8 tokens, one
+    /// text layer, two fusion layers, ReLU, 128² images, batch 16, AdamW lr 1e-3 and weight decay
+    /// 1e-5, 300 warm-up steps, cosine to 3 %, clip 1, seed 7) without its auxiliary goal head.
+    pub fn recipe(method: DpMethod, size: DpSize) -> Self {
+        use cofl_model::cofl::Activation;
+        let model = CoflConfig {
+            hidden_size: 128,
+            num_fusion_layers: 2,
+            num_attention_heads: 4,
+            intermediate_size: 512,
+            vision_hidden_size: 128,
+            text_hidden_size: 128,
+            hidden_act: Activation::Relu,
+            head_act: Activation::Relu,
+            ..CoflConfig::tiny()
+        };
+        let encoders = TinyEncoderConfig {
+            cnn_channels: vec![32, 64],
+            grid_size: 8,
+            text_intermediate_size: 512,
+            hidden_act: Activation::Relu,
+            ..TinyEncoderConfig::tiny()
+        };
+        Self {
+            preset: "dp".into(),
+            method,
+            size,
+            dp: DpConfig::new(method, size),
+            model,
+            encoders,
+            optim: AdamWConfig {
+                lr: 1e-3,
+                weight_decay: 1e-5,
+                ..AdamWConfig::default()
+            },
+            epochs: 2,
+            batch_size: 16,
+            image_size: 128,
+            warmup_steps: 300,
+            min_lr_ratio: 0.03,
+            clip: 1.0,
+            seed: 7,
+            budget_s: None,
+            s_delta: None,
+        }
+    }
+
+    /// Checks every value with the limits of [`crate::limits`]; errors name the key (`prefix`
+    /// names the file).
+    pub fn validate(&self, prefix: &str) -> anyhow::Result<()> {
+        use crate::limits::*;
+        let key = |k: &str| format!("{prefix}{k}");
+        if self.preset != "dp" {
+            anyhow::bail!("{}: {:?}, expected \"dp\"", key("preset"), self.preset);
+        }
+        if self.dp.denoiser != self.method.denoiser()
+            || self.dp.objective != self.method.objective()
+        {
+            anyhow::bail!(
+                "{}: denoiser {:?} with objective {:?} is not {}",
+                key("dp"),
+                self.dp.denoiser,
+                self.dp.objective,
+                self.method.name()
+            );
+        }
+        check_range(&key("epochs"), self.epochs, 1, MAX_EPOCHS)?;
+        check_range(&key("batch_size"), self.batch_size, 1, MAX_BATCH)?;
+        let stride = 4usize << self.encoders.cnn_channels.len().min(8);
+        check_range(
+            &key("image_size"),
+            self.image_size,
+            stride.min(MAX_IMAGE_SIZE),
+            MAX_IMAGE_SIZE,
+        )?;
+        check_range(&key("warmup_steps"), self.warmup_steps, 0, MAX_WARMUP_STEPS)?;
+        check_real(&key("min_lr_ratio"), self.min_lr_ratio, 0.0, 1.0)?;
+        check_real(&key("clip"), self.clip, 1e-12, 1e12)?;
+        let o = &self.optim;
+        check_real(&key("optim.lr"), o.lr, 1e-12, 10.0)?;
+        check_real(&key("optim.beta1"), o.beta1, 0.0, 0.999_999)?;
+        check_real(&key("optim.beta2"), o.beta2, 0.0, 0.999_999_999)?;
+        check_real(&key("optim.eps"), o.eps, 1e-30, 1.0)?;
+        check_real(&key("optim.weight_decay"), o.weight_decay, 0.0, 10.0)?;
+        if let Some(b) = self.budget_s {
+            check_real(&key("budget_s"), b, 1e-3, 1e7)?;
+        }
+        if let Some(s) = self.s_delta {
+            check_real(&key("s_delta"), s, 1e-9, 10.0)?;
+        }
+        self.dp
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{prefix}dp: {e}"))?;
+        self.model
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{prefix}model: {e}"))?;
+        self.encoders
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{prefix}encoders: {e}"))?;
+        let e = &self.encoders;
+        if e.film || e.pixel_channels > 0 || e.goal_head || e.target_mask || e.goal_grounder > 0 {
+            anyhow::bail!(
+                "{}encoders: the DP baselines take the plain tiny encoders (no film, pixel path, goal head, target mask or grounder)",
                 key("")
             );
         }

@@ -21,7 +21,8 @@ use cofl_model::tiny_trainer::{HostBatch, StepStats, TinyTrainer};
 use cofl_model::tokenizer::{build_word_tokenizer, encode, instruction_words};
 
 use crate::io::{read_toml_or_default, write_atomic, write_png};
-use crate::presets::PaperTrainConfig;
+use crate::presets::{DpTrainConfig, PaperTrainConfig};
+use cofl_model::dp::{DpMethod, DpSize};
 
 /// Instructions synthesised per (category, layout, instance, side) to collect the tiny
 /// tokenizer's words (see [`instruction_words`]).
@@ -473,6 +474,8 @@ pub enum TrainPreset {
     Tiny,
     /// The paper preset ([`PaperTrainConfig`], [`crate::paper_train::run_train_paper`]).
     Paper,
+    /// A Diffusion-Policy baseline ([`DpTrainConfig`], [`crate::dp_train::run_train_dp`]).
+    Dp(DpMethod),
 }
 
 /// Flags that override a training configuration file.
@@ -488,6 +491,8 @@ pub struct TrainOverrides {
     pub budget: Option<f64>,
     /// SigLIP checkpoint directory (paper preset only).
     pub siglip: Option<PathBuf>,
+    /// Denoiser sizes of a DP baseline (DP presets only, without a configuration file).
+    pub size: Option<DpSize>,
 }
 
 impl TrainOverrides {
@@ -513,6 +518,8 @@ pub enum PresetConfig {
     Tiny(TrainConfig),
     /// The paper preset.
     Paper(PaperTrainConfig),
+    /// A DP baseline.
+    Dp(DpTrainConfig),
 }
 
 /// Everything `cofl train` needs.
@@ -544,6 +551,41 @@ impl TrainJob {
         if let Some(e) = overrides.epochs {
             crate::limits::check_range("--epochs", e, 1, crate::limits::MAX_EPOCHS)?;
         }
+        if let TrainPreset::Dp(method) = preset {
+            anyhow::ensure!(
+                overrides.siglip.is_none(),
+                "--siglip applies only to --preset paper"
+            );
+            let prefix = config.map_or_else(String::new, |p| format!("{}: ", p.display()));
+            let mut cfg = match config {
+                None => DpTrainConfig::recipe(method, overrides.size.unwrap_or(DpSize::Tiny)),
+                Some(_) => {
+                    anyhow::ensure!(
+                        overrides.size.is_none(),
+                        "--size: set dp sizes in the --config file instead"
+                    );
+                    let cfg: DpTrainConfig = read_toml_or_default(config)?;
+                    if cfg.method != method {
+                        bail!(
+                            "{prefix}method {} differs from --preset {}",
+                            cfg.method.name(),
+                            method.name()
+                        );
+                    }
+                    cfg
+                }
+            };
+            overrides.apply_loop(&mut cfg.epochs, &mut cfg.batch_size, &mut cfg.seed);
+            if overrides.budget.is_some() {
+                cfg.budget_s = overrides.budget;
+            }
+            cfg.validate(&prefix)?;
+            return Ok(PresetConfig::Dp(cfg));
+        }
+        anyhow::ensure!(
+            overrides.size.is_none(),
+            "--size applies only to the DP presets (dp-c-ddpm, dp-t-ddpm, dp-c-flow)"
+        );
         if preset == TrainPreset::Paper {
             anyhow::ensure!(
                 overrides.budget.is_none(),
@@ -577,6 +619,13 @@ impl TrainJob {
                 run_train(&self.data, cfg, &self.out, self.progress, self.stop_after)
             }
             PresetConfig::Paper(cfg) => crate::paper_train::run_train_paper(
+                &self.data,
+                cfg,
+                &self.out,
+                self.progress,
+                self.stop_after,
+            ),
+            PresetConfig::Dp(cfg) => crate::dp_train::run_train_dp(
                 &self.data,
                 cfg,
                 &self.out,

@@ -40,7 +40,12 @@ fn tiny_train_config() -> TrainConfig {
 fn single_checkpoint_methods() -> Vec<&'static str> {
     method_names()
         .into_iter()
-        .filter(|n| !matches!(*n, "cofl-grounded" | "vlm" | "vlm-planner"))
+        .filter(|n| {
+            !matches!(
+                *n,
+                "cofl-grounded" | "vlm" | "vlm-planner" | "dp-c-ddpm" | "dp-t-ddpm" | "dp-c-flow"
+            )
+        })
         .collect()
 }
 

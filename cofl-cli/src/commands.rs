@@ -129,10 +129,14 @@ pub(super) fn data(cmd: DataCommand) -> Result<()> {
 }
 
 pub(super) fn train(a: TrainArgs) -> Result<()> {
+    use cofl::model::dp::{DpMethod, DpSize};
     use cofl::train_job::{TrainJob, TrainOverrides, TrainPreset};
     let preset = match a.preset {
         PresetArg::Tiny => TrainPreset::Tiny,
         PresetArg::Paper => TrainPreset::Paper,
+        PresetArg::DpCDdpm => TrainPreset::Dp(DpMethod::CDdpm),
+        PresetArg::DpTDdpm => TrainPreset::Dp(DpMethod::TDdpm),
+        PresetArg::DpCFlow => TrainPreset::Dp(DpMethod::CFlow),
     };
     let overrides = TrainOverrides {
         epochs: a.epochs,
@@ -140,6 +144,10 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         seed: a.seed,
         budget: a.budget,
         siglip: a.siglip,
+        size: a.size.map(|s| match s {
+            SizeArg::Tiny => DpSize::Tiny,
+            SizeArg::Paper => DpSize::Paper,
+        }),
     };
     let job = TrainJob {
         data: a.data,
@@ -159,6 +167,17 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
         .methods
         .unwrap_or_else(|| default_methods(a.checkpoint.is_some()));
     check_grid(a.grid)?;
+    let mut method_options = parse_method_opts(&a.method_opt)?;
+    cofl::methods::dp::apply_dp_flags(
+        &cofl::methods::dp::DpFlags {
+            steps: a.dp_steps,
+            seeds: a.dp_seeds,
+            rh_segments: a.rh_segments,
+            checkpoints: a.method_checkpoint,
+        },
+        &methods,
+        &mut method_options,
+    )?;
     let job = EvalJob {
         data: a.data,
         split: a.split.parse()?,
@@ -169,7 +188,7 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
             halo: a.halo,
             rollout: a.rule.params()?,
         },
-        method_options: parse_method_opts(&a.method_opt)?,
+        method_options,
         limit: a.limit,
         json: a.json,
         episodes: a.episodes,

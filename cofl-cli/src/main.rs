@@ -108,6 +108,18 @@ struct EvalArgs {
     /// A method's own option, NAME.KEY=VALUE (repeatable), e.g. planner.grid=64.
     #[arg(long, value_name = "NAME.KEY=VALUE")]
     method_opt: Vec<String>,
+    /// Sampler steps of the DP methods (DDPM reverse steps or Euler steps; default 10).
+    #[arg(long, value_name = "K")]
+    dp_steps: Option<usize>,
+    /// Sampling seeds of the DP methods; their metrics are averaged over them (default 5).
+    #[arg(long, value_name = "N")]
+    dp_seeds: Option<usize>,
+    /// Pseudo receding-horizon segments of the DP methods (default 1: one open-loop chunk).
+    #[arg(long, value_name = "n")]
+    rh_segments: Option<usize>,
+    /// A DP method's checkpoint, NAME=DIR (repeatable; default models/NAME-tiny).
+    #[arg(long, value_name = "NAME=DIR")]
+    method_checkpoint: Vec<String>,
     /// Query grid side g̃ (also the grid of AE and ME).
     #[arg(long, default_value_t = 100)]
     grid: usize,
@@ -252,6 +264,18 @@ struct DemoArgs {
 enum PresetArg {
     Tiny,
     Paper,
+    /// The Diffusion-Policy baseline DP-C-DDPM (temporal U-Net, DDPM).
+    DpCDdpm,
+    /// DP-T-DDPM (transformer, DDPM).
+    DpTDdpm,
+    /// DP-C-Flow/ODE (temporal U-Net, flow matching, Euler ODE).
+    DpCFlow,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SizeArg {
+    Tiny,
+    Paper,
 }
 
 #[derive(Debug, Args)]
@@ -259,9 +283,13 @@ struct TrainArgs {
     /// Dataset directory (cofl data synth / import).
     #[arg(long, value_name = "DIR")]
     data: PathBuf,
-    /// Model preset.
+    /// Model preset: CoFL (tiny, paper) or a Diffusion-Policy baseline (dp-*).
     #[arg(long, value_enum, default_value_t = PresetArg::Tiny)]
     preset: PresetArg,
+    /// Denoiser sizes of a dp-* preset: tiny (CPU) or paper (the appendix's widths); the encoder
+    /// is the tiny CoFL's in both.
+    #[arg(long, value_enum)]
+    size: Option<SizeArg>,
     /// SigLIP (2) checkpoint for --preset paper: a directory (config.json, model.safetensors,
     /// tokenizer.json) or a hub id such as google/siglip2-base-patch16-224 (HF cache, else download).
     #[arg(long, value_name = "DIR|ORG/NAME")]
@@ -285,7 +313,7 @@ struct TrainArgs {
     /// Stop this invocation after K epochs (rerun the same command to continue exactly).
     #[arg(long, value_name = "K")]
     stop_after: Option<usize>,
-    /// Wall-clock training budget (e.g. 90s, 30m, 2h; tiny preset): the cosine schedule runs over
+    /// Wall-clock training budget (e.g. 90s, 30m, 2h; tiny and dp-* presets): the cosine schedule runs over
     /// this time and the run ends when it is spent (summed over resumed invocations).
     #[arg(long, value_name = "TIME", value_parser = cofl::io::parse_duration)]
     budget: Option<f64>,

@@ -52,7 +52,8 @@ impl std::str::FromStr for Split {
 pub struct LoaderConfig {
     /// Side of the square image given to the model (default 224; bilinear resize).
     pub image_size: usize,
-    /// `N_s`, queries per example (default 1000, the paper's).
+    /// `N_s`, queries per example (default 1000, the paper's). 0 with no goal grid, hint or
+    /// semantic grid: trajectory examples only (nothing annotated, no semantic map read).
     pub queries: usize,
     /// Query sampler (default stratified 16 × 16).
     pub sampler: QuerySampler,
@@ -245,6 +246,9 @@ impl Dataset {
         cfg: &LoaderConfig,
         rng_seed: u64,
     ) -> Result<Example> {
+        if cfg.queries == 0 && cfg.goal_grid == 0 && !cfg.goal_hint && cfg.semantic_grid == 0 {
+            return self.trajectory_example(rec, cfg);
+        }
         let mut hint = None;
         let mut labels = Vec::new();
         let (flow, goal) = match &rec.field {
@@ -315,6 +319,31 @@ impl Dataset {
                 .into_iter()
                 .filter_map(|i| u16::try_from(i).ok())
                 .collect(),
+        })
+    }
+
+    /// An example without queries, goal grid, hint or semantic grid (the trajectory generators'
+    /// input): the view resized, the instruction, the start and the reference trajectory; the
+    /// semantic map is not read and nothing is annotated.
+    fn trajectory_example(&self, rec: &SampleRecord, cfg: &LoaderConfig) -> Result<Example> {
+        let img = self.image(rec)?;
+        let s = cfg.image_size as u32;
+        let image = if img.width() == s && img.height() == s {
+            img
+        } else {
+            image::imageops::resize(&img, s, s, FilterType::Triangle)
+        };
+        Ok(Example {
+            id: rec.id.clone(),
+            image,
+            instruction: rec.instruction.clone(),
+            start: rec.start,
+            trajectory: rec.trajectory.clone(),
+            queries: Vec::new(),
+            targets: Vec::new(),
+            goal_grid: Vec::new(),
+            semantic: Vec::new(),
+            target_labels: Vec::new(),
         })
     }
 

@@ -7,6 +7,7 @@
 //! [`CHECKPOINT_KINDS`] maps it to a loader. A trained baseline is one more file and one more
 //! line there; a method that needs its own kind asks [`Checkpoint::model`] for it by downcasting.
 
+pub mod dp;
 pub mod grounded;
 mod paper;
 pub mod tiny;
@@ -20,6 +21,7 @@ use image::imageops::FilterType;
 
 use cofl_model::cofl::ContextField;
 
+pub use dp::DpModel;
 pub use paper::PaperModel;
 pub use tiny::TinyModel;
 
@@ -90,7 +92,8 @@ pub struct CheckpointKind {
 }
 
 /// Every checkpoint kind.
-pub const CHECKPOINT_KINDS: &[CheckpointKind] = &[tiny::KIND, paper::KIND, grounded::KIND];
+pub const CHECKPOINT_KINDS: &[CheckpointKind] =
+    &[tiny::KIND, paper::KIND, grounded::KIND, dp::KIND];
 
 /// The kind assumed when `config.json` has no `"preset"`.
 pub const DEFAULT_KIND: &str = "tiny";

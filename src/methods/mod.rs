@@ -16,9 +16,11 @@
 //! | `cofl-true-speed`, `cofl-true-direction` | diagnostics: half of the model's field replaced by the annotation's |
 //! | `vlm` | the paper's Pure VLM baseline: a VLM behind an OpenAI-compatible endpoint returns the waypoints |
 //! | `vlm-planner` | the paper's VLM+Planner baseline: the VLM's target and obstacle boxes, `planner`'s A* |
+//! | `dp-c-ddpm`, `dp-t-ddpm`, `dp-c-flow` | the paper's Diffusion-Policy baselines, each from its own checkpoint ([`dp`]) |
 
 mod box_planner;
 mod cofl;
+pub mod dp;
 mod ground_truth;
 mod grounded;
 mod oracle_mix;
@@ -145,6 +147,16 @@ pub trait Method {
     }
     /// Run on one episode.
     fn run(&mut self, episode: &Episode) -> Result<MethodOutput>;
+    /// Sampling seeds a stochastic method's metrics are averaged over: `cofl eval` runs
+    /// [`Self::run_seeded`] once per seed and scores each trajectory. Default: 1.
+    fn sampling_seeds(&self) -> usize {
+        1
+    }
+    /// Run on one episode with sampling seed `k` (`0..sampling_seeds()`). Default: [`Self::run`].
+    fn run_seeded(&mut self, episode: &Episode, k: usize) -> Result<MethodOutput> {
+        let _ = k;
+        self.run(episode)
+    }
     /// For a method that asks a remote model: its counts so far (failed episodes, episodes
     /// parsed after a retry, …), reported in `cofl eval`'s JSON. Default: `None`.
     fn reply_counts(&self) -> Option<ReplyCounts> {
@@ -231,6 +243,9 @@ pub const REGISTRY: &[MethodEntry] = &[
     grounded::ENTRY,
     vlm::ENTRY,
     vlm_planner::ENTRY,
+    dp::C_DDPM,
+    dp::T_DDPM,
+    dp::C_FLOW,
 ];
 
 /// The registered method names, in table order.
