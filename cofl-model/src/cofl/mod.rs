@@ -102,6 +102,11 @@ pub struct CoflConfig {
     pub magnitude_log_weight: f64,
     /// The offset `c` of the log-ratio speed term (normalized units; default 0.02).
     pub magnitude_log_offset: f64,
+    /// Query self-attention in every decoder layer (the paper's ablation; off by default, as in
+    /// the paper): the queries of one pass attend to each other before the cross-attention, so a
+    /// query's output depends on the others (inference decodes them in fixed groups of
+    /// [`QueryDecoder::INFERENCE_CHUNK`]).
+    pub query_self_attention: bool,
 }
 
 impl Default for CoflConfig {
@@ -133,6 +138,7 @@ impl CoflConfig {
             magnitude_relative_floor: None,
             magnitude_log_weight: 0.0,
             magnitude_log_offset: 0.02,
+            query_self_attention: false,
         }
     }
 
@@ -159,6 +165,7 @@ impl CoflConfig {
             magnitude_relative_floor: None,
             magnitude_log_weight: 0.0,
             magnitude_log_offset: 0.02,
+            query_self_attention: false,
         }
     }
 
@@ -377,9 +384,11 @@ impl FusionStack {
 }
 
 /// One query-decoder layer 𝒟̃: post-norm cross-attention from the queries to C, then FFN; no
-/// query self-attention. Keys `cross_attn`, `norm1`, `ffn`, `norm2`.
+/// query self-attention unless [`CoflConfig::query_self_attention`] adds it first (keys
+/// `self_attn`, `norm0`). Keys `cross_attn`, `norm1`, `ffn`, `norm2`.
 #[derive(Debug, Clone)]
 struct QueryLayer {
+    self_attn: Option<(Attention, LayerNorm)>,
     cross_attn: Attention,
     norm1: LayerNorm,
     ffn: FeedForward,
@@ -389,7 +398,16 @@ struct QueryLayer {
 impl QueryLayer {
     fn new(cfg: &CoflConfig, vb: VarBuilder) -> Result<Self> {
         let (d, h, eps) = (cfg.hidden_size, cfg.num_attention_heads, cfg.layer_norm_eps);
+        let self_attn = if cfg.query_self_attention {
+            Some((
+                Attention::new_self(d, h, vb.pp("self_attn"))?,
+                LayerNorm::new(d, eps, vb.pp("norm0"))?,
+            ))
+        } else {
+            None
+        };
         Ok(Self {
+            self_attn,
             cross_attn: Attention::new(d, h, vb.pp("cross_attn"))?,
             norm1: LayerNorm::new(d, eps, vb.pp("norm1"))?,
             ffn: FeedForward::new(d, cfg.intermediate_size, cfg.hidden_act, vb.pp("ffn"))?,
@@ -398,7 +416,10 @@ impl QueryLayer {
     }
 
     fn param_count(&self) -> usize {
-        self.cross_attn.param_count()
+        self.self_attn
+            .as_ref()
+            .map_or(0, |(a, n)| a.param_count() + n.param_count())
+            + self.cross_attn.param_count()
             + self.ffn.param_count()
             + self.norm1.param_count()
             + self.norm2.param_count()
@@ -406,9 +427,13 @@ impl QueryLayer {
 
     /// q: (B, Q, d), kv: this layer's projected keys and values of the context → (B, Q, d)
     fn forward(&self, q: &Tensor, kv: &KeysValues) -> Result<Tensor> {
+        let q = match &self.self_attn {
+            Some((attn, norm)) => norm.forward(&attn.self_residual(q, None)?)?,
+            None => q.clone(),
+        };
         let q = self
             .norm1
-            .forward(&self.cross_attn.attend(q, kv, None, Some(q))?)?;
+            .forward(&self.cross_attn.attend(&q, kv, None, Some(&q))?)?;
         self.norm2.forward(&self.ffn.forward_residual(&q)?)
     }
 }
@@ -454,6 +479,7 @@ pub struct QueryDecoder {
     direction_head: Mlp,
     eps: f64,
     hidden_size: usize,
+    self_attention: bool,
 }
 
 impl QueryDecoder {
@@ -499,6 +525,7 @@ impl QueryDecoder {
             )?,
             eps: cfg.eps,
             hidden_size: d,
+            self_attention: cfg.query_self_attention,
         })
     }
 
@@ -576,8 +603,9 @@ impl QueryDecoder {
         self.forward_prepared(points, &self.prepare(context)?)
     }
 
-    /// Queries per pass in inference: the decoder has no query self-attention, so queries are
-    /// independent and larger grids are decoded in chunks of at most this many. That bounds the
+    /// Queries per pass in inference: without query self-attention queries are independent and
+    /// larger grids are decoded in chunks of at most this many (with it, in groups of exactly
+    /// this many, whatever the thread count, each group attending within itself). That bounds the
     /// FFN's `Q × 4d` activations (12 MB instead of 123 MB for the paper head on a 100×100 grid)
     /// at the same speed (measured within 2 % on one thread).
     pub const INFERENCE_CHUNK: usize = 1024;
@@ -608,9 +636,12 @@ impl QueryDecoder {
         } else {
             1
         };
-        let chunk = q
-            .div_ceil(threads.max(1))
-            .clamp(Self::MIN_PARALLEL_CHUNK, Self::INFERENCE_CHUNK);
+        let chunk = if self.self_attention {
+            Self::INFERENCE_CHUNK
+        } else {
+            q.div_ceil(threads.max(1))
+                .clamp(Self::MIN_PARALLEL_CHUNK, Self::INFERENCE_CHUNK)
+        };
         if q <= chunk {
             return self.forward_chunk(points, prepared);
         }
