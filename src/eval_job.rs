@@ -271,7 +271,7 @@ impl EvalReport {
 }
 
 /// Indices of `limit` episodes spread evenly over `n` (all when `limit ≥ n`).
-fn spread(n: usize, limit: Option<usize>) -> Vec<usize> {
+pub(crate) fn spread(n: usize, limit: Option<usize>) -> Vec<usize> {
     match limit {
         Some(k) if k < n => (0..k).map(|i| i * n / k).collect(),
         _ => (0..n).collect(),

@@ -40,5 +40,6 @@ pub mod run_dir;
 pub mod siglip_job;
 pub mod sim;
 pub mod sim_job;
+pub mod study;
 pub mod train_job;
 pub mod vlm;

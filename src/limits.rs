@@ -51,6 +51,9 @@ pub const MAX_SCENE_BYTES: usize = 64 << 20;
 /// Highest replanning rate of `cofl sim` (`--replan-hz`), Hz (the control rate).
 pub const MAX_REPLAN_HZ: f64 = 30.0;
 
+/// Most variants `cofl study` trains at once (`--jobs`).
+pub const MAX_STUDY_JOBS: usize = 16;
+
 /// One line of the limits table: what is limited, its largest value, where it is checked.
 #[derive(Debug, Clone, Copy)]
 pub struct Limit {
@@ -165,6 +168,10 @@ pub const TABLE: &[Limit] = &[
     Limit {
         what: "replanning rate in Hz (cofl sim --replan-hz)",
         max: MAX_REPLAN_HZ,
+    },
+    Limit {
+        what: "variants trained at once (cofl study --jobs)",
+        max: MAX_STUDY_JOBS as f64,
     },
 ];
 

@@ -67,6 +67,10 @@ enum Command {
     /// Closed-loop simulation of the paper's real-robot protocol (E1/E2) for registry methods:
     /// results.json, table.md, trials.jsonl and, with --render, a PNG strip per trial.
     Sim(sim_args::SimArgs),
+    /// The paper's ablations and sweeps: every variant trained at the same budget (or, for
+    /// rollout-rule and grid-size, one checkpoint) and evaluated on the same validation episodes;
+    /// writes table.md, study.json and plot.png.
+    Study(study_args::StudyArgs),
     /// Trajectories of a checkpoint from one or many starts on one BEV image and instruction.
     Navigate(NavigateArgs),
     /// Latency sweep over query-grid sizes (dense vs lazy; tiny and paper configurations).
@@ -598,6 +602,7 @@ fn default_sigpipe() {
 
 mod commands;
 mod sim_args;
+mod study_args;
 mod vlm_args;
 use commands::{annotate, bench, data, demo, eval, metrics, navigate, render, rollout, train};
 
@@ -647,6 +652,7 @@ fn main() -> ExitCode {
         Command::Train(a) => train(a),
         Command::Eval(a) => eval(a),
         Command::Sim(a) => a.run(),
+        Command::Study(a) => a.run(),
         Command::Navigate(a) => navigate(a),
         Command::Bench(a) => bench(a),
         Command::Demo(a) => demo(a),

@@ -1,0 +1,106 @@
+//! What the studies share: the validation episodes streamed one at a time (the same ones
+//! `cofl eval --split val --limit N` scores), the scoring of one rollout, and a method's means
+//! as a row's values.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+
+use cofl_data::loader::{Dataset, Split};
+use cofl_metrics::{
+    DEFAULT_K, EpisodeRecord, Outcome, OutcomeThresholds, classify, episode_metrics,
+};
+
+use crate::eval_job::{MethodSummary, spread, summarize};
+use crate::methods::Episode;
+
+/// Calls `f` on each of `limit` validation episodes of `data`, evenly spaced over the split;
+/// returns how many there were.
+pub(super) fn for_each_val_episode(
+    data: &Path,
+    limit: usize,
+    progress: bool,
+    mut f: impl FnMut(&Episode) -> Result<()>,
+) -> Result<usize> {
+    let ds = Dataset::open(data)?;
+    let recs = ds.split(Split::Val);
+    if recs.is_empty() {
+        bail!("{}: the val split is empty", data.display());
+    }
+    let chosen = spread(recs.len(), Some(limit));
+    let pb = indicatif::ProgressBar::new(chosen.len() as u64);
+    if !progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    for &i in &chosen {
+        let ep = Episode::from_record(&ds, recs[i])?;
+        f(&ep).with_context(|| format!("episode {}", ep.id))?;
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(chosen.len())
+}
+
+/// Scores from many methods' rollouts, summarised per method key.
+#[derive(Default)]
+pub(super) struct Scores {
+    records: Vec<EpisodeRecord>,
+    outcomes: Vec<Outcome>,
+}
+
+impl Scores {
+    /// Scores `trajectory` (a rollout of a field) of `ep` under the method key `key`.
+    pub(super) fn add(
+        &mut self,
+        key: &str,
+        ep: &Episode,
+        trajectory: &[[f64; 2]],
+        latency_ms: Option<f64>,
+    ) -> Result<()> {
+        let metrics = episode_metrics(
+            trajectory,
+            &ep.reference,
+            ep.obstacles.view(),
+            None,
+            DEFAULT_K,
+        )
+        .with_context(|| format!("scoring {key}"))?;
+        let outcome = classify(trajectory, &ep.reference, &OutcomeThresholds::default())
+            .with_context(|| format!("classifying {key}"))?;
+        self.records.push(EpisodeRecord {
+            dataset: String::new(),
+            section: ep.section.clone(),
+            method: key.to_string(),
+            metrics,
+            latency_ms,
+        });
+        self.outcomes.push(outcome);
+        Ok(())
+    }
+
+    /// The means of method key `key`.
+    pub(super) fn summary(&self, key: &str) -> MethodSummary {
+        summarize(&self.records, &self.outcomes, &[], key)
+    }
+}
+
+/// A method's means as row values, each key prefixed with `prefix` (`fge`, `fge_median`,
+/// `success` (share with FGE ≤ 0.1), `cr`, `curv`, `plr`, `ae`, `me`, `latency_ms`, `episodes`).
+pub(super) fn summary_values(s: &MethodSummary, prefix: &str) -> BTreeMap<String, Option<f64>> {
+    [
+        ("fge", Some(s.fge)),
+        ("fge_median", Some(s.fge_median)),
+        ("success", Some(s.success_01)),
+        ("cr", Some(s.cr)),
+        ("curv", Some(s.curv)),
+        ("plr", s.plr),
+        ("ae", s.ae),
+        ("me", s.me),
+        ("latency_ms", s.latency_ms),
+        ("episodes", Some(s.episodes as f64)),
+    ]
+    .into_iter()
+    .map(|(k, v)| (format!("{prefix}{k}"), v))
+    .collect()
+}
