@@ -276,7 +276,7 @@ pub fn to_markdown(name: &str, t: &StudyTable) -> String {
         s.push('\n');
     }
     if !t.paper.is_empty() {
-        s.push_str("\nThe paper's rows for the same settings:\n\n");
+        s.push_str("\nThe paper, same settings (its d = 768 model on SigLIP 2 features):\n\n");
         for l in &t.paper {
             s.push_str(l);
             s.push('\n');

@@ -1,0 +1,223 @@
+//! `cofl study` end to end through the library (`cofl::study::run_study`): the rollout-rule and
+//! grid-size studies on a tiny synthetic dataset and the shipped tiny checkpoint (no training),
+//! and one training study (query self-attention off / on) at a budget of a few seconds per
+//! variant, resumed without retraining and extended with a larger budget.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+
+use cofl::checkpoint::tiny_checkpoint_dir;
+use cofl::data::dataset::{Shard, SynthConfig};
+use cofl::data_job::run_synth;
+use cofl::methods::MethodSettings;
+use cofl::study::{StudyJob, run_study};
+use cofl::train_job::TrainState;
+
+fn scratch(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("study")
+        .join(name);
+    if d.exists() {
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn tiny_synth(data: &Path, seed: u64) {
+    let mut synth: SynthConfig = toml::from_str(
+        "val_fraction = 0.5\n[render]\nsize = 48\noblique_views = 1\n[samples]\nper_view = 1\nmin_target_pixels = 6\n",
+    )
+    .unwrap();
+    synth.scenes = 4;
+    synth.seed = seed;
+    run_synth(data, &synth, Shard::ALL, false).unwrap();
+}
+
+fn job(study: &str, data: &Path, out: &Path) -> StudyJob {
+    StudyJob {
+        study: study.into(),
+        data: data.to_path_buf(),
+        out: out.to_path_buf(),
+        budget_s: 1800.0,
+        limit: 4,
+        checkpoint: None,
+        config: None,
+        jobs: 1,
+        settings: MethodSettings {
+            grid: 24,
+            ..MethodSettings::default()
+        },
+        progress: false,
+    }
+}
+
+/// Every row's `keys` are finite numbers; the three files are in `out`.
+fn check_outputs(out: &Path, rows: usize, keys: &[&str]) -> serde_json::Value {
+    for f in ["table.md", "study.json", "plot.png"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("study.json")).unwrap()).unwrap();
+    let got = doc["table"]["rows"].as_array().unwrap();
+    assert_eq!(got.len(), rows);
+    for r in got {
+        for k in keys {
+            let v = r["values"][k].as_f64();
+            assert!(
+                v.is_some_and(f64::is_finite),
+                "{}: {k} = {v:?}",
+                r["variant"]
+            );
+        }
+    }
+    let md = std::fs::read_to_string(out.join("table.md")).unwrap();
+    assert!(md.lines().filter(|l| l.starts_with("| ")).count() > rows);
+    assert!(image::open(out.join("plot.png")).unwrap().width() > 400);
+    doc
+}
+
+#[test]
+fn rollout_rule_and_grid_size_run_on_a_checkpoint_without_training() {
+    let d = scratch("inference");
+    let data = d.join("data");
+    tiny_synth(&data, 21);
+    let out = d.join("rollout-rule");
+    let mut j = job("rollout-rule", &data, &out);
+    j.checkpoint = Some(tiny_checkpoint_dir());
+    let report = run_study(&j).unwrap();
+    // 4 α × 5 β, no stabilizer, unit speed; on the model's field and on the ground truth.
+    let keys = ["fge", "cr", "curv", "success", "gt_fge", "gt_cr", "gt_curv"];
+    let doc = check_outputs(&out, 22, &keys);
+    assert_eq!(doc["table"]["rows"][0]["values"]["episodes"], 4.0);
+    assert!(report.markdown.contains("unit speed"));
+    // The rules do differ: unit speed ignores the predicted magnitude.
+    let row = |name: &str| {
+        report
+            .table
+            .rows
+            .iter()
+            .find(|r| r.variant.starts_with(name))
+            .unwrap()
+            .values["curv"]
+            .unwrap()
+    };
+    assert_ne!(row("unit speed"), row("stabilized α=1, β=0.01"));
+    assert!(
+        !out.join("runs").exists(),
+        "an inference study trains nothing"
+    );
+
+    let out = d.join("grid-size");
+    let mut j = job("grid-size", &data, &out);
+    j.checkpoint = Some(tiny_checkpoint_dir());
+    let report = run_study(&j).unwrap();
+    check_outputs(&out, 7, &["fge", "cr", "latency_ms", "nodes"]);
+    let nodes: Vec<f64> = report
+        .table
+        .rows
+        .iter()
+        .map(|r| r.values["nodes"].unwrap())
+        .collect();
+    assert!(
+        nodes[6] > nodes[0],
+        "a finer grid decodes more nodes: {nodes:?}"
+    );
+}
+
+fn state(run: &Path) -> TrainState {
+    serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn a_training_study_trains_each_variant_at_the_budget_and_resumes_per_variant() {
+    let d = scratch("training");
+    let data = d.join("data");
+    tiny_synth(&data, 22);
+    let config = d.join("tiny.toml");
+    std::fs::write(
+        &config,
+        "batch_size = 4\nqueries = 32\nimage_size = 32\nwarmup_steps = 2\nseed = 3\n[model]\nhidden_size = 32\nnum_attention_heads = 2\nintermediate_size = 64\nvision_hidden_size = 32\ntext_hidden_size = 32\nnum_fourier_features = 8\n[encoders]\ncnn_channels = [8, 16]\ngrid_size = 4\n",
+    )
+    .unwrap();
+    let out = d.join("qsa");
+    let mut j = job("query-self-attention", &data, &out);
+    j.config = Some(config);
+    j.budget_s = 2.0;
+    run_study(&j).unwrap();
+    let keys = [
+        "fge",
+        "cr",
+        "val_loss",
+        "samples",
+        "params_m",
+        "head_params_m",
+    ];
+    let doc = check_outputs(&out, 2, &keys);
+    let rows = doc["table"]["rows"].as_array().unwrap();
+    // Self-attention adds decoder weights.
+    let head = |i: usize| rows[i]["values"]["head_params_m"].as_f64().unwrap();
+    assert!(head(1) > head(0));
+    let runs =
+        ["query-self-attention-off", "query-self-attention-on"].map(|r| out.join("runs").join(r));
+    let first: Vec<TrainState> = runs.iter().map(|r| state(r)).collect();
+    for s in &first {
+        assert!(s.elapsed_s >= 2.0 && s.step > 0, "{s:?}");
+    }
+    // Rerun: finished variants are neither retrained nor re-evaluated.
+    let evals: Vec<String> = runs
+        .iter()
+        .map(|r| std::fs::read_to_string(r.join("study-eval.json")).unwrap())
+        .collect();
+    let log_len = |r: &Path| std::fs::read_to_string(r.join("log.jsonl")).unwrap().len();
+    let logs: Vec<usize> = runs.iter().map(|r| log_len(r)).collect();
+    run_study(&j).unwrap();
+    for (i, r) in runs.iter().enumerate() {
+        assert_eq!(state(r), first[i], "variant {i} was retrained");
+        assert_eq!(log_len(r), logs[i]);
+        assert_eq!(
+            std::fs::read_to_string(r.join("study-eval.json")).unwrap(),
+            evals[i]
+        );
+    }
+    // A larger budget resumes each variant where it stopped (two at once) and re-evaluates it.
+    j.budget_s = 3.5;
+    j.jobs = 2;
+    run_study(&j).unwrap();
+    for (i, r) in runs.iter().enumerate() {
+        let s = state(r);
+        assert!(s.step > first[i].step && s.elapsed_s >= 3.5, "{s:?}");
+        assert!(log_len(r) > logs[i]);
+    }
+    check_outputs(&out, 2, &keys);
+}
+
+#[test]
+fn bad_study_arguments_are_one_clear_error() {
+    let d = scratch("bad");
+    let data = d.join("no-data");
+    let err = |j: &StudyJob| cofl::io::error_line(&run_study(j).unwrap_err());
+    let e = err(&job("fusion-width", &data, &d.join("a")));
+    assert!(
+        e.contains("unknown study") && e.contains("fusion-depth"),
+        "{e}"
+    );
+    let e = err(&job("rollout-rule", &data, &d.join("b")));
+    assert!(e.contains("needs --checkpoint"), "{e}");
+    let mut j = job("coverage", &data, &d.join("c"));
+    j.checkpoint = Some(tiny_checkpoint_dir());
+    assert!(err(&j).contains("--checkpoint applies only"));
+    let mut j = job("grid-size", &data, &d.join("d"));
+    j.checkpoint = Some(tiny_checkpoint_dir());
+    j.jobs = 2;
+    assert!(err(&j).contains("--jobs applies only"));
+    let mut j = job("width", &data, &d.join("e"));
+    j.jobs = 99;
+    assert!(err(&j).contains("--jobs"));
+    let mut j = job("width", &data, &d.join("f"));
+    j.limit = 0;
+    assert!(err(&j).contains("--limit"));
+    // A training study on a directory that is no dataset names it.
+    let e = err(&job("coverage", &data, &d.join("g")));
+    assert!(e.contains("no-data"), "{e}");
+}
