@@ -190,6 +190,16 @@ fn a_training_study_trains_each_variant_at_the_budget_and_resumes_per_variant() 
         assert!(log_len(r) > logs[i]);
     }
     check_outputs(&out, 2, &keys);
+    // Another base configuration into the same --out is refused, naming the run directory.
+    let other = d.join("other.toml");
+    let text = std::fs::read_to_string(j.config.as_ref().unwrap()).unwrap();
+    std::fs::write(&other, text.replace("seed = 3", "seed = 4")).unwrap();
+    j.config = Some(other);
+    let e = cofl::io::error_line(&run_study(&j).unwrap_err());
+    assert!(
+        e.contains("different configuration") && e.contains("query-self-attention-o"),
+        "{e}"
+    );
 }
 
 #[test]

@@ -477,3 +477,28 @@ fn configs_and_checkpoints_are_validated_at_load() {
         None,
     );
 }
+
+/// `cofl study`: an unknown study, a missing checkpoint, sizes over their limits and flags of the
+/// other kind of study are one line each, and leave no output directory.
+#[test]
+fn study_arguments_are_checked_before_anything_runs() {
+    let d = scratch("study");
+    let base = ["study", "--data", "nodata", "--out", "s"];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> {
+        base.iter().copied().chain(extra.iter().copied()).collect()
+    };
+    for (args, want) in [
+        (with(&["fusion-width"]), "unknown study"),
+        (with(&["rollout-rule"]), "needs --checkpoint"),
+        (with(&["width", "--jobs", "99"]), "--jobs"),
+        (with(&["width", "--limit", "0"]), "--limit"),
+        (with(&["grid-size", "--grid", "1000000"]), "--grid"),
+        (with(&["coverage", "--steps", "0"]), "--steps"),
+        (
+            with(&["grid-size", "--checkpoint", "ck", "--config", "c.toml"]),
+            "--config applies only",
+        ),
+    ] {
+        refused(&d, &args, want, Some("s"));
+    }
+}

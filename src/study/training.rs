@@ -267,7 +267,7 @@ fn read_state(run: &Path) -> Option<TrainState> {
     serde_json::from_str(&text).ok()
 }
 
-/// Whether the run in `run` has spent `budget_s`.
+/// Whether the run in `run` has spent `budget_s` (then `run_train` returns without a step).
 fn finished(run: &Path, budget_s: f64) -> bool {
     read_state(run).is_some_and(|s| s.elapsed_s >= budget_s)
 }
@@ -275,7 +275,7 @@ fn finished(run: &Path, budget_s: f64) -> bool {
 fn train_variant(job: &StudyJob, v: &Variant, run: &Path) -> Result<()> {
     let mut cfg = v.cfg.clone();
     cfg.budget_s = Some(job.budget_s);
-    if job.progress {
+    if job.progress && !finished(run, job.budget_s) {
         eprintln!(
             "study: training {} for {:.0} s into {}",
             v.name,
@@ -378,11 +378,12 @@ fn run_family(job: &StudyJob, family: Family) -> Result<StudyTable> {
         v.cfg.validate(&format!("variant {}: ", v.name))?;
     }
     let runs: PathBuf = job.out.join("runs");
-    let todo: Vec<&Variant> = variants
-        .iter()
-        .filter(|v| !finished(&runs.join(&v.dir), job.budget_s))
-        .collect();
-    for group in todo.chunks(job.jobs) {
+    // Every variant goes through `run_train`, which refuses a run directory of another
+    // configuration or other data and returns at once from a run that has spent its budget.
+    // The unfinished first, so that `--jobs` of them train together.
+    let mut order: Vec<&Variant> = variants.iter().collect();
+    order.sort_by_key(|v| finished(&runs.join(&v.dir), job.budget_s));
+    for group in order.chunks(job.jobs) {
         std::thread::scope(|s| -> Result<()> {
             let handles: Vec<_> = group
                 .iter()
