@@ -60,6 +60,9 @@ pub const MAX_DP_SEEDS: usize = 100;
 /// Largest number of pseudo receding-horizon segments (`--rh-segments`).
 pub const MAX_RH_SEGMENTS: usize = 100;
 
+/// Most variants `cofl study` trains at once (`--jobs`).
+pub const MAX_STUDY_JOBS: usize = 16;
+
 /// One line of the limits table: what is limited, its largest value, where it is checked.
 #[derive(Debug, Clone, Copy)]
 pub struct Limit {
@@ -190,6 +193,10 @@ pub const TABLE: &[Limit] = &[
     Limit {
         what: "pseudo receding-horizon segments (cofl eval --rh-segments)",
         max: MAX_RH_SEGMENTS as f64,
+    },
+    Limit {
+        what: "variants trained at once (cofl study --jobs)",
+        max: MAX_STUDY_JOBS as f64,
     },
 ];
 
