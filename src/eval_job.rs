@@ -499,7 +499,7 @@ pub fn run_eval_with(
                 .iter()
                 .zip(&groundings)
                 .filter(|(r, _)| r.method == m.name())
-                .filter_map(|(r, g)| g.map(|g| (g, r.metrics.clone())))
+                .filter_map(|(r, g)| g.map(|g| (g, r.metrics)))
                 .collect();
             s.grounding = crate::eval_grounding::summarize(&scored);
             (m.name().to_string(), s)

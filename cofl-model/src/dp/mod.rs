@@ -219,8 +219,8 @@ pub(crate) fn sinusoidal_embedding(t: &Tensor, dim: usize) -> Result<Tensor> {
 /// The denoiser network.
 #[derive(Debug, Clone)]
 enum Denoiser {
-    Unet(ConditionalUnet1d),
-    Transformer(TransformerDenoiser),
+    Unet(Box<ConditionalUnet1d>),
+    Transformer(Box<TransformerDenoiser>),
 }
 
 /// A DP policy: the tiny encoders and fusion stack producing C, and the denoiser (keys
@@ -270,17 +270,15 @@ impl DpPolicy {
         let d = model.hidden_size;
         let tokens = encoders.grid_size * encoders.grid_size;
         let vbd = vb.pp("denoiser");
-        let denoiser = match dp.denoiser {
-            DenoiserKind::Unet => Denoiser::Unet(ConditionalUnet1d::new(&dp.unet, 2, d + 2, vbd)?),
-            DenoiserKind::Transformer => Denoiser::Transformer(TransformerDenoiser::new(
-                &dp.transformer,
-                2,
-                dp.horizon,
-                tokens,
-                d,
-                vbd,
-            )?),
-        };
+        let denoiser =
+            match dp.denoiser {
+                DenoiserKind::Unet => {
+                    Denoiser::Unet(Box::new(ConditionalUnet1d::new(&dp.unet, 2, d + 2, vbd)?))
+                }
+                DenoiserKind::Transformer => Denoiser::Transformer(Box::new(
+                    TransformerDenoiser::new(&dp.transformer, 2, dp.horizon, tokens, d, vbd)?,
+                )),
+            };
         Ok(Self {
             image_encoder: TinyCnnEncoder::new(
                 encoders,

@@ -67,7 +67,7 @@ impl TransformerConfig {
             );
         }
         let d = self.hidden_size;
-        if d < 2 || d > MAX_WIDTH || d % 2 != 0 {
+        if !(2..=MAX_WIDTH).contains(&d) || d % 2 != 0 {
             candle_core::bail!("transformer.hidden_size = {d} must be even, in [2, {MAX_WIDTH}]");
         }
         if self.num_heads == 0 || d % self.num_heads != 0 {

@@ -297,6 +297,7 @@ mod tests {
     use candle_core::{Device, Var};
 
     /// Forward values and every gradient of the im2col path against Candle's conv2d.
+    #[allow(clippy::too_many_arguments)]
     fn agree(
         b: usize,
         c: usize,
