@@ -6,21 +6,18 @@
 //! run's `config.json`.
 
 use std::path::Path;
-use std::sync::Arc;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 
 use cofl_data::loader::{Dataset, Example, LoaderConfig, Split};
 use cofl_model::dp::schedule::{median_step, normalized_displacements};
 use cofl_model::dp::trainer::{DpBatch, DpTrainer};
 use cofl_model::tiny_trainer::StepStats;
-use cofl_model::tokenizer::{build_word_tokenizer, encode, instruction_words};
+use cofl_model::tokenizer::encode;
 
 use crate::io::write_atomic;
 use crate::presets::DpTrainConfig;
-use crate::train_job::{
-    LoopSettings, Preset, TOKENIZER_SAMPLES, TrainReport, resume_state, train_loop,
-};
+use crate::train_job::{LoopSettings, Preset, TrainReport, resume_state, train_loop};
 
 /// The target waypoints of a sample: `start` followed by its reference trajectory, resampled
 /// by arc length to `n` points (the start first).
@@ -160,16 +157,10 @@ pub fn run_train_dp(
     progress: bool,
     stop_after: Option<usize>,
 ) -> Result<TrainReport> {
-    let ds = Arc::new(Dataset::open(data)?);
-    if ds.split(Split::Train).is_empty() {
-        bail!("{}: the train split is empty", data.display());
-    }
-    let vocab = cofl_annotate::vocabulary_for(ds.labels())?;
-    let words = instruction_words(&vocab, TOKENIZER_SAMPLES);
+    let (ds, tok, vocab_size) =
+        crate::train_job::open_training_set(data, cfg.encoders.max_text_len)?;
     let mut cfg = cfg.clone();
-    cfg.encoders.vocab_size = words.len() + 2;
-    let tok = build_word_tokenizer(&words, cfg.encoders.max_text_len)
-        .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+    cfg.encoders.vocab_size = vocab_size;
     let s_delta =
         dataset_s_delta(&ds, cfg.dp.horizon).with_context(|| format!("{}: s_Δ", data.display()))?;
     cfg.s_delta = Some(s_delta);

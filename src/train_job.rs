@@ -653,6 +653,23 @@ impl TrainReport {
     }
 }
 
+/// The dataset of a training run (its train split must not be empty), the word tokenizer of its
+/// label vocabulary and that tokenizer's vocabulary size (words + padding + unknown).
+pub(crate) fn open_training_set(
+    data: &Path,
+    max_text_len: usize,
+) -> Result<(Arc<Dataset>, tokenizers::Tokenizer, usize)> {
+    let ds = Arc::new(Dataset::open(data)?);
+    if ds.split(Split::Train).is_empty() {
+        bail!("{}: the train split is empty", data.display());
+    }
+    let vocab = cofl_annotate::vocabulary_for(ds.labels())?;
+    let words = instruction_words(&vocab, TOKENIZER_SAMPLES);
+    let tok = build_word_tokenizer(&words, max_text_len)
+        .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+    Ok((ds, tok, words.len() + 2))
+}
+
 /// Train the tiny preset on `data` into the run directory `out`, resuming when `out` holds a run
 /// with the same configuration. `stop_after` ends this invocation after that many epochs (for job
 /// schedulers with time limits); rerunning continues exactly where it stopped.
@@ -663,16 +680,9 @@ pub fn run_train(
     progress: bool,
     stop_after: Option<usize>,
 ) -> Result<TrainReport> {
-    let ds = Arc::new(Dataset::open(data)?);
-    if ds.split(Split::Train).is_empty() {
-        bail!("{}: the train split is empty", data.display());
-    }
-    let vocab = cofl_annotate::vocabulary_for(ds.labels())?;
-    let words = instruction_words(&vocab, TOKENIZER_SAMPLES);
+    let (ds, tok, vocab_size) = open_training_set(data, cfg.encoders.max_text_len)?;
     let mut cfg = cfg.clone();
-    cfg.encoders.vocab_size = words.len() + 2;
-    let tok = build_word_tokenizer(&words, cfg.encoders.max_text_len)
-        .map_err(|e| anyhow::anyhow!("tokenizer: {e}"))?;
+    cfg.encoders.vocab_size = vocab_size;
     cfg.validate("")?;
     let created = !out.exists();
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
