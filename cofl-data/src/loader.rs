@@ -61,8 +61,12 @@ pub struct LoaderConfig {
     pub seed: u64,
     /// Shuffle the sample order every epoch.
     pub shuffle: bool,
-    /// Examples computed ahead (in chunks on the rayon pool).
+    /// Examples computed ahead (in chunks on the loader's own thread pool).
     pub prefetch: usize,
+    /// Threads of the loader's own pool (at least 1). The loader does not use the global rayon
+    /// pool: the training step's kernels do, and an example computed there would stall a step
+    /// that waits for its kernels' tasks behind it.
+    pub workers: usize,
     /// Side of the goal grid of [`Example::goal_grid`] (0: none).
     pub goal_grid: usize,
     /// Paint the true goal into every view ([`crate::hint`]; the goal-input diagnostic).
@@ -84,6 +88,7 @@ impl Default for LoaderConfig {
             seed: 0,
             shuffle: true,
             prefetch: 32,
+            workers: 1,
             goal_grid: 0,
             goal_hint: false,
             goal_hint_cells: 0,
@@ -348,7 +353,8 @@ impl Dataset {
     }
 
     /// The examples of `split` for `epoch`, in a deterministic (optionally shuffled) order,
-    /// computed ahead on the rayon pool by a background thread.
+    /// computed ahead by a background thread on a pool of [`LoaderConfig::workers`] threads of its
+    /// own (the order and the examples do not depend on the number of threads).
     pub fn loader(self: &Arc<Self>, split: Split, cfg: &LoaderConfig, epoch: u64) -> Loader {
         let mut order: Vec<usize> = {
             let wanted: std::collections::HashSet<&str> =
@@ -371,16 +377,28 @@ impl Dataset {
         let ds = Arc::clone(self);
         let cfg = cfg.clone();
         std::thread::spawn(move || {
+            let one = |i: usize| {
+                let seed = cfg.seed
+                    ^ epoch.wrapping_mul(0xD1B5_4A32_D192_ED03)
+                    ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                ds.example(&ds.samples[i], &cfg, seed)
+            };
+            // One worker: this thread itself. More: a pool of their own (if it cannot be built,
+            // this thread alone).
+            let pool = (cfg.workers > 1)
+                .then(|| {
+                    rayon::ThreadPoolBuilder::new()
+                        .num_threads(cfg.workers)
+                        .thread_name(|i| format!("cofl-loader-{i}"))
+                        .build()
+                        .ok()
+                })
+                .flatten();
             for part in order.chunks(chunk) {
-                let batch: Vec<Result<Example>> = part
-                    .par_iter()
-                    .map(|&i| {
-                        let seed = cfg.seed
-                            ^ epoch.wrapping_mul(0xD1B5_4A32_D192_ED03)
-                            ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-                        ds.example(&ds.samples[i], &cfg, seed)
-                    })
-                    .collect();
+                let batch: Vec<Result<Example>> = match &pool {
+                    Some(p) => p.install(|| part.par_iter().map(|&i| one(i)).collect()),
+                    None => part.iter().map(|&i| one(i)).collect(),
+                };
                 for ex in batch {
                     if tx.send(ex).is_err() {
                         return; // the consumer hung up

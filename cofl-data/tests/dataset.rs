@@ -140,8 +140,18 @@ fn the_loader_is_deterministic_and_samples_the_annotated_field() {
         ..LoaderConfig::default()
     };
     let a: Vec<_> = ds.loader(Split::All, &lc, 0).map(|e| e.unwrap()).collect();
-    let b: Vec<_> = ds.loader(Split::All, &lc, 0).map(|e| e.unwrap()).collect();
+    // A second run, on a pool of three loader threads: the same examples in the same order.
+    let three = LoaderConfig {
+        workers: 3,
+        prefetch: 5,
+        ..lc.clone()
+    };
+    let b: Vec<_> = ds
+        .loader(Split::All, &three, 0)
+        .map(|e| e.unwrap())
+        .collect();
     assert_eq!(a.len(), ds.samples().len());
+    assert_eq!(b.len(), a.len());
     for (x, y) in a.iter().zip(&b) {
         assert_eq!(
             (&x.id, &x.queries, &x.targets),

@@ -29,6 +29,7 @@
 
 pub mod ground;
 pub mod pixel;
+pub mod segment;
 pub mod target;
 mod tiny;
 

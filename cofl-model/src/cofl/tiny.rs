@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::ground::GoalGrounder;
 use super::pixel::{Film, PixelHead, PixelOutput};
+use super::segment::Segmenter;
 use super::target::{TargetMask, TargetOutput};
 use super::{Activation, CoflConfig, CoflModel, ContextField, FlowOutput};
 use crate::nn::conv::Conv;
@@ -70,6 +71,11 @@ pub struct TinyEncoderConfig {
     /// the mask's directional shares whose logits replace the pixel path's dense goal logits. 0
     /// (the default) = off.
     pub goal_grounder: usize,
+    /// Stages of the segmenter (keys `segment.*`, see [`super::segment`]; needs the semantic head):
+    /// a feature pyramid of its own whose logits replace the pixel path's semantic logits, so the
+    /// semantic map the target mask reads comes from a receptive field spanning the view. Empty
+    /// (the default) = off; otherwise 2 to 8 stages, the second at stride 4.
+    pub segmenter_channels: Vec<usize>,
 }
 
 impl Default for TinyEncoderConfig {
@@ -114,6 +120,25 @@ impl TinyEncoderConfig {
         within("pixel_channels", self.pixel_channels, 0, MAX_WIDTH)?;
         within("semantic_classes", self.semantic_classes, 0, 65_536)?;
         within("goal_grounder", self.goal_grounder, 0, MAX_WIDTH)?;
+        if !self.segmenter_channels.is_empty() {
+            if self.segmenter_channels.len() < 2
+                || self.segmenter_channels.len() > 8
+                || self
+                    .segmenter_channels
+                    .iter()
+                    .any(|&c| c == 0 || c > MAX_WIDTH)
+            {
+                candle_core::bail!(
+                    "segmenter_channels = {:?}: 2 to 8 stages, each of 1 to {MAX_WIDTH} channels",
+                    self.segmenter_channels
+                );
+            }
+            if self.semantic_classes == 0 || self.pixel_channels == 0 {
+                candle_core::bail!(
+                    "segmenter_channels needs the semantic head (pixel_channels > 0 and semantic_classes > 0)"
+                );
+            }
+        }
         if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0) {
             candle_core::bail!("layer_norm_eps = {} must be positive", self.layer_norm_eps);
         }
@@ -140,6 +165,7 @@ impl TinyEncoderConfig {
             semantic_classes: 0,
             target_mask: false,
             goal_grounder: 0,
+            segmenter_channels: Vec::new(),
         }
     }
 }
@@ -443,6 +469,7 @@ pub struct TinyCofl {
     pixel: Option<PixelHead>,
     target: Option<TargetMask>,
     ground: Option<GoalGrounder>,
+    segment: Option<Segmenter>,
     encoder_config: TinyEncoderConfig,
 }
 
@@ -491,7 +518,12 @@ impl TinyCofl {
                     stem_channels,
                     cfg.hidden_size,
                     encoders.pixel_channels,
-                    encoders.semantic_classes,
+                    // With a segmenter, the semantic logits are the segmenter's.
+                    if encoders.segmenter_channels.is_empty() {
+                        encoders.semantic_classes
+                    } else {
+                        0
+                    },
                     encoders.hidden_act,
                     vb.pp("pixel"),
                 )?)
@@ -526,6 +558,16 @@ impl TinyCofl {
                 )?)
             } else {
                 None
+            },
+            segment: if encoders.segmenter_channels.is_empty() {
+                None
+            } else {
+                Some(Segmenter::new(
+                    &encoders.segmenter_channels,
+                    encoders.semantic_classes,
+                    Activation::Relu,
+                    vb.pp("segment"),
+                )?)
             },
             model: CoflModel::new(cfg, vb)?,
             encoder_config: encoders.clone(),
@@ -568,6 +610,7 @@ impl TinyCofl {
             + self.pixel.as_ref().map_or(0, PixelHead::param_count)
             + self.target.as_ref().map_or(0, TargetMask::param_count)
             + self.ground.as_ref().map_or(0, GoalGrounder::param_count)
+            + self.segment.as_ref().map_or(0, Segmenter::param_count)
             + self.image_encoder.param_count()
             + self.text_encoder.param_count()
             + self.model.fusion_param_count()
@@ -590,6 +633,17 @@ impl TinyCofl {
             .as_ref()
             .map(|p| p.forward(&stem, &context))
             .transpose()?;
+        if let (Some(seg), Some(px)) = (&self.segment, pixel.as_mut()) {
+            let logits = seg.forward(images)?;
+            let (_, h4, w4, _) = px.features.dims4()?;
+            if logits.dim(1)? != h4 * w4 {
+                candle_core::bail!(
+                    "the segmenter gives {} cells for a {h4}×{w4} pixel path",
+                    logits.dim(1)?
+                );
+            }
+            px.semantic_logits = Some(logits);
+        }
         let (context, target) = match (&self.target, pixel.as_mut()) {
             (Some(t), Some(px)) => {
                 let Some(sem) = &px.semantic_logits else {
@@ -651,11 +705,12 @@ impl TinyCofl {
     /// Encoders and model summary.
     pub fn summary(&self) -> String {
         format!(
-            "{}\nimage encoder: {:>11} parameters\ntext encoder:  {:>11} parameters\npixel path:    {:>11} parameters\nall:          {:>12} parameters",
+            "{}\nimage encoder: {:>11} parameters\ntext encoder:  {:>11} parameters\npixel path:    {:>11} parameters\nsegmenter:     {:>11} parameters\nall:          {:>12} parameters",
             self.model.summary(),
             self.image_encoder.param_count(),
             self.text_encoder.param_count(),
             self.pixel.as_ref().map_or(0, PixelHead::param_count),
+            self.segment.as_ref().map_or(0, Segmenter::param_count),
             self.param_count()
         )
     }
@@ -665,6 +720,52 @@ impl TinyCofl {
 mod tests {
     use super::*;
     use candle_core::D;
+
+    /// With a segmenter, the semantic logits (and so the target mask) are the segmenter's: the
+    /// pixel path has no semantic head of its own, a semantic loss reaches the segmenter's weights,
+    /// and a config written before the key existed still loads (the segmenter is off).
+    #[test]
+    fn the_segmenter_replaces_the_semantic_head() -> Result<()> {
+        use candle_nn::VarMap;
+        let dev = Device::Cpu;
+        let cfg = CoflConfig::tiny();
+        let enc = TinyEncoderConfig {
+            pixel_channels: 8,
+            semantic_classes: 5,
+            target_mask: true,
+            segmenter_channels: vec![4, 6, 8],
+            ..TinyEncoderConfig::tiny()
+        };
+        let vm = VarMap::new();
+        let model = TinyCofl::new(&cfg, &enc, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        let names: Vec<String> = vm.data().lock().unwrap().keys().cloned().collect();
+        assert!(names.iter().any(|n| n.starts_with("segment.down.0")));
+        assert!(!names.iter().any(|n| n.starts_with("pixel.semantic")));
+        let images = Tensor::randn(0f32, 1.0, (2, 3, 32, 32), &dev)?;
+        let ids = Tensor::new(&[[1u32, 2, 3], [4, 5, 6]], &dev)?;
+        let encoded = model.encode(&images, &ids, None)?;
+        let logits = encoded
+            .pixel
+            .and_then(|p| p.semantic_logits)
+            .expect("semantic logits");
+        assert_eq!(logits.dims(), &[2, 64, 5]);
+        let grads = logits.sum_all()?.backward()?;
+        let w = vm.data().lock().unwrap()["segment.down.0.weight"].clone();
+        assert!(grads.get(w.as_tensor()).is_some());
+        assert!(model.summary().contains("segmenter:"));
+        // Refused without the semantic head; an old config has no segmenter.
+        let bad = TinyEncoderConfig {
+            semantic_classes: 0,
+            target_mask: false,
+            ..enc.clone()
+        };
+        assert!(bad.validate().is_err());
+        let old: TinyEncoderConfig =
+            serde_json::from_str(r#"{"pixel_channels": 8, "semantic_classes": 5}"#)
+                .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+        assert!(old.segmenter_channels.is_empty());
+        Ok(())
+    }
 
     #[test]
     fn pool_matrix_rows_sum_to_one() -> Result<()> {

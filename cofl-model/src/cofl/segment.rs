@@ -1,0 +1,241 @@
+//! The tiny preset's segmenter: a recognition network of its own for the semantic map that the
+//! target mask ([`super::target`]) reads.
+//!
+//! The pixel path's semantic head is a linear map of a single 4 × 4 stride-4 patch convolution
+//! plus the 8 × 8 context tokens, so no stride-4 feature sees more than its own 4 × 4 pixels; its
+//! cross-entropy plateaus near 1.0 and a third of the grounder's goals land on no instance of the
+//! instructed category (TRAINING.md, round 8). The segmenter is a small feature pyramid instead:
+//! stride-2 3 × 3 convolutions down to stride `2^n` (each followed by one residual 3 × 3
+//! convolution), then a top-down path — 1 × 1 laterals from stride 4 up, the coarser sum
+//! upsampled bilinearly and added — and a 3 × 3 convolution and a linear classifier at stride 4:
+//!
+//! ```text
+//! image ─down.0─▶ S/2 ─down.1─▶ S/4 ─down.2─▶ S/8 ─ … ─down.n-1─▶ S/2^n
+//!                     lateral.1 │       lateral.2 │           lateral.n-1 │
+//!                               + ◀── up×2 ── + ◀── … ◀── up×2 ─────────┘
+//!                               └─head (3×3)─act─classes─▶ logits (B, (S/4)², K)
+//! ```
+//!
+//! Its logits replace the pixel path's semantic logits (the same loss trains them), so every cell's
+//! class is read from a receptive field that spans the view. It does not read the instruction:
+//! recognition is instruction-free, and the target mask binds the instruction's category to it.
+
+use candle_core::{Module, Result, Tensor};
+use candle_nn::{Init, VarBuilder};
+
+use super::Activation;
+use super::pixel::resize_bilinear;
+use crate::nn::conv::Conv;
+use crate::nn::layers::{Dense, linear};
+
+/// The initial scale of the residual convolutions against a He-initialised one.
+const RESIDUAL_SCALE: f64 = 0.3;
+
+/// The segmenter. Keys `down.{i}`, `block.{i}`, `lateral.{i}` (i ≥ 1), `head`, `classes`.
+#[derive(Debug, Clone)]
+pub struct Segmenter {
+    down: Vec<Conv>,
+    blocks: Vec<Conv>,
+    laterals: Vec<Dense>,
+    head: Conv,
+    classes: Dense,
+    act: Activation,
+}
+
+/// A 3 × 3 convolution with He-uniform weights scaled by `scale` (variance `2·scale²/fan_in`, which
+/// keeps a ReLU network's activations at their scale without normalisation) and a zero bias.
+fn he_conv(c_in: usize, c_out: usize, stride: usize, scale: f64, vb: VarBuilder) -> Result<Conv> {
+    let bound = scale * (6.0 / (c_in * 9) as f64).sqrt();
+    let w = vb.get_with_hints(
+        (c_out, c_in, 3, 3),
+        "weight",
+        Init::Uniform {
+            lo: -bound,
+            up: bound,
+        },
+    )?;
+    let b = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
+    Ok(Conv::new(w, Some(b), stride, 1))
+}
+
+impl Segmenter {
+    /// A segmenter with stages of `channels` (at least two: the second is the stride-4 stage)
+    /// and `classes` output classes.
+    pub fn new(
+        channels: &[usize],
+        classes: usize,
+        act: Activation,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        if channels.len() < 2 || channels.contains(&0) || classes == 0 {
+            candle_core::bail!(
+                "the segmenter needs at least two stages of channels and classes, not {channels:?} and {classes}"
+            );
+        }
+        let width = channels[1];
+        let mut down = Vec::with_capacity(channels.len());
+        let mut blocks = Vec::with_capacity(channels.len());
+        let mut c_in = 3;
+        for (i, &c) in channels.iter().enumerate() {
+            down.push(he_conv(c_in, c, 2, 1.0, vb.pp(format!("down.{i}")))?);
+            blocks.push(he_conv(
+                c,
+                c,
+                1,
+                RESIDUAL_SCALE,
+                vb.pp(format!("block.{i}")),
+            )?);
+            c_in = c;
+        }
+        let laterals = channels
+            .iter()
+            .enumerate()
+            .skip(1)
+            .map(|(i, &c)| linear(c, width, vb.pp(format!("lateral.{i}"))))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            down,
+            blocks,
+            laterals,
+            head: he_conv(width, width, 1, 1.0, vb.pp("head"))?,
+            classes: linear(width, classes, vb.pp("classes"))?,
+            act,
+        })
+    }
+
+    /// The factor by which the input must be divisible (`2^stages`).
+    pub fn divisor(&self) -> usize {
+        1 << self.down.len()
+    }
+
+    /// Trainable scalars.
+    pub fn param_count(&self) -> usize {
+        self.down
+            .iter()
+            .chain(&self.blocks)
+            .chain(std::iter::once(&self.head))
+            .map(|c| c.weight().elem_count() + c.bias().map_or(0, Tensor::elem_count))
+            .sum::<usize>()
+            + self
+                .laterals
+                .iter()
+                .chain(std::iter::once(&self.classes))
+                .map(Dense::param_count)
+                .sum::<usize>()
+    }
+
+    /// images: (B, 3, S, S) with S divisible by [`Self::divisor`] → class logits (B, (S/4)², K),
+    /// row-major over the stride-4 cells.
+    pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
+        let (b, _, h, w) = images.dims4()?;
+        let d = self.divisor();
+        if h % d != 0 || w % d != 0 {
+            candle_core::bail!("the segmenter needs a view divisible by {d}, not {h}×{w}");
+        }
+        let mut x = images.clone();
+        let mut levels = Vec::with_capacity(self.down.len());
+        for (conv, block) in self.down.iter().zip(&self.blocks) {
+            x = self.act.apply(&conv.forward(&x)?)?;
+            x = (&x + self.act.apply(&block.forward(&x)?)?)?;
+            levels.push(x.clone());
+        }
+        // Top-down, channel-last: the coarsest lateral, then each finer one plus the upsampled sum.
+        let last = |i: usize| levels[i].permute((0, 2, 3, 1))?.contiguous();
+        let mut top = self.laterals[self.laterals.len() - 1].forward(&last(levels.len() - 1)?)?;
+        for i in (1..levels.len() - 1).rev() {
+            let (_, _, hi, wi) = levels[i].dims4()?;
+            top = (resize_bilinear(&top, hi, wi)? + self.laterals[i - 1].forward(&last(i)?)?)?;
+        }
+        let top = top.permute((0, 3, 1, 2))?.contiguous()?;
+        let h4 = self.act.apply(&self.head.forward(&top)?)?;
+        let (_, _, hh, ww) = h4.dims4()?;
+        let logits = self
+            .classes
+            .forward(&h4.permute((0, 2, 3, 1))?.contiguous()?)?;
+        logits.reshape((b, hh * ww, ()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+    use candle_nn::VarMap;
+
+    fn segmenter(vm: &VarMap, channels: &[usize]) -> Result<Segmenter> {
+        let vb = VarBuilder::from_varmap(vm, DType::F32, &Device::Cpu);
+        Segmenter::new(channels, 5, Activation::Relu, vb)
+    }
+
+    #[test]
+    fn logits_cover_the_stride_4_cells_and_bad_sizes_are_refused() -> Result<()> {
+        let dev = Device::Cpu;
+        let vm = VarMap::new();
+        let s = segmenter(&vm, &[4, 6, 8, 8])?;
+        assert_eq!(s.divisor(), 16);
+        let x = Tensor::randn(0f32, 1.0, (2, 3, 32, 32), &dev)?;
+        assert_eq!(s.forward(&x)?.dims(), &[2, 64, 5]);
+        let odd = Tensor::zeros((1, 3, 24, 24), DType::F32, &dev)?;
+        assert!(s.forward(&odd).is_err());
+        assert!(segmenter(&VarMap::new(), &[4]).is_err());
+        // The parameter count is the sum of the variables' sizes.
+        let total: usize = vm
+            .all_vars()
+            .iter()
+            .map(|v| v.as_tensor().elem_count())
+            .sum();
+        assert_eq!(s.param_count(), total);
+        Ok(())
+    }
+
+    /// The point of the network: a stride-4 cell's class depends on pixels far outside its own
+    /// 4 × 4 patch (the opposite corner of the view, through the coarsest stage).
+    #[test]
+    fn a_cell_sees_the_whole_view() -> Result<()> {
+        let dev = Device::Cpu;
+        let s = segmenter(&VarMap::new(), &[4, 6, 8, 8, 8])?;
+        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (1, 3, 64, 64), &dev)?)?;
+        let logits = s.forward(x.as_tensor())?;
+        let grads = logits.narrow(1, 0, 1)?.sum_all()?.backward()?;
+        let g = grads.get(x.as_tensor()).expect("gradient");
+        let corner: f32 = g
+            .narrow(2, 48, 16)?
+            .narrow(3, 48, 16)?
+            .abs()?
+            .sum_all()?
+            .to_scalar()?;
+        assert!(
+            corner > 0.0,
+            "the top-left cell does not see the bottom-right corner"
+        );
+        Ok(())
+    }
+
+    /// A few steps of plain gradient descent on one labelled view lower the cross-entropy: the
+    /// gradients reach every stage with the right sign.
+    #[test]
+    fn gradient_steps_lower_the_cross_entropy() -> Result<()> {
+        let dev = Device::Cpu;
+        let vm = VarMap::new();
+        let s = segmenter(&vm, &[4, 6, 8])?;
+        let x = Tensor::randn(0f32, 1.0, (2, 3, 32, 32), &dev)?;
+        let labels: Vec<u32> = (0..2 * 64).map(|i| ((i / 8) % 5) as u32).collect();
+        let labels = Tensor::from_vec(labels, 2 * 64, &dev)?;
+        let loss = |s: &Segmenter| -> Result<Tensor> {
+            let l = s.forward(&x)?;
+            candle_nn::loss::cross_entropy(&l.reshape((2 * 64, 5))?, &labels)
+        };
+        let first: f32 = loss(&s)?.to_scalar()?;
+        for _ in 0..20 {
+            let grads = loss(&s)?.backward()?;
+            for v in vm.all_vars() {
+                if let Some(g) = grads.get(v.as_tensor()) {
+                    v.set(&(v.as_tensor() - (g * 0.05)?)?)?;
+                }
+            }
+        }
+        let after: f32 = loss(&s)?.to_scalar()?;
+        assert!(after < first - 0.05, "{first} → {after}");
+        Ok(())
+    }
+}
