@@ -267,6 +267,7 @@ pub fn run_train_paper(
             seed: cfg.seed,
             shuffle: true,
             prefetch: cfg.batch_size * 2,
+            workers: 1,
             goal_grid: 0,
             goal_hint: false,
             goal_hint_cells: 0,

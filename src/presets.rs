@@ -56,6 +56,13 @@ pub struct TrainConfig {
     /// logits against the target's label; needs `encoders.target_mask`). 0 = off; the
     /// validation loss never includes it.
     pub target_weight: f64,
+    /// Data parallelism: every batch is cut into this many consecutive slices whose gradients
+    /// are computed at once on rayon's pool (one graph per slice) and summed by the slices'
+    /// shares — the whole batch's gradient up to rounding. 0 (the default): one slice per thread
+    /// of the pool (`RAYON_NUM_THREADS`, else the cores), at most `batch_size`; 1: one graph per
+    /// step, parallel only inside the kernels. On 2 cores, 2 slices train 1.9× as fast as one
+    /// thread (BENCHMARKS.md).
+    pub grad_workers: usize,
     /// Wall-clock budget of the run in seconds (`--budget`): the run ends when its training time
     /// (summed over invocations) reaches it, and the cosine schedule runs over that time instead
     /// of over `epochs`. `None`: `epochs` epochs.
@@ -103,6 +110,7 @@ impl Default for TrainConfig {
             dense_goal_weight: 0.0,
             semantic_weight: 0.0,
             target_weight: 0.0,
+            grad_workers: 0,
             budget_s: None,
             val_sampler: None,
             val_queries: None,
@@ -167,6 +175,14 @@ impl Default for PaperTrainConfig {
 }
 
 impl TrainConfig {
+    /// The slices of every batch ([`Self::grad_workers`], 0 resolved to the pool's threads).
+    pub fn gradient_slices(&self) -> usize {
+        match self.grad_workers {
+            0 => rayon::current_num_threads().clamp(1, self.batch_size.max(1)),
+            n => n,
+        }
+    }
+
     /// Checks every value of the configuration on its own and against the others, with the size
     /// limits of [`crate::limits`]: run when a TOML file or a checkpoint's `config.json` is read
     /// and again before a run starts. Errors name the key (`prefix` names the file).
@@ -193,6 +209,16 @@ impl TrainConfig {
                 self.image_size
             );
         }
+        let seg = self.encoders.segmenter_channels.len();
+        if seg > 0 && seg <= 8 && self.image_size % (1usize << seg) != 0 {
+            anyhow::bail!(
+                "{}: {} is not a multiple of {} (the segmenter's {seg} stride-2 stages)",
+                key("image_size"),
+                self.image_size,
+                1usize << seg
+            );
+        }
+        check_range(&key("grad_workers"), self.grad_workers, 0, self.batch_size)?;
         check_range(&key("warmup_steps"), self.warmup_steps, 0, MAX_WARMUP_STEPS)?;
         check_real(&key("min_lr_ratio"), self.min_lr_ratio, 0.0, 1.0)?;
         check_real(&key("clip"), self.clip, 1e-12, 1e12)?;

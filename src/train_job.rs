@@ -451,7 +451,9 @@ struct TinyPreset {
 impl Preset for TinyPreset {
     fn step(&mut self, examples: &[Example], lr: f64, clip: f64) -> Result<StepStats> {
         let batch = to_batch(examples, &self.tok, &self.cfg)?;
-        Ok(self.trainer.train_step(&batch, lr, clip)?)
+        Ok(self
+            .trainer
+            .train_step_parts(&batch, lr, clip, self.cfg.gradient_slices())?)
     }
     fn eval(&mut self, examples: &[Example]) -> Result<StepStats> {
         Ok(self
@@ -772,6 +774,7 @@ fn train_in(
             seed: cfg.seed,
             shuffle: true,
             prefetch: cfg.batch_size * 2,
+            workers: 1,
             goal_grid: if cfg.dense_goal_weight > 0.0 {
                 cfg.image_size / 4
             } else if cfg.goal_weight > 0.0 {

@@ -628,6 +628,18 @@ fn default_sigpipe() {
     }
 }
 
+/// Training runs every batch as one slice per core (`grad_workers`, data parallelism), so Candle's
+/// own pool for element-wise operations (`CANDLE_NUM_THREADS`, a spinning barrier pool one caller
+/// at a time) only gets in the way: with it, two slices on two cores trained at 16.7 samples/s,
+/// without it at 31.9 (BENCHMARKS.md). Set to 1 unless the user chose a value.
+#[allow(unsafe_code)]
+fn single_threaded_elementwise() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: runs in `main` after argument parsing and before any command starts a thread.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") }
+    }
+}
+
 mod commands;
 mod sim_args;
 mod study_args;
@@ -671,6 +683,12 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if matches!(
+        cli.command,
+        Command::Train(_) | Command::Study(_) | Command::Demo(_)
+    ) {
+        single_threaded_elementwise();
+    }
     let result = match cli.command {
         Command::Annotate(a) => annotate(a),
         Command::Render(a) => render(a),

@@ -4,6 +4,7 @@
 
 use std::path::Path;
 
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
@@ -52,6 +53,58 @@ pub struct HostBatch {
     pub target_class: Vec<f32>,
     /// Weight of the target-category loss in the optimised total.
     pub target_weight: f64,
+}
+
+/// `v`'s rows `lo..hi` of a `batch`-row array (empty stays empty).
+fn rows<T: Clone>(v: &[T], batch: usize, lo: usize, hi: usize) -> Vec<T> {
+    if v.is_empty() || batch == 0 {
+        return Vec::new();
+    }
+    let per = v.len() / batch;
+    v[lo * per..hi * per].to_vec()
+}
+
+impl HostBatch {
+    /// Samples `lo..hi` (`lo < hi ≤ batch`) as a batch of their own, with the same weights.
+    pub fn slice(&self, lo: usize, hi: usize) -> HostBatch {
+        let b = self.batch;
+        HostBatch {
+            batch: hi - lo,
+            pixels: rows(&self.pixels, b, lo, hi),
+            ids: rows(&self.ids, b, lo, hi),
+            mask: rows(&self.mask, b, lo, hi),
+            queries: rows(&self.queries, b, lo, hi),
+            targets: rows(&self.targets, b, lo, hi),
+            goal_grid: rows(&self.goal_grid, b, lo, hi),
+            dense_goal: rows(&self.dense_goal, b, lo, hi),
+            semantic: rows(&self.semantic, b, lo, hi),
+            target_class: rows(&self.target_class, b, lo, hi),
+            ..self.clone_weights()
+        }
+    }
+
+    /// The sizes and weights without the data.
+    fn clone_weights(&self) -> HostBatch {
+        HostBatch {
+            batch: self.batch,
+            size: self.size,
+            pixels: Vec::new(),
+            ids: Vec::new(),
+            mask: Vec::new(),
+            text_len: self.text_len,
+            queries: Vec::new(),
+            targets: Vec::new(),
+            num_queries: self.num_queries,
+            goal_grid: Vec::new(),
+            goal_weight: self.goal_weight,
+            dense_goal: Vec::new(),
+            dense_goal_weight: self.dense_goal_weight,
+            semantic: Vec::new(),
+            semantic_weight: self.semantic_weight,
+            target_class: Vec::new(),
+            target_weight: self.target_weight,
+        }
+    }
 }
 
 /// Losses of one batch.
@@ -276,9 +329,8 @@ impl TinyTrainer {
         Ok(st)
     }
 
-    /// Forward, backward and one AdamW step at learning rate `lr`, clipping the gradient norm.
-    pub fn train_step(&mut self, b: &HostBatch, lr: f64, clip: f64) -> Result<StepStats> {
-        let l = self.losses(b)?;
+    /// The optimised total: the flow loss plus the weighted auxiliary losses.
+    fn total(l: &Losses, b: &HostBatch) -> Result<Tensor> {
         let mut total = l.flow.total.clone();
         if let Some(g) = &l.goal {
             total = (total + (g * b.goal_weight)?)?;
@@ -292,9 +344,104 @@ impl TinyTrainer {
         if let Some(g) = &l.target {
             total = (total + (g * b.target_weight)?)?;
         }
-        let grads = total.backward()?;
+        Ok(total)
+    }
+
+    /// Forward, backward and one AdamW step at learning rate `lr`, clipping the gradient norm.
+    pub fn train_step(&mut self, b: &HostBatch, lr: f64, clip: f64) -> Result<StepStats> {
+        let l = self.losses(b)?;
+        let grads = Self::total(&l, b)?.backward()?;
         let grad_norm = self.opt.step(&grads, lr, Some(clip))?;
         Self::stats(&l, grad_norm)
+    }
+
+    /// The gradients of the batch's total loss and its statistics, computed on `parts`
+    /// consecutive slices of the batch in parallel on rayon's pool (data parallelism: each slice
+    /// is a graph of its own, so the slices run on separate threads without sharing an operation)
+    /// and summed with the slices' shares as weights. Every loss is a mean over the samples, so
+    /// the sum is the whole batch's gradient up to rounding.
+    pub fn gradients(&self, b: &HostBatch, parts: usize) -> Result<(GradStore, StepStats)> {
+        use rayon::prelude::*;
+        let parts = parts.clamp(1, b.batch.max(1));
+        if parts == 1 {
+            let l = self.losses(b)?;
+            let grads = Self::total(&l, b)?.backward()?;
+            return Ok((grads, Self::stats(&l, 0.0)?));
+        }
+        let pieces: Vec<HostBatch> = (0..parts)
+            .map(|i| b.slice(i * b.batch / parts, (i + 1) * b.batch / parts))
+            .collect();
+        let results = pieces
+            .par_iter()
+            .map(|p| -> Result<(GradStore, StepStats, f64)> {
+                let l = self.losses(p)?;
+                let grads = Self::total(&l, p)?.backward()?;
+                Ok((
+                    grads,
+                    Self::stats(&l, 0.0)?,
+                    p.batch as f64 / b.batch as f64,
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let mut iter = results.into_iter();
+        let (mut grads, first, w0) = iter.next().expect("two parts or more");
+        let rest: Vec<_> = iter.collect();
+        let mut stats = StepStats {
+            loss: 0.0,
+            loss_dir: 0.0,
+            loss_mag: 0.0,
+            grad_norm: 0.0,
+            loss_goal: 0.0,
+            loss_dense_goal: 0.0,
+            loss_semantic: 0.0,
+            loss_target: 0.0,
+        };
+        for (st, w) in std::iter::once((&first, w0)).chain(rest.iter().map(|(_, st, w)| (st, *w))) {
+            stats.loss += w * st.loss;
+            stats.loss_dir += w * st.loss_dir;
+            stats.loss_mag += w * st.loss_mag;
+            stats.loss_goal += w * st.loss_goal;
+            stats.loss_dense_goal += w * st.loss_dense_goal;
+            stats.loss_semantic += w * st.loss_semantic;
+            stats.loss_target += w * st.loss_target;
+        }
+        for var in self.varmap.all_vars() {
+            let t = var.as_tensor();
+            let mut sum = match grads.remove(t) {
+                Some(g) => Some((g * w0)?),
+                None => None,
+            };
+            for (g, _, w) in &rest {
+                if let Some(gi) = g.get(t) {
+                    let gi = (gi * *w)?;
+                    sum = Some(match sum {
+                        Some(s) => (s + gi)?,
+                        None => gi,
+                    });
+                }
+            }
+            if let Some(s) = sum {
+                grads.insert(t, s);
+            }
+        }
+        Ok((grads, stats))
+    }
+
+    /// [`Self::train_step`] with the gradients computed on `parts` slices of the batch in
+    /// parallel ([`Self::gradients`]); `parts = 1` is [`Self::train_step`].
+    pub fn train_step_parts(
+        &mut self,
+        b: &HostBatch,
+        lr: f64,
+        clip: f64,
+        parts: usize,
+    ) -> Result<StepStats> {
+        if parts <= 1 {
+            return self.train_step(b, lr, clip);
+        }
+        let (grads, mut stats) = self.gradients(b, parts)?;
+        stats.grad_norm = self.opt.step(&grads, lr, Some(clip))?;
+        Ok(stats)
     }
 
     /// Losses without an update.
@@ -339,5 +486,117 @@ impl TinyTrainer {
     /// Load what [`TinyTrainer::save`] wrote (the optimiser state only when present).
     pub fn load(&mut self, dir: &Path) -> Result<()> {
         load_state(&mut self.varmap, &mut self.opt, dir)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A batch of `b` random samples for a model with the pixel path, the semantic head (5
+    /// classes), the target mask and the dense goal loss, at 32² input.
+    fn batch(b: usize) -> HostBatch {
+        let (s, nt, q, cells) = (32usize, 4usize, 6usize, 64usize);
+        let f = |i: usize, m: usize| ((i * 7919 + 13) % m) as f32 / m as f32;
+        let mut dense = vec![0f32; b * cells];
+        let mut target = vec![0f32; b * 5];
+        for i in 0..b {
+            dense[i * cells + (i * 11) % cells] = 1.0;
+            target[i * 5 + i % 5] = 1.0;
+        }
+        HostBatch {
+            batch: b,
+            size: s,
+            pixels: (0..b * 3 * s * s).map(|i| f(i, 101) * 2.0 - 1.0).collect(),
+            ids: (0..b * nt).map(|i| (i % 7 + 1) as u32).collect(),
+            mask: vec![1.0; b * nt],
+            text_len: nt,
+            queries: (0..b * q * 2).map(|i| f(i, 53)).collect(),
+            targets: (0..b * q * 2).map(|i| f(i, 37) - 0.5).collect(),
+            num_queries: q,
+            goal_grid: Vec::new(),
+            goal_weight: 0.0,
+            dense_goal: dense,
+            dense_goal_weight: 1.0,
+            semantic: (0..b * cells).map(|i| (i % 5) as u32).collect(),
+            semantic_weight: 0.7,
+            target_class: target,
+            target_weight: 0.5,
+        }
+    }
+
+    fn trainer() -> Result<TinyTrainer> {
+        let enc = TinyEncoderConfig {
+            pixel_channels: 8,
+            semantic_classes: 5,
+            target_mask: true,
+            goal_grounder: 4,
+            segmenter_channels: vec![4, 6, 8],
+            vocab_size: 16,
+            ..TinyEncoderConfig::tiny()
+        };
+        TinyTrainer::new(&CoflConfig::tiny(), &enc, AdamWConfig::default(), 5)
+    }
+
+    /// The slices' weighted gradients are the whole batch's: every variable's gradient agrees to
+    /// 1e-4 relative (3 uneven slices of 7 samples), and so do the losses.
+    #[test]
+    fn parallel_slices_give_the_whole_batch_gradient() -> Result<()> {
+        let t = trainer()?;
+        let b = batch(7);
+        let (whole, s1) = t.gradients(&b, 1)?;
+        let (parts, s3) = t.gradients(&b, 3)?;
+        let mut largest = 0f32;
+        for var in t.varmap.all_vars() {
+            if let Some(a) = whole.get(var.as_tensor()) {
+                largest = largest.max(a.abs()?.max_all()?.to_scalar()?);
+            }
+        }
+        let mut checked = 0;
+        for var in t.varmap.all_vars() {
+            let v = var.as_tensor();
+            let (Some(a), Some(c)) = (whole.get(v), parts.get(v)) else {
+                assert!(whole.get(v).is_none() && parts.get(v).is_none());
+                continue;
+            };
+            let scale: f32 = a.abs()?.max_all()?.to_scalar()?;
+            let diff: f32 = (a - c)?.abs()?.max_all()?.to_scalar()?;
+            // Relative, with a floor (1e-5 of the largest gradient) for gradients that are rounding
+            // noise themselves (a bias under a softmax).
+            assert!(
+                diff <= 1e-4 * scale + 1e-5 * largest,
+                "{:?}: {diff} of {scale}",
+                v.shape()
+            );
+            checked += 1;
+        }
+        assert!(checked > 40, "{checked} variables");
+        for (x, y) in [
+            (s1.loss, s3.loss),
+            (s1.loss_dense_goal, s3.loss_dense_goal),
+            (s1.loss_semantic, s3.loss_semantic),
+            (s1.loss_target, s3.loss_target),
+        ] {
+            assert!((x - y).abs() <= 1e-5 * x.abs().max(1.0), "{x} vs {y}");
+        }
+        // A step on slices moves the weights like a step on the whole batch.
+        let (mut a, mut c) = (trainer()?, trainer()?);
+        let sa = a.train_step(&b, 1e-3, 1.0)?;
+        let sc = c.train_step_parts(&b, 1e-3, 1.0, 2)?;
+        assert!((sa.grad_norm - sc.grad_norm).abs() <= 1e-4 * sa.grad_norm);
+        Ok(())
+    }
+
+    #[test]
+    fn slices_keep_every_per_sample_array() {
+        let b = batch(5);
+        let s = b.slice(1, 3);
+        assert_eq!(s.batch, 2);
+        assert_eq!(s.pixels, b.pixels[3 * 32 * 32..3 * 3 * 32 * 32]);
+        assert_eq!(s.dense_goal.len(), 2 * 64);
+        assert_eq!(s.semantic, b.semantic[64..192]);
+        assert_eq!(s.target_class, b.target_class[5..15]);
+        assert!(s.goal_grid.is_empty());
+        assert_eq!((s.semantic_weight, s.num_queries, s.text_len), (0.7, 6, 4));
     }
 }
