@@ -70,45 +70,28 @@ impl HostBatch {
         let b = self.batch;
         HostBatch {
             batch: hi - lo,
+            size: self.size,
             pixels: rows(&self.pixels, b, lo, hi),
             ids: rows(&self.ids, b, lo, hi),
             mask: rows(&self.mask, b, lo, hi),
+            text_len: self.text_len,
             queries: rows(&self.queries, b, lo, hi),
             targets: rows(&self.targets, b, lo, hi),
-            goal_grid: rows(&self.goal_grid, b, lo, hi),
-            dense_goal: rows(&self.dense_goal, b, lo, hi),
-            semantic: rows(&self.semantic, b, lo, hi),
-            target_class: rows(&self.target_class, b, lo, hi),
-            ..self.clone_weights()
-        }
-    }
-
-    /// The sizes and weights without the data.
-    fn clone_weights(&self) -> HostBatch {
-        HostBatch {
-            batch: self.batch,
-            size: self.size,
-            pixels: Vec::new(),
-            ids: Vec::new(),
-            mask: Vec::new(),
-            text_len: self.text_len,
-            queries: Vec::new(),
-            targets: Vec::new(),
             num_queries: self.num_queries,
-            goal_grid: Vec::new(),
+            goal_grid: rows(&self.goal_grid, b, lo, hi),
             goal_weight: self.goal_weight,
-            dense_goal: Vec::new(),
+            dense_goal: rows(&self.dense_goal, b, lo, hi),
             dense_goal_weight: self.dense_goal_weight,
-            semantic: Vec::new(),
+            semantic: rows(&self.semantic, b, lo, hi),
             semantic_weight: self.semantic_weight,
-            target_class: Vec::new(),
+            target_class: rows(&self.target_class, b, lo, hi),
             target_weight: self.target_weight,
         }
     }
 }
 
 /// Losses of one batch.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct StepStats {
     /// `L_dir + λ·L_mag`.
     pub loss: f64,
@@ -386,16 +369,7 @@ impl TinyTrainer {
         let mut iter = results.into_iter();
         let (mut grads, first, w0) = iter.next().expect("two parts or more");
         let rest: Vec<_> = iter.collect();
-        let mut stats = StepStats {
-            loss: 0.0,
-            loss_dir: 0.0,
-            loss_mag: 0.0,
-            grad_norm: 0.0,
-            loss_goal: 0.0,
-            loss_dense_goal: 0.0,
-            loss_semantic: 0.0,
-            loss_target: 0.0,
-        };
+        let mut stats = StepStats::default();
         for (st, w) in std::iter::once((&first, w0)).chain(rest.iter().map(|(_, st, w)| (st, *w))) {
             stats.loss += w * st.loss;
             stats.loss_dir += w * st.loss_dir;
