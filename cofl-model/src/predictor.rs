@@ -46,6 +46,23 @@ impl HostInput<'_> {
         };
         Ok((img, ids, mask))
     }
+
+    /// The same input without its trailing padding (mask 0). The tiny text encoder and the
+    /// fusion stack mask padded keys and pool over real tokens only, so for them this changes
+    /// nothing but the work (up to floating-point summation order). An input that is all
+    /// padding is kept as it is.
+    fn without_trailing_padding(&self) -> Self {
+        let last = self.mask.iter().rposition(|&m| m != 0.0);
+        let (Some(last), true) = (last, self.mask.len() == self.ids.len()) else {
+            return *self;
+        };
+        let n = last + 1;
+        Self {
+            ids: &self.ids[..n],
+            mask: &self.mask[..n],
+            ..*self
+        }
+    }
 }
 
 /// A model that maps one (image, instruction) to a flow field.
@@ -129,20 +146,23 @@ impl TinyPredictor {
     /// the grid side, for a model with a pixel path (its goal grounder's, when it has one);
     /// `None` without a pixel path.
     pub fn goal_distribution(&self, input: &HostInput<'_>) -> Result<Option<(Vec<f32>, usize)>> {
-        let (img, ids, mask) = input.tensors(&self.device)?;
-        let encoded = self.model.encode(&img, &ids, mask.as_ref())?;
-        let Some(px) = encoded.pixel else {
+        let (img, ids, mask) = input.without_trailing_padding().tensors(&self.device)?;
+        let Some(logits) = self.model.dense_goal_logits(&img, &ids, mask.as_ref())? else {
             return Ok(None);
         };
-        let side = px.query_map.dim(1)?;
-        let p = candle_nn::ops::softmax(&px.goal_logits, candle_core::D::Minus1)?;
+        let cells = logits.dim(1)?;
+        let side = (cells as f64).sqrt().round() as usize;
+        if side * side != cells {
+            candle_core::bail!("{cells} goal cells are not a square grid");
+        }
+        let p = candle_nn::ops::softmax(&logits, candle_core::D::Minus1)?;
         Ok(Some((p.flatten_all()?.to_vec1::<f32>()?, side)))
     }
 }
 
 impl Predictor for TinyPredictor {
     fn field(&self, input: &HostInput<'_>) -> Result<ContextField> {
-        let (img, ids, mask) = input.tensors(&self.device)?;
+        let (img, ids, mask) = input.without_trailing_padding().tensors(&self.device)?;
         let encoded = self.model.encode(&img, &ids, mask.as_ref())?;
         self.model.context_field(&encoded)
     }
@@ -341,6 +361,60 @@ mod tests {
         c.field(&input)?.query(&pts, &mut vc).unwrap();
         assert_ne!(va, vc, "a different seed gives different weights");
         std::fs::remove_dir_all(&dir).ok();
+        Ok(())
+    }
+
+    /// Trailing padding is dropped before the tiny encoders run: the field and the goal
+    /// distribution are those of the padded input (the padded keys are masked out).
+    #[test]
+    fn trailing_padding_changes_nothing() -> Result<()> {
+        let cfg = CoflConfig::tiny();
+        let enc = TinyEncoderConfig {
+            pixel_channels: 8,
+            ..TinyEncoderConfig::tiny()
+        };
+        let p = TinyPredictor::random(&cfg, &enc, 64, 6)?;
+        let pixels: Vec<f32> = (0..3 * 64 * 64)
+            .map(|i| ((i % 13) as f32 / 6.0) - 1.0)
+            .collect();
+        let ids = [4u32, 9, 2, 0, 0, 0, 0, 0];
+        let mask = [1.0f32, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let padded = HostInput {
+            size: 64,
+            pixels: &pixels,
+            ids: &ids,
+            mask: &mask,
+        };
+        let trimmed = padded.without_trailing_padding();
+        assert_eq!((trimmed.ids, trimmed.mask), (&ids[..3], &mask[..3]));
+        // The reference: the model on the padded tensors, as training runs it.
+        let (img, t_ids, t_mask) = padded.tensors(&p.device)?;
+        let full = p.model.encode(&img, &t_ids, t_mask.as_ref())?;
+        let mut reference = p.model.context_field(&full)?;
+        let pts = [[0.1, 0.2], [0.5, 0.5], [0.9, 0.7], [0.3, 0.95]];
+        let (mut want, mut got) = ([[0.0; 2]; 4], [[0.0; 2]; 4]);
+        reference.query(&pts, &mut want).unwrap();
+        p.field(&padded)?.query(&pts, &mut got).unwrap();
+        for (w, g) in want.iter().flatten().zip(got.iter().flatten()) {
+            assert!((w - g).abs() <= 1e-5 * (1.0 + w.abs()), "{w} vs {g}");
+        }
+        let want_goal = candle_nn::ops::softmax(
+            &full.pixel.as_ref().unwrap().goal_logits,
+            candle_core::D::Minus1,
+        )?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
+        let (got_goal, side) = p.goal_distribution(&padded)?.unwrap();
+        assert_eq!((got_goal.len(), side), (want_goal.len(), 16));
+        for (w, g) in want_goal.iter().zip(&got_goal) {
+            assert!((w - g).abs() <= 1e-6, "{w} vs {g}");
+        }
+        // All padding (an empty instruction) is kept whole.
+        let none = HostInput {
+            mask: &[0.0; 8],
+            ..padded
+        };
+        assert_eq!(none.without_trailing_padding().ids.len(), 8);
         Ok(())
     }
 

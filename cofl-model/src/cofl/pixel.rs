@@ -218,6 +218,14 @@ impl PixelHead {
     /// f4: (B, C4, H4, W4) stride-4 CNN features, context: (B, g², d) fused tokens (row-major
     /// over a g × g grid).
     pub fn forward(&self, f4: &Tensor, context: &Tensor) -> Result<PixelOutput> {
+        let maps = self.maps(f4, context)?;
+        let query_map = self.query.forward(&maps.features)?;
+        Ok(PixelOutput { query_map, ..maps })
+    }
+
+    /// [`Self::forward`] without the query map (left empty: a zero-sized tensor): the map P and
+    /// its heads, all that the goal needs.
+    pub fn maps(&self, f4: &Tensor, context: &Tensor) -> Result<PixelOutput> {
         let (b, _, h4, w4) = f4.dims4()?;
         let (_, n, _) = context.dims3()?;
         let g = (n as f64).sqrt().round() as usize;
@@ -236,9 +244,8 @@ impl PixelHead {
             Some(head) => Some(head.forward(&p)?.reshape((b, h4 * w4, ()))?),
             None => None,
         };
-        let query_map = self.query.forward(&p)?;
         Ok(PixelOutput {
-            query_map,
+            query_map: Tensor::zeros((b, h4, w4, 0), p.dtype(), p.device())?,
             goal_logits,
             semantic_logits,
             features: p,

@@ -633,16 +633,8 @@ impl TinyCofl {
             .as_ref()
             .map(|p| p.forward(&stem, &context))
             .transpose()?;
-        if let (Some(seg), Some(px)) = (&self.segment, pixel.as_mut()) {
-            let logits = seg.forward(images)?;
-            let (_, h4, w4, _) = px.features.dims4()?;
-            if logits.dim(1)? != h4 * w4 {
-                candle_core::bail!(
-                    "the segmenter gives {} cells for a {h4}×{w4} pixel path",
-                    logits.dim(1)?
-                );
-            }
-            px.semantic_logits = Some(logits);
+        if let Some(px) = pixel.as_mut() {
+            self.segment_into(images, px)?;
         }
         let (context, target) = match (&self.target, pixel.as_mut()) {
             (Some(t), Some(px)) => {
@@ -665,6 +657,52 @@ impl TinyCofl {
             pixel,
             target,
         })
+    }
+
+    /// The dense goal logits (B, H4·W4) alone, `None` without a pixel path: what
+    /// [`Self::encode`] gives as the pixel path's `goal_logits` (the goal grounder's, when the
+    /// model has one), without the pixel path's query map and the target mask's injections
+    /// into the context, which only the field needs (the grounded pipeline's first stage).
+    pub fn dense_goal_logits(
+        &self,
+        images: &Tensor,
+        ids: &Tensor,
+        mask: Option<&Tensor>,
+    ) -> Result<Option<Tensor>> {
+        let Some(pixel) = &self.pixel else {
+            return Ok(None);
+        };
+        let (zc, pooled) = self.text_encoder.forward(ids, mask)?;
+        let (zv, stem) = self.image_encoder.forward_stages(images, Some(&pooled))?;
+        let context = self.model.context(&zv, &zc, &pooled, mask)?;
+        let mut px = pixel.maps(&stem, &context)?;
+        self.segment_into(images, &mut px)?;
+        match (&self.target, &self.ground) {
+            (Some(t), Some(g)) => {
+                let Some(sem) = &px.semantic_logits else {
+                    candle_core::bail!("the target mask needs the semantic head");
+                };
+                let out = t.forward(&pooled, sem)?;
+                Ok(Some(g.forward(&px.features, &out.mask, &pooled)?))
+            }
+            _ => Ok(Some(px.goal_logits)),
+        }
+    }
+
+    /// With a segmenter, its logits replace the pixel path's semantic logits.
+    fn segment_into(&self, images: &Tensor, px: &mut PixelOutput) -> Result<()> {
+        if let Some(seg) = &self.segment {
+            let logits = seg.forward(images)?;
+            let (_, h4, w4, _) = px.features.dims4()?;
+            if logits.dim(1)? != h4 * w4 {
+                candle_core::bail!(
+                    "the segmenter gives {} cells for a {h4}×{w4} pixel path",
+                    logits.dim(1)?
+                );
+            }
+            px.semantic_logits = Some(logits);
+        }
+        Ok(())
     }
 
     /// The context C (B, grid², d) alone (see [`Self::encode`]).
@@ -764,6 +802,53 @@ mod tests {
             serde_json::from_str(r#"{"pixel_channels": 8, "semantic_classes": 5}"#)
                 .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         assert!(old.segmenter_channels.is_empty());
+        Ok(())
+    }
+
+    /// The goal-only path gives the goal logits of the whole encoding: with the pixel head's
+    /// goal, and with a segmenter, target mask and goal grounder.
+    #[test]
+    fn dense_goal_logits_are_those_of_the_encoding() -> Result<()> {
+        use candle_nn::VarMap;
+        let dev = Device::Cpu;
+        let cfg = CoflConfig::tiny();
+        let plain = TinyEncoderConfig {
+            pixel_channels: 8,
+            ..TinyEncoderConfig::tiny()
+        };
+        let grounded = TinyEncoderConfig {
+            semantic_classes: 5,
+            target_mask: true,
+            goal_grounder: 4,
+            segmenter_channels: vec![4, 6, 8],
+            ..plain.clone()
+        };
+        let images = Tensor::randn(0f32, 1.0, (2, 3, 32, 32), &dev)?;
+        let ids = Tensor::new(&[[1u32, 2, 3], [4, 5, 0]], &dev)?;
+        let mask = Tensor::new(&[[1f32, 1., 1.], [1., 1., 0.]], &dev)?;
+        for enc in [&plain, &grounded] {
+            let vm = VarMap::new();
+            let model = TinyCofl::new(&cfg, enc, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+            let want = model
+                .encode(&images, &ids, Some(&mask))?
+                .pixel
+                .expect("pixel path");
+            let got = model
+                .dense_goal_logits(&images, &ids, Some(&mask))?
+                .expect("goal logits");
+            let diff = (got - &want.goal_logits)?
+                .abs()?
+                .max_all()?
+                .to_scalar::<f32>()?;
+            assert!(diff <= 1e-6, "{diff}");
+        }
+        let vm = VarMap::new();
+        let model = TinyCofl::new(
+            &cfg,
+            &TinyEncoderConfig::tiny(),
+            VarBuilder::from_varmap(&vm, DType::F32, &dev),
+        )?;
+        assert!(model.dense_goal_logits(&images, &ids, None)?.is_none());
         Ok(())
     }
 
