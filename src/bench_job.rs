@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 
 use cofl_model::cofl::ContextField;
-use cofl_model::predictor::{HostInput, PaperPredictor, Predictor};
+use cofl_model::predictor::{HostInput, PaperPredictor, Predictor, on_pool};
 use cofl_rollout::{DenseGrid, LazyGrid, RolloutParams, rollout};
 
 use crate::checkpoint::{Checkpoint, model_pixels};
@@ -118,7 +118,7 @@ pub fn machine() -> String {
 
 fn measure(
     config: &str,
-    field: &dyn Fn() -> Result<ContextField>,
+    field: &(dyn Fn() -> Result<ContextField> + Sync),
     job: &BenchJob,
     repeat: usize,
     rows: &mut Vec<BenchRow>,
@@ -129,19 +129,24 @@ fn measure(
             let (mut nodes, mut batches) = (0, 0);
             // One untimed warm-up, then the timed repetitions.
             for rep in 0..=repeat.max(1) {
+                // The whole trajectory in one hand-over to rayon's pool, as `cofl eval` runs
+                // it (see `on_pool`); the hand-over is timed.
                 let t0 = Instant::now();
-                let mut base = field()?;
-                let t1 = Instant::now();
-                if dense {
-                    let mut grid = DenseGrid::new(&mut base, g)?;
-                    rollout(&mut grid, &[job.start], &job.rollout)?;
-                    (nodes, batches) = (grid.evaluated_nodes(), 1);
-                } else {
-                    let mut grid = LazyGrid::new(base, g)?.with_halo(job.halo);
-                    rollout(&mut grid, &[job.start], &job.rollout)?;
-                    (nodes, batches) = (grid.evaluated_nodes(), grid.batches());
-                }
-                let t2 = Instant::now();
+                let (t1, t2);
+                (t1, t2, nodes, batches) = on_pool(|| -> Result<_> {
+                    let mut base = field()?;
+                    let t1 = Instant::now();
+                    let (nodes, batches) = if dense {
+                        let mut grid = DenseGrid::new(&mut base, g)?;
+                        rollout(&mut grid, &[job.start], &job.rollout)?;
+                        (grid.evaluated_nodes(), 1)
+                    } else {
+                        let mut grid = LazyGrid::new(base, g)?.with_halo(job.halo);
+                        rollout(&mut grid, &[job.start], &job.rollout)?;
+                        (grid.evaluated_nodes(), grid.batches())
+                    };
+                    Ok((t1, Instant::now(), nodes, batches))
+                })?;
                 if rep > 0 {
                     tot.push((t2 - t0).as_secs_f64() * 1e3);
                     ctx.push((t1 - t0).as_secs_f64() * 1e3);

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Result, bail};
+use cofl_model::predictor::on_pool;
 use serde::Serialize;
 
 use cofl_rollout::{DenseGrid, RolloutParams, check_starts, rollout};
@@ -91,17 +92,21 @@ pub fn run_navigate(job: &NavigateJob) -> Result<NavigateReport> {
     let mut result = None;
     for _ in 0..job.repeat.max(1) {
         let t0 = Instant::now();
-        let base = ckpt.field(&image, &job.instruction)?;
-        let t1 = Instant::now();
-        let (traj, nodes, base) = if job.dense {
-            let mut base = base;
-            let mut grid = DenseGrid::new(&mut base, job.grid)?;
-            let traj = rollout(&mut grid, &job.starts, &job.rollout)?;
-            (traj, grid.evaluated_nodes(), base)
-        } else {
-            let r = lazy_rollout(base, &job.starts, job.grid, job.halo, &job.rollout)?;
-            (r.trajectories, r.evaluated_nodes, r.field)
-        };
+        // One hand-over to rayon's pool for the context and the rollout (see `on_pool`).
+        let (t1, traj, nodes, base) = on_pool(|| -> Result<_> {
+            let base = ckpt.field(&image, &job.instruction)?;
+            let t1 = Instant::now();
+            let (traj, nodes, base) = if job.dense {
+                let mut base = base;
+                let mut grid = DenseGrid::new(&mut base, job.grid)?;
+                let traj = rollout(&mut grid, &job.starts, &job.rollout)?;
+                (traj, grid.evaluated_nodes(), base)
+            } else {
+                let r = lazy_rollout(base, &job.starts, job.grid, job.halo, &job.rollout)?;
+                (r.trajectories, r.evaluated_nodes, r.field)
+            };
+            Ok((t1, traj, nodes, base))
+        })?;
         let t2 = Instant::now();
         ctx_t.push((t1 - t0).as_secs_f64() * 1e3);
         roll_t.push((t2 - t1).as_secs_f64() * 1e3);

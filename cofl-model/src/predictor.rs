@@ -14,6 +14,14 @@ use crate::cofl::{CoflConfig, CoflModel, ContextField, TinyCofl, TinyEncoderConf
 use crate::cofl::{frozen_var_builder, seeded_var_builder};
 use crate::siglip::{SiglipConfig, SiglipModel, preprocess_image};
 
+/// Runs `f` on a worker of rayon's global pool (the caller waits once). Inference calls made
+/// from outside the pool — a trajectory's context and all its field queries — are fastest
+/// inside one such call: Candle's CPU ops then hand no work between threads (see the
+/// predictors' and [`ContextField`]'s own use of it, which is free inside).
+pub fn on_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+    crate::nn::fused::on_pool(f)
+}
+
 /// One (image, instruction) in host memory.
 #[derive(Debug, Clone, Copy)]
 pub struct HostInput<'a> {
@@ -147,7 +155,8 @@ impl TinyPredictor {
     /// `None` without a pixel path.
     pub fn goal_distribution(&self, input: &HostInput<'_>) -> Result<Option<(Vec<f32>, usize)>> {
         let (img, ids, mask) = input.without_trailing_padding().tensors(&self.device)?;
-        let Some(logits) = self.model.dense_goal_logits(&img, &ids, mask.as_ref())? else {
+        let logits = on_pool(|| self.model.dense_goal_logits(&img, &ids, mask.as_ref()))?;
+        let Some(logits) = logits else {
             return Ok(None);
         };
         let cells = logits.dim(1)?;
@@ -163,8 +172,10 @@ impl TinyPredictor {
 impl Predictor for TinyPredictor {
     fn field(&self, input: &HostInput<'_>) -> Result<ContextField> {
         let (img, ids, mask) = input.without_trailing_padding().tensors(&self.device)?;
-        let encoded = self.model.encode(&img, &ids, mask.as_ref())?;
-        self.model.context_field(&encoded)
+        on_pool(|| {
+            let encoded = self.model.encode(&img, &ids, mask.as_ref())?;
+            self.model.context_field(&encoded)
+        })
     }
 
     fn image_size(&self) -> usize {

@@ -2,6 +2,8 @@
 
 use std::time::Instant;
 
+use cofl_model::predictor::on_pool;
+
 use anyhow::Result;
 use cofl_rollout::{DenseGrid, FlowField, lazy_rollout};
 
@@ -56,14 +58,18 @@ impl Method for CoflMethod<'_> {
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
         self.last_goal = None;
-        if let Some(grounded) = self.checkpoint.model::<GroundedModel>() {
-            let (field, goal) = grounded.field_and_goal(&ep.image, &ep.instruction)?;
-            let out = roll_out_field(field, ep, &self.settings, t)?;
-            self.last_goal = Some(goal);
-            return Ok(out);
-        }
-        let field = self.checkpoint.field(&ep.image, &ep.instruction)?;
-        roll_out_field(field, ep, &self.settings, t)
+        let (checkpoint, settings) = (&self.checkpoint, &self.settings);
+        // One hand-over to rayon's pool for the whole trajectory (see `on_pool`).
+        let (out, goal) = on_pool(|| -> Result<_> {
+            if let Some(grounded) = checkpoint.model::<GroundedModel>() {
+                let (field, goal) = grounded.field_and_goal(&ep.image, &ep.instruction)?;
+                return Ok((roll_out_field(field, ep, settings, t)?, Some(goal)));
+            }
+            let field = checkpoint.field(&ep.image, &ep.instruction)?;
+            Ok((roll_out_field(field, ep, settings, t)?, None))
+        })?;
+        self.last_goal = goal;
+        Ok(out)
     }
     fn predicted_goal(&self) -> Option<&PredictedGoal> {
         self.last_goal.as_ref()

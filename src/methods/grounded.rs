@@ -10,6 +10,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use cofl_model::predictor::on_pool;
+
 use anyhow::{Context, Result};
 use serde::Deserialize;
 
@@ -110,17 +112,21 @@ impl Method for Grounded<'_> {
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
         self.last_goal = None;
-        let goal = predict_goal(
-            &self.grounder,
-            &ep.image,
-            &ep.instruction,
-            self.cells,
-            self.rule,
-        )?;
-        let field = self
-            .hinted
-            .field(&paint_goal(&ep.image, &goal), &ep.instruction)?;
-        let out = roll_out_field(field, ep, &self.settings, t)?;
+        // One hand-over to rayon's pool for the whole trajectory (see `on_pool`).
+        let (goal, out) = on_pool(|| -> Result<_> {
+            let goal = predict_goal(
+                &self.grounder,
+                &ep.image,
+                &ep.instruction,
+                self.cells,
+                self.rule,
+            )?;
+            let field = self
+                .hinted
+                .field(&paint_goal(&ep.image, &goal), &ep.instruction)?;
+            let out = roll_out_field(field, ep, &self.settings, t)?;
+            Ok((goal, out))
+        })?;
         self.last_goal = Some(goal);
         Ok(out)
     }

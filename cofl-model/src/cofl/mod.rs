@@ -974,8 +974,8 @@ impl FlowField for ContextField {
         if points.is_empty() {
             return Ok(());
         }
-        let v = self
-            .velocities(points, self.prepared.context.device())
+        let device = self.prepared.context.device().clone();
+        let v = fused::on_pool(|| self.velocities(points, &device))
             .map_err(|e| RolloutError::Field(Box::new(e)))?;
         out.copy_from_slice(&v);
         Ok(())

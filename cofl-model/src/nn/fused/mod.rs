@@ -96,11 +96,14 @@ fn kernel_threads() -> usize {
     }
 }
 
-/// Runs `f` on a worker of rayon's pool (the calling thread waits once), so that the fused
-/// kernels' parallel parts inside it are handed between workers that are already awake instead
-/// of waking the pool from outside for every operation.
+/// Runs `f` on a worker of rayon's pool (the calling thread waits once), so that the parallel
+/// parts inside it — the fused kernels', and those of Candle's own CPU ops (LayerNorm, softmax),
+/// which split their rows with rayon whatever the thread count — run on a worker that is
+/// already awake instead of each waking the pool from outside and waiting for it. With one
+/// thread they then run in place; from outside, every such op costs two thread hand-overs,
+/// which on an otherwise idle machine doubled the tiny pipeline's latency (BENCHMARKS.md).
 pub(crate) fn on_pool<T: Send>(f: impl FnOnce() -> T + Send) -> T {
-    if kernel_threads() > 1 && rayon::current_thread_index().is_none() {
+    if rayon::current_thread_index().is_none() {
         rayon::scope(|_| f())
     } else {
         f()
