@@ -9,14 +9,16 @@
 
 #![allow(clippy::unwrap_used)] // a bench on fixed, valid input
 
+mod common;
+
 use std::hint::black_box;
 use std::time::Duration;
 
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use cofl_model::cofl::Activation;
+use cofl_model::cofl::TinyEncoderConfig;
 use cofl_model::cofl::segment::Segmenter;
-use cofl_model::cofl::{CoflConfig, TinyEncoderConfig};
 use cofl_model::nn::conv::{Conv, Im2Col};
 use cofl_model::predictor::{HostInput, Predictor, TinyPredictor};
 use cofl_rollout::FlowField;
@@ -90,27 +92,11 @@ fn bench(c: &mut Criterion) {
 }
 
 /// The shipped pipeline's two models (random weights, the shipped sizes): the hinted field's
-/// context, the grounder's goal distribution without and with the segmenter, an instruction of
-/// 8 tokens padded to 32 and the same 8 tokens unpadded.
+/// context, the grounder's goal distribution without and with the segmenter (an instruction of
+/// 8 tokens padded to 32, as the tokenizer gives it), and the field's queries by batch size.
 fn pipeline(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>) {
-    let cfg = CoflConfig {
-        hidden_size: 128,
-        intermediate_size: 512,
-        vision_hidden_size: 128,
-        text_hidden_size: 128,
-        magnitude_hidden_sizes: vec![64],
-        direction_hidden_sizes: vec![64],
-        hidden_act: Activation::Relu,
-        head_act: Activation::Relu,
-        ..CoflConfig::tiny()
-    };
-    let hinted = TinyEncoderConfig {
-        vocab_size: 123,
-        text_intermediate_size: 512,
-        hidden_act: Activation::Relu,
-        goal_head: true,
-        ..TinyEncoderConfig::tiny()
-    };
+    let cfg = common::field_config();
+    let hinted = common::field_encoders(123);
     let grounder = TinyEncoderConfig {
         pixel_channels: 32,
         semantic_classes: 42,
@@ -127,15 +113,15 @@ fn pipeline(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::Wa
         .collect();
     let padded: Vec<u32> = (0..32).map(|i| if i < 8 { 5 + i } else { 0 }).collect();
     let mask: Vec<f32> = (0..32).map(|i| if i < 8 { 1.0 } else { 0.0 }).collect();
-    let input = |n: usize| HostInput {
+    let input = HostInput {
         size: 128,
         pixels: &pixels,
-        ids: &padded[..n],
-        mask: &mask[..n],
+        ids: &padded,
+        mask: &mask,
     };
     let h = TinyPredictor::random(&cfg, &hinted, 128, 1).unwrap();
     // The lazy rollout's field queries: a few new grid nodes per call.
-    let mut field = h.field(&input(8)).unwrap();
+    let mut field = h.field(&input).unwrap();
     for q in [1usize, 2, 4, 6, 8, 16, 100] {
         let pts: Vec<[f64; 2]> = (0..q)
             .map(|i| [(i as f64 * 0.37) % 1.0, (i as f64 * 0.61) % 1.0])
@@ -145,18 +131,14 @@ fn pipeline(group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::Wa
             bch.iter(|| field.query(black_box(&pts), &mut out).unwrap())
         });
     }
-    for n in [32, 8] {
-        group.bench_function(format!("pipeline/hinted_context/text{n}"), |bch| {
-            bch.iter(|| black_box(h.field(&input(n)).unwrap()))
-        });
-    }
+    group.bench_function("pipeline/hinted_context", |bch| {
+        bch.iter(|| black_box(h.field(&input).unwrap()))
+    });
     for (name, enc) in [("grounder", &grounder), ("grounder_segmenter", &segmented)] {
         let g = TinyPredictor::random(&cfg, enc, 128, 2).unwrap();
-        for n in [32, 8] {
-            group.bench_function(format!("pipeline/{name}_goal/text{n}"), |bch| {
-                bch.iter(|| black_box(g.goal_distribution(&input(n)).unwrap()))
-            });
-        }
+        group.bench_function(format!("pipeline/{name}_goal"), |bch| {
+            bch.iter(|| black_box(g.goal_distribution(&input).unwrap()))
+        });
     }
 }
 

@@ -28,10 +28,11 @@
 
 #![allow(clippy::unwrap_used)] // a bench on fixed, valid input
 
+mod common;
+
 use std::hint::black_box;
 use std::time::Duration;
 
-use cofl_model::cofl::{Activation, CoflConfig, TinyEncoderConfig};
 use cofl_model::optim::AdamWConfig;
 use cofl_model::tiny_trainer::{HostBatch, TinyTrainer};
 use criterion::{Criterion, SamplingMode};
@@ -63,51 +64,6 @@ fn as_cofl_train() {
         if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
             std::env::set_var("CANDLE_NUM_THREADS", "1");
         }
-    }
-}
-
-/// `[model]` of hinted-more.toml.
-fn model_config() -> CoflConfig {
-    CoflConfig {
-        hidden_size: 128,
-        num_fusion_layers: 2,
-        num_decoder_layers: 1,
-        num_attention_heads: 4,
-        intermediate_size: 512,
-        vision_hidden_size: 128,
-        text_hidden_size: 128,
-        num_fourier_features: 32,
-        fourier_scale: 3.0,
-        magnitude_hidden_sizes: vec![64],
-        direction_hidden_sizes: vec![64],
-        hidden_act: Activation::Relu,
-        head_act: Activation::Relu,
-        layer_norm_eps: 1e-5,
-        eps: 1e-6,
-        loss_lambda: 1.0,
-        magnitude_relative_floor: None,
-        magnitude_log_weight: 0.3,
-        magnitude_log_offset: 0.02,
-        query_self_attention: false,
-    }
-}
-
-/// `[encoders]` of hinted-more.toml (every other key at the tiny default: no residual blocks,
-/// FiLM, pixel path, target mask, grounder or segmenter), with the dataset's vocabulary.
-fn encoder_config() -> TinyEncoderConfig {
-    TinyEncoderConfig {
-        cnn_channels: vec![32, 64],
-        cnn_blocks: 0,
-        grid_size: 8,
-        vocab_size: VOCAB,
-        max_text_len: TEXT,
-        num_text_layers: 1,
-        num_text_heads: 4,
-        text_intermediate_size: 512,
-        hidden_act: Activation::Relu,
-        layer_norm_eps: 1e-5,
-        goal_head: true,
-        ..TinyEncoderConfig::tiny()
     }
 }
 
@@ -223,7 +179,13 @@ fn bench(c: &mut Criterion) {
         eps: 1e-8,
         weight_decay: 1e-5,
     };
-    let mut trainer = TinyTrainer::new(&model_config(), &encoder_config(), optim, 13).unwrap();
+    let mut trainer = TinyTrainer::new(
+        &common::field_config(),
+        &common::field_encoders(VOCAB),
+        optim,
+        13,
+    )
+    .unwrap();
     eprintln!("{}", trainer.model().summary());
     eprintln!("rust parameters: {}", trainer.param_count());
     eprintln!(
