@@ -127,10 +127,11 @@ def main():
                     default="default", help="torch.optim.AdamW implementation")
     ap.add_argument("--no-check", action="store_true",
                     help="skip the check that the PyTorch model trains")
+    ap.add_argument("--bench-exe", help="an already built tiny_train bench (skips the cargo build)")
     args = ap.parse_args()
     threads = [int(t) for t in args.threads.split(",")]
 
-    exe = build_bench()
+    exe = args.bench_exe or build_bench()
     if not args.no_check:
         check(exe, max(threads))
 
