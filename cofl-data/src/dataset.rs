@@ -83,6 +83,7 @@ impl Default for SynthConfig {
 
 /// A shard `K/N`: the scenes `i` with `i mod N == K`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Shard {
     /// `K`, 0-based.
     pub index: usize,
@@ -114,8 +115,9 @@ impl Shard {
     }
 }
 
-/// One sample as stored in `samples.jsonl`.
+/// One sample as stored in `samples.jsonl` (unknown keys are refused, naming the file and line).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SampleRecord {
     /// `scene/view/k`.
     pub id: String,
@@ -158,6 +160,7 @@ pub struct SampleRecord {
 
 /// Counts of a dataset or split (the paper's Table II columns).
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Counts {
     /// Scenes.
     pub scenes: usize,
@@ -169,8 +172,9 @@ pub struct Counts {
     pub samples: usize,
 }
 
-/// `manifest.json`.
+/// `manifest.json` (unknown keys are refused, naming the file).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Manifest {
     /// Always [`FORMAT`].
     pub format: String,
@@ -199,6 +203,7 @@ pub struct Manifest {
 /// How scenes are assigned to splits: scene `id` is in `val` when a hash of (`seed`, `id`) falls
 /// below `val_fraction` — scene-wise, and independent of sharding and of the other scenes.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SplitRule {
     /// Seed of the hash.
     pub seed: u64,
@@ -383,9 +388,9 @@ pub fn synth(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Manifest> {
     validate_config(cfg)?;
+    check_compatible(root, cfg, shard)?;
     fs::create_dir_all(root.join("scenes")).map_err(|e| io_err(root, e))?;
-    check_compatible(root, cfg)?;
-    record_generator(root, cfg)?;
+    record_generator(root, cfg, shard)?;
     remove_stale_stages(&root.join("scenes"))?;
     let indices = shard.scenes(cfg.scenes);
     let total = indices.len();
@@ -432,38 +437,159 @@ pub const MAX_OBLIQUE_VIEWS: usize = 63;
 /// Largest number of samples per view (`samples.per_view`, `--samples-per-view`).
 pub const MAX_SAMPLES_PER_VIEW: usize = 64;
 
+/// Most rooms per synthesised scene (`scene.min_rooms`, `scene.max_rooms`).
+pub const MAX_ROOMS: usize = 64;
+
+impl SynthConfig {
+    /// Check every key: sizes against their limits, probabilities in `[0, 1]`, lengths positive
+    /// and bounded, every `min ≤ max`; the error is one line naming the key (`scene.min_rooms`).
+    pub fn validate(&self) -> Result<()> {
+        validate_config(self)
+    }
+}
+
 fn validate_config(cfg: &SynthConfig) -> Result<()> {
-    if !(1..=MAX_SCENES).contains(&cfg.scenes) {
-        return Err(DataError::Config(format!(
-            "scenes = {} must be in [1, {MAX_SCENES}]",
-            cfg.scenes
-        )));
-    }
+    let bad = |m: String| Err(DataError::Config(m));
+    let whole = |k: &str, v: usize, lo: usize, hi: usize| -> Result<()> {
+        if (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            bad(format!(
+                "{k} = {v}: expected a whole number in [{lo}, {hi}]"
+            ))
+        }
+    };
+    let real = |k: &str, v: f64, lo: f64, hi: f64| -> Result<()> {
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            bad(format!(
+                "{k} = {v}: expected a finite number in [{lo}, {hi}]"
+            ))
+        }
+    };
+    let pair = |lo_k: &str, lo: f64, hi_k: &str, hi: f64, min: f64, max: f64| -> Result<()> {
+        real(lo_k, lo, min, max)?;
+        real(hi_k, hi, lo, max).map_err(|_| {
+            DataError::Config(format!(
+                "{hi_k} = {hi}: expected a finite number in [{lo_k} = {lo}, {max}]"
+            ))
+        })
+    };
+    whole("scenes", cfg.scenes, 1, MAX_SCENES)?;
     let (lo, hi) = VIEW_SIZE_RANGE;
-    if !(lo..=hi).contains(&cfg.render.size) {
-        return Err(DataError::Config(format!(
-            "render.size = {} must be in [{lo}, {hi}] pixels",
-            cfg.render.size
-        )));
-    }
-    if cfg.render.oblique_views > MAX_OBLIQUE_VIEWS {
-        return Err(DataError::Config(format!(
-            "render.oblique_views = {} must be at most {MAX_OBLIQUE_VIEWS}",
-            cfg.render.oblique_views
-        )));
-    }
-    if !(1..=MAX_SAMPLES_PER_VIEW).contains(&cfg.samples.per_view) {
-        return Err(DataError::Config(format!(
-            "samples.per_view = {} must be in [1, {MAX_SAMPLES_PER_VIEW}]",
-            cfg.samples.per_view
-        )));
-    }
-    if !(0.0..=1.0).contains(&cfg.val_fraction) {
-        return Err(DataError::Config(format!(
-            "val_fraction {} is not in [0, 1]",
-            cfg.val_fraction
-        )));
-    }
+    whole(
+        "render.size",
+        cfg.render.size as usize,
+        lo as usize,
+        hi as usize,
+    )?;
+    whole(
+        "render.oblique_views",
+        cfg.render.oblique_views,
+        0,
+        MAX_OBLIQUE_VIEWS,
+    )?;
+    whole(
+        "samples.per_view",
+        cfg.samples.per_view,
+        1,
+        MAX_SAMPLES_PER_VIEW,
+    )?;
+    real("val_fraction", cfg.val_fraction, 0.0, 1.0)?;
+    real("region_margin_m", cfg.region_margin_m, 0.0, 10.0)?;
+    let s = &cfg.scene;
+    whole("scene.min_rooms", s.min_rooms, 1, MAX_ROOMS)?;
+    whole("scene.max_rooms", s.max_rooms, s.min_rooms, MAX_ROOMS).map_err(|_| {
+        DataError::Config(format!(
+            "scene.max_rooms = {}: expected a whole number in [scene.min_rooms = {}, {MAX_ROOMS}]",
+            s.max_rooms, s.min_rooms
+        ))
+    })?;
+    let side = crate::render::MAX_SCENE_SIDE_M;
+    pair(
+        "scene.min_size_m",
+        s.min_size_m,
+        "scene.max_size_m",
+        s.max_size_m,
+        1.0,
+        side,
+    )?;
+    real(
+        "scene.min_room_side_m",
+        s.min_room_side_m,
+        0.5,
+        s.max_size_m,
+    )?;
+    pair(
+        "scene.wall_thickness_min_m",
+        s.wall_thickness_min_m,
+        "scene.wall_thickness_max_m",
+        s.wall_thickness_max_m,
+        0.01,
+        2.0,
+    )?;
+    real("scene.wall_height_m", s.wall_height_m, 0.1, 20.0)?;
+    pair(
+        "scene.door_width_min_m",
+        s.door_width_min_m,
+        "scene.door_width_max_m",
+        s.door_width_max_m,
+        0.1,
+        10.0,
+    )?;
+    real("scene.door_clear_m", s.door_clear_m, 0.0, 10.0)?;
+    real("scene.corridor_prob", s.corridor_prob, 0.0, 1.0)?;
+    pair(
+        "scene.corridor_width_min_m",
+        s.corridor_width_min_m,
+        "scene.corridor_width_max_m",
+        s.corridor_width_max_m,
+        0.1,
+        10.0,
+    )?;
+    real("scene.extra_door_prob", s.extra_door_prob, 0.0, 1.0)?;
+    real("scene.furniture_density", s.furniture_density, 0.0, 4.0)?;
+    real("scene.clearance_m", s.clearance_m, 0.0, 10.0)?;
+    real("scene.path_width_m", s.path_width_m, 0.0, 10.0)?;
+    real("scene.px_per_m", s.px_per_m, 1.0, 1000.0)?;
+    let h = &cfg.heightfield;
+    real("heightfield.px_per_m", h.px_per_m, 1.0, 500.0)?;
+    real("heightfield.wall_cut_height", h.wall_cut_height, 0.0, 20.0)?;
+    real(
+        "heightfield.ambient_occlusion",
+        h.ambient_occlusion,
+        0.0,
+        10.0,
+    )?;
+    crate::render::check_scene_extent(
+        "scene.max_size_m, heightfield.px_per_m: ",
+        s.max_size_m,
+        s.max_size_m,
+        h.px_per_m,
+    )
+    .map_err(DataError::Config)?;
+    let r = &cfg.render;
+    let [p0, p1] = r.pitch_range_deg;
+    pair(
+        "render.pitch_range_deg[0]",
+        p0,
+        "render.pitch_range_deg[1]",
+        p1,
+        1.0,
+        90.0,
+    )?;
+    real("render.fov_deg", r.fov_deg, 1.0, 170.0)?;
+    real("render.topdown_fov_deg", r.topdown_fov_deg, 1.0, 170.0)?;
+    real("render.difficulty", r.difficulty, 0.0, 1.0)?;
+    let sm = &cfg.samples;
+    real("samples.side_probability", sm.side_probability, 0.0, 1.0)?;
+    whole(
+        "samples.min_target_pixels",
+        sm.min_target_pixels,
+        0,
+        (hi as usize) * (hi as usize),
+    )?;
     cfg.samples.annotate.validate()?;
     Ok(())
 }
@@ -471,34 +597,54 @@ fn validate_config(cfg: &SynthConfig) -> Result<()> {
 /// The generator configuration of an unfinished synthesis, written before its first scene.
 const GENERATOR_FILE: &str = "generator.json";
 
-/// Record `cfg` in `root/generator.json` before the first scene is written (removed once the
-/// synthesis finishes and the manifest records it), or — when a
-/// synthesis was started there before and did not finish — refuse a different configuration, so
-/// that a resumed synthesis never mixes scenes of two generators (the manifest only exists once
-/// one finished).
-fn record_generator(root: &Path, cfg: &SynthConfig) -> Result<()> {
+/// `generator.json`: the configuration and shard of an unfinished synthesis.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GeneratorRecord {
+    generator: SynthConfig,
+    shard: Option<Shard>,
+}
+
+/// Whether two configurations generate the same scenes (the scene count and the validation
+/// fraction may change between invocations: a dataset can be extended).
+fn same_generator(a: &SynthConfig, b: &SynthConfig) -> bool {
+    a.seed == b.seed
+        && a.scene == b.scene
+        && a.heightfield == b.heightfield
+        && a.render == b.render
+        && a.samples == b.samples
+}
+
+fn shard_name(s: Option<Shard>) -> String {
+    s.map_or("the whole dataset".into(), |s| {
+        format!("shard {}/{}", s.index, s.count)
+    })
+}
+
+/// Read `generator.json` (also in its older form, the bare configuration without a shard).
+fn read_generator(path: &Path) -> Result<(SynthConfig, Option<Option<Shard>>)> {
+    let text = fs::read_to_string(path).map_err(|e| io_err(path, e))?;
+    if let Ok(r) = serde_json::from_str::<GeneratorRecord>(&text) {
+        return Ok((r.generator, Some(r.shard)));
+    }
+    let cfg: SynthConfig =
+        serde_json::from_str(&text).map_err(|e| format_err(path, e.to_string()))?;
+    Ok((cfg, None))
+}
+
+/// Record `cfg` and `shard` in `root/generator.json` before the first scene is written (removed
+/// once the synthesis finishes and the manifest records them); [`check_compatible`] has already
+/// refused a directory started with another generator or shard.
+fn record_generator(root: &Path, cfg: &SynthConfig, shard: Shard) -> Result<()> {
     let path = root.join(GENERATOR_FILE);
     if path.exists() {
-        let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
-        let prev: SynthConfig =
-            serde_json::from_str(&text).map_err(|e| format_err(&path, e.to_string()))?;
-        if prev.seed != cfg.seed
-            || prev.scene != cfg.scene
-            || prev.heightfield != cfg.heightfield
-            || prev.render != cfg.render
-            || prev.samples != cfg.samples
-        {
-            return Err(format_err(
-                &path,
-                format!(
-                    "an unfinished synthesis with another generator configuration (seed {}) is in this directory; use a new --out directory",
-                    prev.seed
-                ),
-            ));
-        }
         return Ok(());
     }
-    let text = serde_json::to_string_pretty(cfg).map_err(|e| io_err(&path, e))?;
+    let rec = GeneratorRecord {
+        generator: cfg.clone(),
+        shard: (shard.count > 1).then_some(shard),
+    };
+    let text = serde_json::to_string_pretty(&rec).map_err(|e| io_err(&path, e))?;
     atomic_write(&path, text.as_bytes())
 }
 
@@ -517,32 +663,86 @@ fn remove_stale_stages(scenes: &Path) -> Result<()> {
         else {
             continue;
         };
-        let alive = pid == std::process::id() || Path::new(&format!("/proc/{pid}")).exists();
-        if !alive {
+        if !crate::outdir::process_alive(pid) {
             fs::remove_dir_all(e.path()).map_err(|err| io_err(&e.path(), err))?;
         }
     }
     Ok(())
 }
 
-/// Refuse to resume into a directory made with a different configuration.
-fn check_compatible(root: &Path, cfg: &SynthConfig) -> Result<()> {
-    let path = root.join("manifest.json");
-    if !path.exists() {
+/// Refuse an output directory that holds a dataset (or scene folders) made by another generator
+/// configuration or another shard, or by `data import`/`data merge` of other data, so that a
+/// resumed synthesis never mixes scenes of two origins. Nothing is created before this check.
+fn check_compatible(root: &Path, cfg: &SynthConfig, shard: Shard) -> Result<()> {
+    let out = |why: String| {
+        DataError::Config(format!(
+            "--out {}: {why}; use a new --out directory",
+            root.display()
+        ))
+    };
+    if !root.exists() {
         return Ok(());
     }
-    let m = read_manifest(root)?;
-    if let Some(g) = &m.generator
-        && (g.seed != cfg.seed
-            || g.scene != cfg.scene
-            || g.heightfield != cfg.heightfield
-            || g.render != cfg.render
-            || g.samples != cfg.samples)
-    {
-        return Err(format_err(
-            &path,
-            "was written with a different generator configuration; use a new --out directory",
-        ));
+    if !root.is_dir() {
+        return Err(out("is not a directory".into()));
+    }
+    let want = (shard.count > 1).then_some(shard);
+    let manifest = root.join("manifest.json");
+    let generator = root.join(GENERATOR_FILE);
+    if manifest.exists() {
+        let m = read_manifest(root)?;
+        match &m.generator {
+            None => {
+                return Err(out(
+                    "holds an imported dataset (manifest.json records no generator)".into(),
+                ));
+            }
+            Some(g) if !same_generator(g, cfg) => {
+                return Err(out(format!(
+                    "holds a dataset made with a different generator configuration (seed {})",
+                    g.seed
+                )));
+            }
+            Some(_) if m.shard != want => {
+                return Err(out(format!(
+                    "holds {} of this generator, not {}",
+                    shard_name(m.shard),
+                    shard_name(want)
+                )));
+            }
+            Some(_) => {}
+        }
+    }
+    if generator.exists() {
+        let (g, s) = read_generator(&generator)?;
+        if !same_generator(&g, cfg) {
+            return Err(out(format!(
+                "holds an unfinished synthesis with a different generator configuration (seed {}, {})",
+                g.seed,
+                generator.display()
+            )));
+        }
+        if let Some(s) = s
+            && s != want
+        {
+            return Err(out(format!(
+                "holds an unfinished synthesis of {}, not {}",
+                shard_name(s),
+                shard_name(want)
+            )));
+        }
+    }
+    if !manifest.exists() && !generator.exists() {
+        let scenes = root.join("scenes");
+        let has_scenes = fs::read_dir(&scenes).is_ok_and(|rd| {
+            rd.flatten()
+                .any(|e| !e.file_name().to_string_lossy().starts_with('.'))
+        });
+        if has_scenes {
+            return Err(out(
+                "holds scene folders but neither manifest.json nor generator.json (scenes of an unknown generator)".into(),
+            ));
+        }
     }
     Ok(())
 }
@@ -669,8 +869,10 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
     fs::rename(&tmp, path).map_err(|e| io_err(path, e))
 }
 
-/// Join shard directories into `out`: copy their scene directories (all shards must share one
-/// generator configuration) and rebuild the manifest as a single run would have written it.
+/// Join the shard directories of one synthesis into the new dataset `out`: every shard `K/N` of
+/// the generator exactly once (all sharing one generator configuration), copied into a stage that
+/// is renamed onto `out` at the end; the manifest is rebuilt as a single run would have written
+/// it. `out` must not exist or be empty: a merge never adds to another dataset.
 pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
     if shards.is_empty() {
         return Err(DataError::Config(
@@ -680,14 +882,53 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
     let mut cfg: Option<SynthConfig> = None;
     let mut rule: Option<SplitRule> = None;
     let mut labels: Option<Vec<LabelEntry>> = None;
+    let mut seen: BTreeMap<usize, &PathBuf> = BTreeMap::new();
+    let mut count: Option<usize> = None;
+    let mut canon: Vec<PathBuf> = Vec::new();
     for dir in shards {
+        let mpath = dir.join("manifest.json");
         let m = read_manifest(dir)?;
+        let c = fs::canonicalize(dir).map_err(|e| io_err(dir, e))?;
+        if canon.contains(&c) {
+            return Err(format_err(dir, "given twice"));
+        }
+        canon.push(c);
+        let Some(sh) = m.shard else {
+            return Err(format_err(
+                &mpath,
+                "records no shard (a whole or imported dataset); merge joins the shards K/N of one synthesis",
+            ));
+        };
+        match count {
+            None => count = Some(sh.count),
+            Some(n) if n == sh.count => {}
+            Some(n) => {
+                return Err(format_err(
+                    &mpath,
+                    format!(
+                        "holds shard {}/{}, but the first shard is of {n}",
+                        sh.index, sh.count
+                    ),
+                ));
+            }
+        }
+        if let Some(prev) = seen.insert(sh.index, dir) {
+            return Err(format_err(
+                &mpath,
+                format!(
+                    "holds shard {}/{}, as {} does",
+                    sh.index,
+                    sh.count,
+                    prev.display()
+                ),
+            ));
+        }
         match &labels {
             None => labels = Some(m.labels.clone()),
             Some(l) if *l == m.labels => {}
             Some(_) => {
                 return Err(format_err(
-                    &dir.join("manifest.json"),
+                    &mpath,
                     "label table differs from the first shard",
                 ));
             }
@@ -697,42 +938,50 @@ pub fn merge(out: &Path, shards: &[PathBuf]) -> Result<Manifest> {
             Some(r) if r == m.split_rule => {}
             Some(_) => {
                 return Err(format_err(
-                    &dir.join("manifest.json"),
+                    &mpath,
                     "split rule differs from the first shard",
                 ));
             }
         }
         match (&cfg, m.generator) {
-            (None, g) => cfg = g,
-            (Some(a), Some(b))
-                if a.seed == b.seed
-                    && a.scene == b.scene
-                    && a.heightfield == b.heightfield
-                    && a.render == b.render
-                    && a.samples == b.samples => {}
+            (None, Some(g)) => cfg = Some(g),
+            (Some(a), Some(b)) if same_generator(a, &b) => {}
             _ => {
                 return Err(format_err(
-                    &dir.join("manifest.json"),
+                    &mpath,
                     "generator configuration differs from the first shard",
                 ));
             }
         }
     }
-    let target = out.join("scenes");
+    let n = count.unwrap_or(1);
+    if let Some(missing) = (0..n).find(|k| !seen.contains_key(k)) {
+        return Err(DataError::Config(format!(
+            "data merge: shard {missing}/{n} is missing ({} of {n} shards given); merge needs every shard of the synthesis",
+            seen.len()
+        )));
+    }
+    let staged = crate::outdir::StagedOut::begin(out, "data merge")?;
+    let target = staged.path().join("scenes");
     fs::create_dir_all(&target).map_err(|e| io_err(&target, e))?;
     for dir in shards {
         let src = dir.join("scenes");
         for e in fs::read_dir(&src).map_err(|e| io_err(&src, e))?.flatten() {
             let name = e.file_name();
-            if name.to_string_lossy().starts_with('.') || target.join(&name).exists() {
+            if name.to_string_lossy().starts_with('.') {
                 continue;
+            }
+            if target.join(&name).exists() {
+                return Err(format_err(&e.path(), "is in two of the shards"));
             }
             copy_dir(&e.path(), &target.join(&name))?;
         }
     }
     let rule = rule.expect("at least one shard was read");
     let labels = LabelMap::new(labels.unwrap_or_default())?;
-    finalize(out, cfg.as_ref(), &labels, rule, None, None)
+    let manifest = finalize(staged.path(), cfg.as_ref(), &labels, rule, None, None)?;
+    staged.commit()?;
+    Ok(manifest)
 }
 
 fn copy_dir(src: &Path, dst: &Path) -> Result<()> {

@@ -30,13 +30,17 @@ use crate::error::{Result, format_err, io_err};
 use crate::loader::read_semantic;
 use crate::samples::{SampleConfig, samples_for_view};
 
-/// One line of `instructions.jsonl`.
+/// One line of `instructions.jsonl` (unknown keys are refused, naming the file and line).
 #[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
 struct InstructionLine {
     image: String,
     instruction: String,
     #[serde(default)]
     start: Option<[f64; 2]>,
+    /// Its 1-based line number in `instructions.jsonl` (for messages).
+    #[serde(skip)]
+    line: usize,
 }
 
 /// What the import did.
@@ -62,6 +66,7 @@ pub fn import(
     val_fraction: f64,
     strict: bool,
 ) -> Result<ImportReport> {
+    let staged = crate::outdir::StagedOut::begin(out, "data import")?;
     let labels = LabelMap::from_tsv_path(&layout.join("labels.tsv"))?;
     let vocab = vocabulary_for(&labels)?;
     let rgb_dir = layout.join("rgb");
@@ -84,8 +89,9 @@ pub fn import(
             .enumerate()
             .filter(|(_, l)| !l.trim().is_empty())
         {
-            let l: InstructionLine = serde_json::from_str(line)
+            let mut l: InstructionLine = serde_json::from_str(line)
                 .map_err(|e| format_err(&ipath, format!("line {}: {e}", i + 1)))?;
+            l.line = i + 1;
             instructions
                 .entry(l.image.trim_end_matches(".png").to_string())
                 .or_default()
@@ -98,7 +104,7 @@ pub fn import(
         let scene = scene_of(name).to_string();
         let result = import_view(
             layout,
-            out,
+            staged.path(),
             name,
             &scene,
             &labels,
@@ -124,7 +130,7 @@ pub fn import(
         ));
     }
     for (scene, records) in &per_scene {
-        let dir = out.join("scenes").join(scene);
+        let dir = staged.path().join("scenes").join(scene);
         let mut text = String::new();
         for r in records {
             text.push_str(&serde_json::to_string(r).map_err(|e| io_err(&dir, e))?);
@@ -133,13 +139,14 @@ pub fn import(
         atomic_write(&dir.join("samples.jsonl"), text.as_bytes())?;
     }
     let manifest = finalize(
-        out,
+        staged.path(),
         None,
         &labels,
         SplitRule { seed, val_fraction },
         None,
         None,
     )?;
+    staged.commit()?;
     Ok(ImportReport { manifest, skipped })
 }
 
@@ -183,14 +190,23 @@ fn import_view(
     let mut samples = Vec::new();
     match lines {
         Some(lines) => {
+            let ipath = layout.join("instructions.jsonl");
             for l in lines {
+                let at = |e: &dyn std::fmt::Display| {
+                    format_err(
+                        &ipath,
+                        format!("line {} ({}): {e}", l.line, sem_path.display()),
+                    )
+                };
                 let (target, meaning) =
-                    target_from_instruction(&semantic.view(), labels, &l.instruction).map_err(
-                        |e| format_err(&sem_path, format!("instruction {:?}: {e}", l.instruction)),
-                    )?;
-                let ann = annotate(&semantic.view(), labels, &target, &cfg.annotate)?;
+                    target_from_instruction(&semantic.view(), labels, &l.instruction)
+                        .map_err(|e| at(&format!("instruction {:?}: {e}", l.instruction)))?;
+                let ann = annotate(&semantic.view(), labels, &target, &cfg.annotate)
+                    .map_err(|e| at(&e))?;
                 let traj = match l.start {
-                    Some(s) => ann.trajectory_from(s, cfg.annotate.points)?,
+                    Some(s) => ann
+                        .trajectory_from(s, cfg.annotate.points)
+                        .map_err(|e| at(&e))?,
                     None => ann.sample_trajectory(&mut rng)?,
                 };
                 let start = [

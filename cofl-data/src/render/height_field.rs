@@ -29,6 +29,36 @@ pub struct HeightFieldConfig {
     pub ambient_occlusion: f64,
 }
 
+/// Largest side of a scene, metres (`scene.max_size_m`, a scene file's `width_m`/`height_m`).
+pub const MAX_SCENE_SIDE_M: f64 = 100.0;
+/// Most cells of a scene's height field (each side × `heightfield.px_per_m`, multiplied).
+pub const MAX_HEIGHTFIELD_CELLS: f64 = 25e6;
+
+/// Check a scene extent `width_m × height_m` against [`MAX_SCENE_SIDE_M`] and, rasterised at
+/// `px_per_m`, [`MAX_HEIGHTFIELD_CELLS`], before any raster is allocated; `what` names the
+/// source (a file, a key) in the error.
+pub fn check_scene_extent(
+    what: &str,
+    width_m: f64,
+    height_m: f64,
+    px_per_m: f64,
+) -> Result<(), String> {
+    for (k, v) in [("width_m", width_m), ("height_m", height_m)] {
+        if !(v.is_finite() && v > 0.0 && v <= MAX_SCENE_SIDE_M) {
+            return Err(format!(
+                "{what}{k} = {v}: expected a finite number in (0, {MAX_SCENE_SIDE_M}] metres"
+            ));
+        }
+    }
+    let cells = (width_m * px_per_m).ceil() * (height_m * px_per_m).ceil();
+    if !(cells.is_finite() && cells <= MAX_HEIGHTFIELD_CELLS) {
+        return Err(format!(
+            "{what}{width_m} x {height_m} m at {px_per_m} cells per metre is {cells} height-field cells, more than {MAX_HEIGHTFIELD_CELLS}"
+        ));
+    }
+    Ok(())
+}
+
 impl Default for HeightFieldConfig {
     fn default() -> Self {
         Self {

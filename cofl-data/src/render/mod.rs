@@ -78,7 +78,9 @@ use serde::{Deserialize, Serialize};
 use crate::scene::Scene;
 
 pub use camera::{Camera, look_at_region, look_at_region_with_margin};
-pub use height_field::{HeightField, HeightFieldConfig};
+pub use height_field::{
+    HeightField, HeightFieldConfig, MAX_HEIGHTFIELD_CELLS, MAX_SCENE_SIDE_M, check_scene_extent,
+};
 pub use shade::{
     colorize_labels, colorize_semantic, hashed_label_color, label_colors, mpcat40_colors,
     parse_hex_color,
