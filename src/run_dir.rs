@@ -166,11 +166,69 @@ pub fn resume_dir(out: &Path, checkpoint: Option<&str>) -> Result<PathBuf> {
                 dir.join(f).display()
             );
         }
+        check_safetensors(&dir.join(f))?;
     }
     if let Some(name) = checkpoint {
         publish_checkpoint(out, name)?;
     }
     Ok(dir)
+}
+
+/// The published checkpoint file that `out` holds (`model.safetensors` or
+/// `optimizer.safetensors`), if any. These are only published after `state.json` commits a
+/// checkpoint, so one without `state.json` means the state was lost: such a run is refused rather
+/// than silently restarted. (A `ckpt-*` directory alone may be the first checkpoint of a run killed
+/// before its commit, and is not a reason to refuse.)
+pub fn orphan_checkpoint(out: &Path) -> Option<String> {
+    REQUIRED
+        .iter()
+        .find(|f| out.join(f).exists())
+        .map(|f| out.join(f).display().to_string())
+}
+
+/// Largest safetensors header read by [`check_safetensors`], bytes.
+const MAX_SAFETENSORS_HEADER: u64 = 100 << 20;
+
+/// Check that `path` is a whole safetensors file (its header parses and its tensors' data ends
+/// exactly at the end of the file), with one error line naming the file: a truncated or foreign
+/// checkpoint file is refused before a trainer reads it.
+pub fn check_safetensors(path: &Path) -> Result<()> {
+    use std::io::Read;
+    let bad =
+        |why: &str| anyhow::anyhow!("{}: not a whole safetensors file ({why})", path.display());
+    let mut f = fs::File::open(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let len = f
+        .metadata()
+        .with_context(|| format!("{}: cannot read", path.display()))?
+        .len();
+    let mut n = [0u8; 8];
+    f.read_exact(&mut n)
+        .map_err(|_| bad("shorter than its header length"))?;
+    let n = u64::from_le_bytes(n);
+    if n > MAX_SAFETENSORS_HEADER || n > len - 8 {
+        return Err(bad("invalid header length"));
+    }
+    let mut header = vec![0u8; n as usize];
+    f.read_exact(&mut header)
+        .map_err(|_| bad("truncated header"))?;
+    let map: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(&header).map_err(|_| bad("unreadable header"))?;
+    let mut end = 0u64;
+    for (name, t) in &map {
+        if name == "__metadata__" {
+            continue;
+        }
+        let stop = t
+            .get("data_offsets")
+            .and_then(|o| o.get(1))
+            .and_then(serde_json::Value::as_u64)
+            .ok_or_else(|| bad("a tensor without data offsets"))?;
+        end = end.max(stop);
+    }
+    if end.checked_add(8 + n) != Some(len) {
+        return Err(bad("truncated tensor data"));
+    }
+    Ok(())
 }
 
 /// Replace `out/best` by a checkpoint written with `write(dir)`: staged, the old one moved
@@ -212,10 +270,17 @@ mod tests {
         d
     }
 
+    /// A whole (tensor-less) safetensors file whose metadata holds `tag`.
+    fn st(tag: &str) -> String {
+        let header = format!("{{\"__metadata__\":{{\"tag\":\"{tag}\"}}}}");
+        let n = (header.len() as u64).to_le_bytes();
+        String::from_utf8(n.to_vec()).unwrap() + &header
+    }
+
     fn write_files(tag: &str) -> impl FnOnce(&Path) -> Result<()> + '_ {
         move |d: &Path| {
             for f in REQUIRED {
-                fs::write(d.join(f), tag)?;
+                fs::write(d.join(f), st(tag))?;
             }
             Ok(())
         }
@@ -253,11 +318,11 @@ mod tests {
         let r = resume_dir(&d, Some(&checkpoint_name(10))).unwrap();
         assert_eq!(
             fs::read_to_string(r.join("model.safetensors")).unwrap(),
-            "a"
+            st("a")
         );
         assert_eq!(
             fs::read_to_string(d.join("model.safetensors")).unwrap(),
-            "a"
+            st("a")
         );
         assert!(
             !d.join(checkpoint_name(20)).exists(),
@@ -268,13 +333,24 @@ mod tests {
         let r = resume_dir(&d, Some(&checkpoint_name(20))).unwrap();
         assert_eq!(
             fs::read_to_string(r.join("optimizer.safetensors")).unwrap(),
-            "b"
+            st("b")
         );
         assert_eq!(
             fs::read_to_string(d.join("optimizer.safetensors")).unwrap(),
-            "b"
+            st("b")
         );
         assert!(!d.join(checkpoint_name(10)).exists());
+        // A truncated checkpoint file is refused, naming it.
+        let opt = d.join(checkpoint_name(20)).join("optimizer.safetensors");
+        let whole = fs::read(&opt).unwrap();
+        fs::write(&opt, &whole[..whole.len() - 3]).unwrap();
+        let e = resume_dir(&d, Some(&checkpoint_name(20)))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("optimizer.safetensors: not a whole"), "{e}");
+        fs::write(&opt, &whole[..5]).unwrap();
+        assert!(resume_dir(&d, Some(&checkpoint_name(20))).is_err());
+        fs::write(&opt, &whole).unwrap();
         // A checkpoint without its optimiser state, or a missing one, is refused.
         fs::remove_file(d.join(checkpoint_name(20)).join("optimizer.safetensors")).unwrap();
         let e = resume_dir(&d, Some(&checkpoint_name(20)))
@@ -292,14 +368,14 @@ mod tests {
         save_best(&d, write_files("2")).unwrap();
         assert_eq!(
             fs::read_to_string(d.join("best/model.safetensors")).unwrap(),
-            "2"
+            st("2")
         );
         // A kill between the two renames: best/ is gone, its old copy aside.
         fs::rename(d.join("best"), d.join(".best-old")).unwrap();
         repair_best(&d).unwrap();
         assert_eq!(
             fs::read_to_string(d.join("best/model.safetensors")).unwrap(),
-            "2"
+            st("2")
         );
         fs::remove_dir_all(&d).unwrap();
     }

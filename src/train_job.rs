@@ -56,9 +56,20 @@ pub struct TrainState {
     pub data: Option<String>,
 }
 
-/// A short description of a dataset that changes when its samples do: counts per split and the
-/// first and last sample ids.
+/// A short description of a dataset that changes when its samples do: counts per split, the
+/// first and last sample ids, and a 64-bit FNV-1a hash of its content (the manifest's generator
+/// record, label table and image size, and every sample record), so that a dataset of the same
+/// size and ids made by another generator (another `--difficulty`, seed, …) differs.
 pub fn data_fingerprint(ds: &Dataset) -> String {
+    format!(
+        "{}; content {:016x}",
+        legacy_fingerprint(ds),
+        content_hash(ds)
+    )
+}
+
+/// The fingerprint of runs written before it held a content hash (counts and first/last ids).
+fn legacy_fingerprint(ds: &Dataset) -> String {
     let s = ds.samples();
     format!(
         "{} samples ({} train, {} val), {} .. {}",
@@ -68,6 +79,29 @@ pub fn data_fingerprint(ds: &Dataset) -> String {
         s.first().map_or("-", |r| r.id.as_str()),
         s.last().map_or("-", |r| r.id.as_str())
     )
+}
+
+fn content_hash(ds: &Dataset) -> u64 {
+    struct Fnv(u64);
+    impl std::io::Write for Fnv {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            for &b in buf {
+                self.0 = (self.0 ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+            }
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    let mut h = Fnv(0xcbf2_9ce4_8422_2325);
+    let m = ds.manifest();
+    // Serialising into a hasher cannot fail (the writer never does, the types are plain data).
+    let _ = serde_json::to_writer(&mut h, &(&m.generator, &m.labels, m.image_size));
+    for r in ds.samples() {
+        let _ = serde_json::to_writer(&mut h, r);
+    }
+    h.0
 }
 
 /// A run to resume: its state and the directory holding its weights and optimiser state.
@@ -274,6 +308,14 @@ where
     crate::run_dir::repair_best(out)?;
     let state_path = out.join("state.json");
     if !state_path.exists() {
+        if let Some(f) = crate::run_dir::orphan_checkpoint(out) {
+            bail!(
+                "{}: missing, but {} holds a checkpoint ({}) without its state; the run cannot resume (restore state.json or use a new --out)",
+                state_path.display(),
+                out.display(),
+                f
+            );
+        }
         return Ok(None);
     }
     let state: TrainState = serde_json::from_str(&std::fs::read_to_string(&state_path)?)
@@ -292,11 +334,14 @@ where
         );
     }
     let now = data_fingerprint(ds);
+    // A run recorded before fingerprints held a content hash is checked on what it recorded.
     if let Some(was) = &state.data
         && *was != now
+        && *was != legacy_fingerprint(ds)
     {
         bail!(
-            "{}: holds a run trained on other data ({was}; this --data has {now}); use a new --out",
+            "--data {}: {} holds a run trained on other data ({was}; this --data has {now}); use a new --out",
+            ds.root().display(),
             out.display()
         );
     }
@@ -598,6 +643,8 @@ impl TrainJob {
                 cfg.siglip = d;
             }
             overrides.apply_loop(&mut cfg.epochs, &mut cfg.batch_size, &mut cfg.seed);
+            let prefix = config.map_or_else(String::new, |p| format!("{}: ", p.display()));
+            crate::presets::validate_sampler(&format!("{prefix}sampler"), &cfg.sampler)?;
             return Ok(PresetConfig::Paper(cfg));
         }
         anyhow::ensure!(
@@ -616,6 +663,9 @@ impl TrainJob {
 
     /// Train (or resume) the run.
     pub fn run(&self) -> Result<TrainReport> {
+        if let Some(k) = self.stop_after {
+            crate::limits::check_range("--stop-after", k, 1, crate::limits::MAX_EPOCHS)?;
+        }
         match &self.config {
             PresetConfig::Tiny(cfg) => {
                 run_train(&self.data, cfg, &self.out, self.progress, self.stop_after)
