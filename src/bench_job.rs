@@ -14,7 +14,7 @@ use cofl_model::predictor::{HostInput, PaperPredictor, Predictor, on_pool};
 use cofl_rollout::{DenseGrid, LazyGrid, RolloutParams, rollout};
 
 use crate::checkpoint::{Checkpoint, model_pixels};
-use crate::io::{read_rgb, write_atomic, write_png};
+use crate::io::read_rgb;
 
 /// The paper's grid sizes.
 pub const PAPER_GRIDS: [usize; 7] = [50, 75, 100, 125, 150, 175, 200];
@@ -171,19 +171,24 @@ pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
     if job.grids.is_empty() {
         bail!("--grids needs at least one size");
     }
-    for &g in &job.grids {
-        crate::limits::check_range("--grids", g, 2, crate::limits::MAX_GRID)?;
-    }
-    if job.checkpoint.is_none() && !job.paper {
-        bail!("nothing to measure: give --checkpoint and/or --paper");
-    }
-    // Every output is checked before the sweep, so a failure leaves nothing behind.
-    if job.out.exists() && !job.out.is_dir() {
+    use crate::limits::{MAX_BENCH_GRIDS, MAX_GRID, MAX_REPEAT, check_range};
+    if job.grids.len() > MAX_BENCH_GRIDS {
         bail!(
-            "{}: exists and is not a directory (--out)",
-            job.out.display()
+            "--grids: {} values, more than the {MAX_BENCH_GRIDS} one sweep may hold",
+            job.grids.len()
         );
     }
+    for &g in &job.grids {
+        check_range("--grids", g, 2, MAX_GRID)?;
+    }
+    check_range("--repeat", job.repeat, 1, MAX_REPEAT)?;
+    if job.checkpoint.is_none() && !job.paper {
+        bail!(
+            "nothing to measure: --no-tiny and --no-paper together leave neither the tiny checkpoint nor the paper configuration (drop one, or give --checkpoint)"
+        );
+    }
+    // Every output is checked before the sweep, so a failure leaves nothing behind.
+    crate::io::check_output("--out", &job.out, true)?;
     if let Some(p) = &job.append {
         check_appendable(p)?;
     }
@@ -228,10 +233,11 @@ pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
     };
     let json = serde_json::to_string_pretty(&report)?;
     let png = plot(&report.rows)?;
-    std::fs::create_dir_all(&job.out)
-        .with_context(|| format!("{}: cannot create (--out)", job.out.display()))?;
-    write_atomic(&job.out.join("bench.json"), json.as_bytes())?;
-    write_png(&job.out.join("bench.png"), &png)?;
+    // bench.json and bench.png are staged, the table appended, and only then are the two moved
+    // into place: a failed append leaves the previous ones.
+    let mut files = crate::io::OutputFiles::new();
+    files.add(&job.out.join("bench.json"), json.as_bytes())?;
+    files.add_png(&job.out.join("bench.png"), &png)?;
     if let Some(p) = &job.append {
         use std::io::Write;
         let mut f = std::fs::OpenOptions::new()
@@ -242,6 +248,7 @@ pub fn run_bench(job: &BenchJob) -> Result<BenchReport> {
         f.write_all(report.markdown.as_bytes())
             .with_context(|| format!("{}: cannot append (--append)", p.display()))?;
     }
+    files.commit()?;
     Ok(report)
 }
 
@@ -260,7 +267,7 @@ fn check_appendable(p: &Path) -> Result<()> {
     }
     match p.parent().filter(|d| !d.as_os_str().is_empty()) {
         Some(d) if !d.is_dir() => bail!("{}: no such directory (--append)", d.display()),
-        _ => Ok(()),
+        _ => crate::io::check_output("--append", p, false),
     }
 }
 

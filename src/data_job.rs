@@ -112,6 +112,9 @@ impl SynthOverrides {
             check_range("--samples-per-view", k, 1, MAX_SAMPLES_PER_VIEW)?;
             cfg.samples.per_view = k;
         }
+        // Every key of the file (the flags above are checked where they are applied).
+        let prefix = path.map_or_else(String::new, |p| format!("{}: ", p.display()));
+        cfg.validate().map_err(|e| anyhow::anyhow!("{prefix}{e}"))?;
         Ok(cfg)
     }
 }
@@ -244,6 +247,8 @@ pub fn stats_markdown(dir: &Path) -> Result<String> {
 /// `cofl data preview`: a contact sheet of `count` samples (evenly spread over the dataset), one
 /// row each: image | semantic map | annotated field | trajectory over the image.
 pub fn run_preview(dir: &Path, out: &Path, count: usize) -> Result<PathBuf> {
+    crate::limits::check_range("--count", count, 1, crate::limits::MAX_PREVIEW_COUNT)?;
+    crate::io::check_output("--out", out, false)?;
     let ds = Arc::new(Dataset::open(dir)?);
     let samples = ds.samples();
     anyhow::ensure!(
@@ -251,7 +256,7 @@ pub fn run_preview(dir: &Path, out: &Path, count: usize) -> Result<PathBuf> {
         "{}: the dataset has no samples",
         dir.display()
     );
-    let count = count.clamp(1, samples.len());
+    let count = count.min(samples.len());
     let picks: Vec<usize> = (0..count).map(|i| i * samples.len() / count).collect();
     let mut rows: Vec<[RgbImage; 4]> = Vec::new();
     for &i in &picks {

@@ -121,12 +121,11 @@ fn synth_into(dir: &Path, scenes: usize, seed: u64, progress: bool) -> Result<()
 
 /// Run the demo.
 pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
-    if job.out.exists() && !job.out.is_dir() {
-        anyhow::bail!(
-            "{}: exists and is not a directory (--out)",
-            job.out.display()
-        );
-    }
+    // demo's own flags are checked before anything is synthesised or created.
+    use crate::limits::{MAX_DEMO_EPISODES, MAX_DEMO_SCENES, check_range};
+    check_range("--scenes", job.scenes, 1, MAX_DEMO_SCENES)?;
+    check_range("--episodes", job.episodes, 1, MAX_DEMO_EPISODES)?;
+    crate::io::check_output("--out", &job.out, true)?;
     // The checkpoint is checked before anything is synthesised or written.
     if !job.train {
         let dir = job

@@ -20,7 +20,7 @@ use cofl_metrics::{
 use crate::checkpoint::Checkpoint;
 use crate::eval_grounding::GroundingScore;
 use crate::eval_regions::{RegionMasks, RegionScores, region_scores};
-use crate::io::{write_atomic, write_png};
+use crate::io::{OutputFiles, check_output};
 use crate::methods::{
     Episode, Method, MethodContext, MethodOptions, MethodOutput, MethodSettings, build_method,
 };
@@ -308,16 +308,16 @@ pub fn run_eval_with(
         bail!("--limit 0: expected at least one episode");
     }
     check_grid(job.settings.grid)?;
-    // Output paths fail before the evaluation runs, not after.
-    for p in job.json.iter().chain(&job.episodes) {
-        check_output_parent(p)?;
+    // Output paths fail before the evaluation runs, not after; nothing is written until every
+    // output is ready (see the end).
+    if let Some(p) = &job.json {
+        check_output("--json", p, false)?;
+    }
+    if let Some(p) = &job.episodes {
+        check_output("--episodes", p, false)?;
     }
     if let Some(dir) = &job.out {
-        if dir.exists() && !dir.is_dir() {
-            bail!("{}: exists and is not a directory (--out)", dir.display());
-        }
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create (--out)", dir.display()))?;
+        check_output("--out", dir, true)?;
     }
     let ds = Dataset::open(&job.data)?;
     let checkpoint = job
@@ -519,23 +519,24 @@ pub fn run_eval_with(
         "head_params": methods.iter().map(|m| (m.name().to_string(), m.head_params())).collect::<BTreeMap<_, _>>(),
         "table": serde_json::from_str::<serde_json::Value>(&table.to_json()?)?,
     });
+    // Every output staged first, then all moved into place together.
+    let mut files = OutputFiles::new();
     if let Some(p) = &job.json {
-        write_atomic(p, serde_json::to_string_pretty(&doc)?.as_bytes())?;
+        files.add(p, serde_json::to_string_pretty(&doc)?.as_bytes())?;
     }
     if let Some(p) = &job.episodes {
-        write_atomic(p, lines.as_bytes())?;
+        files.add(p, lines.as_bytes())?;
     }
     let mut gallery = None;
     if let Some(dir) = &job.out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("{}: cannot create", dir.display()))?;
-        write_atomic(&dir.join("table.md"), table.to_markdown().as_bytes())?;
+        files.add(&dir.join("table.md"), table.to_markdown().as_bytes())?;
         if !gallery_rows.is_empty() {
             let p = dir.join("gallery.png");
-            write_png(&p, &compose(&gallery_rows, 4))?;
+            files.add_png(&p, &compose(&gallery_rows, 4))?;
             gallery = Some(p);
         }
     }
+    files.commit()?;
     Ok(EvalReport {
         table,
         summaries,

@@ -284,6 +284,127 @@ fn staging_path(path: &Path) -> Result<PathBuf> {
     Ok(parent.join(format!(".{name}.partial-{}", std::process::id())))
 }
 
+/// The nearest existing ancestor of `path` (itself excluded), `.` for a bare file name.
+fn nearest_existing_ancestor(path: &Path) -> PathBuf {
+    let mut a = path.parent();
+    while let Some(p) = a {
+        if p.as_os_str().is_empty() {
+            break;
+        }
+        if p.exists() {
+            return p.to_path_buf();
+        }
+        a = p.parent();
+    }
+    PathBuf::from(".")
+}
+
+/// Check, before any work, that `path` can be created or replaced (`flag` names it in the
+/// error): `dir` says whether it is an output directory or file; an existing one must be of that
+/// kind, and its nearest existing ancestor must be a directory this process can write in (probed
+/// with a temporary file, removed at once). Nothing is left behind.
+pub fn check_output(flag: &str, path: &Path, dir: bool) -> Result<()> {
+    if path.exists() {
+        if dir && !path.is_dir() {
+            bail!("{flag} {}: exists and is not a directory", path.display());
+        }
+        if !dir && path.is_dir() {
+            bail!("{flag} {}: is a directory", path.display());
+        }
+    }
+    let at = if dir && path.is_dir() {
+        path.to_path_buf()
+    } else {
+        nearest_existing_ancestor(path)
+    };
+    if !at.is_dir() {
+        bail!(
+            "{flag} {}: {} is not a directory",
+            path.display(),
+            at.display()
+        );
+    }
+    let probe = at.join(format!(".cofl-probe-{}", std::process::id()));
+    match fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+    {
+        Ok(_) => {
+            fs::remove_file(&probe).ok();
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
+        Err(e) => bail!(
+            "{flag} {}: cannot write in {} ({e})",
+            path.display(),
+            at.display()
+        ),
+    }
+}
+
+/// Output files of one command written together: each is staged under a temporary name beside
+/// it by [`OutputFiles::add`] and all are renamed into place by [`OutputFiles::commit`]; dropped
+/// without commit, the staged files are removed and no output is touched.
+#[derive(Debug, Default)]
+pub struct OutputFiles {
+    staged: Vec<(PathBuf, PathBuf)>,
+    committed: bool,
+}
+
+impl OutputFiles {
+    /// No files yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Stage `bytes` for `path` (its parent directories are created).
+    pub fn add(&mut self, path: &Path, bytes: &[u8]) -> Result<()> {
+        let tmp = staging_path(path)?;
+        let tmp = tmp.with_file_name(format!(
+            "{}-{}",
+            tmp.file_name()
+                .map(|n| n.to_string_lossy())
+                .unwrap_or_default(),
+            self.staged.len()
+        ));
+        fs::write(&tmp, bytes).map_err(|e| {
+            fs::remove_file(&tmp).ok();
+            anyhow::anyhow!("{}: cannot write ({e})", path.display())
+        })?;
+        self.staged.push((tmp, path.to_path_buf()));
+        Ok(())
+    }
+
+    /// Stage an RGB image as PNG for `path`.
+    pub fn add_png(&mut self, path: &Path, img: &image::RgbImage) -> Result<()> {
+        let mut buf = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut buf), image::ImageFormat::Png)
+            .with_context(|| format!("{}: cannot encode PNG", path.display()))?;
+        self.add(path, &buf)
+    }
+
+    /// Rename every staged file into place.
+    pub fn commit(mut self) -> Result<()> {
+        for (tmp, dst) in &self.staged {
+            fs::rename(tmp, dst)
+                .with_context(|| format!("{}: cannot move into place", dst.display()))?;
+        }
+        self.committed = true;
+        Ok(())
+    }
+}
+
+impl Drop for OutputFiles {
+    fn drop(&mut self) {
+        if !self.committed {
+            for (tmp, _) in &self.staged {
+                fs::remove_file(tmp).ok();
+            }
+        }
+    }
+}
+
 /// Write `bytes` to `path` atomically (temporary file in the same directory, then rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = staging_path(path)?;

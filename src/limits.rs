@@ -63,6 +63,21 @@ pub const MAX_RH_SEGMENTS: usize = 100;
 /// Most variants `cofl study` trains at once (`--jobs`).
 pub const MAX_STUDY_JOBS: usize = 16;
 
+/// Largest cell grid side of a training query sampler (`sampler.grid`, `val_sampler.grid`).
+pub const MAX_SAMPLER_GRID: usize = 256;
+/// Most repetitions of a timed command (`cofl navigate --repeat`, `cofl bench --repeat`).
+pub const MAX_REPEAT: usize = 10_000;
+/// Most grid sides one `cofl bench` sweeps (`--grids`).
+pub const MAX_BENCH_GRIDS: usize = 64;
+/// Most scenes `cofl demo` synthesises (`--scenes`).
+pub const MAX_DEMO_SCENES: usize = 1000;
+/// Most rows of a `cofl data preview` contact sheet (`--count`).
+pub const MAX_PREVIEW_COUNT: usize = 1000;
+/// Most episodes `cofl demo` evaluates (`--episodes`).
+pub const MAX_DEMO_EPISODES: usize = 100_000;
+pub use cofl_data::dataset::{MAX_ROOMS, MAX_SCENES};
+pub use cofl_data::render::{MAX_HEIGHTFIELD_CELLS, MAX_SCENE_SIDE_M};
+
 /// One line of the limits table: what is limited, its largest value, where it is checked.
 #[derive(Debug, Clone, Copy)]
 pub struct Limit {
@@ -197,6 +212,46 @@ pub const TABLE: &[Limit] = &[
     Limit {
         what: "variants trained at once (cofl study --jobs)",
         max: MAX_STUDY_JOBS as f64,
+    },
+    Limit {
+        what: "training query sampler grid side (sampler.grid, val_sampler.grid)",
+        max: MAX_SAMPLER_GRID as f64,
+    },
+    Limit {
+        what: "repetitions of a timed command (navigate --repeat, bench --repeat)",
+        max: MAX_REPEAT as f64,
+    },
+    Limit {
+        what: "grid sides of one bench sweep (number of --grids values)",
+        max: MAX_BENCH_GRIDS as f64,
+    },
+    Limit {
+        what: "scenes of a synthesis (data synth --scenes, scenes)",
+        max: MAX_SCENES as f64,
+    },
+    Limit {
+        what: "rooms per synthesised scene (scene.min_rooms, scene.max_rooms)",
+        max: MAX_ROOMS as f64,
+    },
+    Limit {
+        what: "scene side in metres (scene.max_size_m, a --scene file's width_m/height_m)",
+        max: MAX_SCENE_SIDE_M,
+    },
+    Limit {
+        what: "scene height-field cells (side x heightfield.px_per_m, squared)",
+        max: MAX_HEIGHTFIELD_CELLS,
+    },
+    Limit {
+        what: "scenes of cofl demo (--scenes)",
+        max: MAX_DEMO_SCENES as f64,
+    },
+    Limit {
+        what: "rows of a data preview sheet (--count)",
+        max: MAX_PREVIEW_COUNT as f64,
+    },
+    Limit {
+        what: "episodes of cofl demo (--episodes)",
+        max: MAX_DEMO_EPISODES as f64,
     },
 ];
 

@@ -12,7 +12,7 @@ use cofl_rollout::{DenseGrid, RolloutParams, check_starts, rollout};
 
 use crate::checkpoint::Checkpoint;
 use crate::eval_job::upsample_grid;
-use crate::io::{read_rgb, write_atomic, write_png};
+use crate::io::{OutputFiles, check_output, read_rgb};
 use crate::methods::lazy_rollout;
 use crate::render::{FlowStyle, Overlay, render};
 
@@ -86,11 +86,19 @@ pub fn run_navigate(job: &NavigateJob) -> Result<NavigateReport> {
     }
     check_starts(&job.starts)?;
     crate::limits::check_range("--grid", job.grid, 2, crate::limits::MAX_GRID)?;
+    crate::limits::check_range("--repeat", job.repeat, 1, crate::limits::MAX_REPEAT)?;
+    // Every output is checked before the work and written together at the end.
+    if let Some(p) = &job.render {
+        check_output("--render", p, false)?;
+    }
+    if let Some(p) = &job.json {
+        check_output("--json", p, false)?;
+    }
     let ckpt = Checkpoint::open(&job.checkpoint)?;
     let image = read_rgb(&job.image)?;
     let (mut ctx_t, mut roll_t) = (Vec::new(), Vec::new());
     let mut result = None;
-    for _ in 0..job.repeat.max(1) {
+    for _ in 0..job.repeat {
         let t0 = Instant::now();
         // One hand-over to rayon's pool for the context and the rollout (see `on_pool`).
         let (t1, traj, nodes, base) = on_pool(|| -> Result<_> {
@@ -117,6 +125,7 @@ pub fn run_navigate(job: &NavigateJob) -> Result<NavigateReport> {
     };
     let (c, r) = (median(ctx_t.clone()), median(roll_t.clone()));
     let trajectories: Vec<Vec<[f64; 2]>> = traj.iter().map(<[_]>::to_vec).collect();
+    let mut files = OutputFiles::new();
     if let Some(p) = &job.render {
         let dense = DenseGrid::new(&mut base, job.grid)?;
         let (h, w) = (image.height() as usize, image.width() as usize);
@@ -133,7 +142,7 @@ pub fn run_navigate(job: &NavigateJob) -> Result<NavigateReport> {
                 ..Overlay::default()
             },
         );
-        write_png(p, &img)?;
+        files.add_png(p, &img)?;
     }
     let report = NavigateReport {
         instruction: job.instruction.clone(),
@@ -150,7 +159,8 @@ pub fn run_navigate(job: &NavigateJob) -> Result<NavigateReport> {
         render: job.render.as_ref().map(|p| p.display().to_string()),
     };
     if let Some(p) = &job.json {
-        write_atomic(p, serde_json::to_string_pretty(&report)?.as_bytes())?;
+        files.add(p, serde_json::to_string_pretty(&report)?.as_bytes())?;
     }
+    files.commit()?;
     Ok(report)
 }

@@ -246,6 +246,10 @@ impl TrainConfig {
                 self.goal_hint_cells
             );
         }
+        validate_sampler(&key("sampler"), &self.sampler)?;
+        if let Some(v) = &self.val_sampler {
+            validate_sampler(&key("val_sampler"), v)?;
+        }
         if let Some(c) = self.model.magnitude_relative_floor {
             check_real(&key("model.magnitude_relative_floor"), c, 1e-12, 10.0)?;
         }
@@ -300,6 +304,28 @@ impl TrainConfig {
             );
         }
         Ok(())
+    }
+}
+
+/// Check a query sampler's keys (`what` names the table, e.g. `config.toml: sampler`): grid
+/// sides in `[1, MAX_SAMPLER_GRID]`, tube half widths in `(0, 1]`, the tube share in `[0, 1]`.
+pub fn validate_sampler(what: &str, s: &QuerySampler) -> anyhow::Result<()> {
+    use crate::limits::*;
+    let grid = |g: usize| check_range(&format!("{what}.grid"), g, 1, MAX_SAMPLER_GRID);
+    let half = |h: f64| check_real(&format!("{what}.half_width"), h, 1e-6, 1.0);
+    match *s {
+        QuerySampler::Stratified { grid: g } => grid(g),
+        QuerySampler::Tube { half_width } => half(half_width),
+        QuerySampler::OnTrajectory => Ok(()),
+        QuerySampler::Mixed {
+            grid: g,
+            half_width,
+            tube_share,
+        } => {
+            grid(g)?;
+            half(half_width)?;
+            check_real(&format!("{what}.tube_share"), tube_share, 0.0, 1.0)
+        }
     }
 }
 

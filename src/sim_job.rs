@@ -139,7 +139,14 @@ fn read_scene(src: &SceneSource) -> Result<Scene> {
                 .with_context(|| format!("{}: cannot read (--scene)", p.display()))?;
             let scene: Scene = serde_json::from_str(&text)
                 .with_context(|| format!("{}: not a scene JSON (--scene)", p.display()))?;
-            if scene.rooms.is_empty() || !(scene.width_m > 0.0 && scene.height_m > 0.0) {
+            cofl_data::render::check_scene_extent(
+                &format!("{} (--scene): ", p.display()),
+                scene.width_m,
+                scene.height_m,
+                cofl_data::render::HeightFieldConfig::default().px_per_m,
+            )
+            .map_err(anyhow::Error::msg)?;
+            if scene.rooms.is_empty() {
                 bail!("{}: the scene has no room (--scene)", p.display());
             }
             Ok(scene)

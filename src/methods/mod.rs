@@ -323,6 +323,11 @@ pub fn build_method<'a>(name: &str, ctx: &MethodContext<'a>) -> Result<Box<dyn M
     if entry.needs_checkpoint && ctx.checkpoint.is_none() {
         bail!("method {name} needs --checkpoint");
     }
+    if entry.options.is_empty()
+        && let Some(key) = ctx.options.keys().next()
+    {
+        bail!("--method-opt {name}.{key}: method {name} takes no options");
+    }
     (entry.build)(ctx)
 }
 
@@ -340,9 +345,12 @@ pub fn parse_method_opts(
         let (name, key) = lhs
             .split_once('.')
             .with_context(|| format!("--method-opt {f:?}: expected NAME.KEY=VALUE"))?;
-        method_entry(name).with_context(|| format!("--method-opt {f:?}"))?;
+        let entry = method_entry(name).with_context(|| format!("--method-opt {f:?}"))?;
         if key.is_empty() {
             bail!("--method-opt {f:?}: empty option name");
+        }
+        if entry.options.is_empty() {
+            bail!("--method-opt {f:?}: method {name} takes no options");
         }
         let v = serde_json::from_str(value)
             .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
@@ -382,7 +390,13 @@ mod tests {
             parse_method_opts(&["planner.grid=64".into(), "planner.margin_px=4.5".into()]).unwrap();
         assert_eq!(o["planner"]["grid"], serde_json::json!(64));
         assert_eq!(o["planner"]["margin_px"], serde_json::json!(4.5));
-        for bad in ["planner", "nope.grid=1", "planner.=1", "gridonly=3"] {
+        for bad in [
+            "planner",
+            "nope.grid=1",
+            "planner.=1",
+            "gridonly=3",
+            "gt.bogus=1",
+        ] {
             assert!(parse_method_opts(&[bad.into()]).is_err(), "{bad}");
         }
         let labels = LabelMap::mpcat40();

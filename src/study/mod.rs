@@ -215,15 +215,25 @@ pub fn run_study(job: &StudyJob) -> Result<StudyReport> {
             entry.name
         );
     }
-    if job.out.exists() && !job.out.is_dir() {
-        bail!(
-            "{}: exists and is not a directory (--out)",
-            job.out.display()
-        );
+    crate::io::check_output("--out", &job.out, true)?;
+    // The checkpoint is opened (and its config.json checked) before --out is created.
+    if let Some(ck) = &job.checkpoint {
+        crate::checkpoint::Checkpoint::open(ck)?;
     }
+    let created = !job.out.exists();
     std::fs::create_dir_all(&job.out)
         .with_context(|| format!("{}: cannot create (--out)", job.out.display()))?;
-    let table = (entry.run)(job).with_context(|| format!("study {}", entry.name))?;
+    let table = match (entry.run)(job).with_context(|| format!("study {}", entry.name)) {
+        Ok(t) => t,
+        Err(e) => {
+            // What this invocation created and left empty goes (a training study's runs that
+            // hold checkpoints stay, to be resumed).
+            if created {
+                remove_empty_dirs(&job.out);
+            }
+            return Err(e);
+        }
+    };
     let markdown = to_markdown(entry.name, &table);
     let doc = serde_json::json!({
         "study": entry.name,
@@ -248,6 +258,18 @@ pub fn run_study(job: &StudyJob) -> Result<StudyReport> {
         markdown,
         files: files.to_vec(),
     })
+}
+
+/// Remove `dir` and every directory under it that holds nothing but empty directories.
+fn remove_empty_dirs(dir: &std::path::Path) {
+    if let Ok(rd) = std::fs::read_dir(dir) {
+        for e in rd.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                remove_empty_dirs(&e.path());
+            }
+        }
+    }
+    let _ = std::fs::remove_dir(dir);
 }
 
 /// A number with `digits` decimals, `--` for none or non-finite.
