@@ -68,16 +68,17 @@ fn backward_matches_central_differences() -> Result<()> {
             Var::from_tensor(&Tensor::from_vec(values(n, i as u64 + 1), *s, &dev)?)
         })
         .collect::<Result<Vec<_>>>()?;
-    let eval = |ts: &[Tensor]| -> Result<f64> {
-        loss(&ts[0], &ts[1], &ts[2], &ts[3])?.to_scalar::<f64>()
-    };
+    let eval =
+        |ts: &[Tensor]| -> Result<f64> { loss(&ts[0], &ts[1], &ts[2], &ts[3])?.to_scalar::<f64>() };
     let base: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
     let grads = loss(&base[0], &base[1], &base[2], &base[3])?.backward()?;
 
     let eps = 1e-6;
     let mut worst = 0f64;
     for (k, var) in vars.iter().enumerate() {
-        let grad = grads.get(var.as_tensor()).expect("every parameter has a gradient");
+        let grad = grads
+            .get(var.as_tensor())
+            .expect("every parameter has a gradient");
         assert_eq!(grad.dims(), var.dims());
         assert_eq!(grad.dtype(), DType::F64);
         let analytic = grad.flatten_all()?.to_vec1::<f64>()?;
