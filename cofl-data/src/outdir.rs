@@ -20,6 +20,15 @@ pub fn process_alive(pid: u32) -> bool {
     let Ok(status) = fs::read_to_string(format!("/proc/{pid}/status")) else {
         return false;
     };
+    // A killed process stays a zombie (state Z, or X while it is reaped) until its parent waits
+    // for it, which `timeout -s KILL` does not: it is gone all the same.
+    let state = status
+        .lines()
+        .find_map(|l| l.strip_prefix("State:"))
+        .map(str::trim_start);
+    if state.is_some_and(|s| s.starts_with('Z') || s.starts_with('X')) {
+        return false;
+    }
     let tgid = status
         .lines()
         .find_map(|l| l.strip_prefix("Tgid:"))
@@ -143,6 +152,36 @@ mod tests {
             }
             h.join().unwrap();
         }
+    }
+
+    /// A killed process that nobody has reaped yet (a zombie of this same program) is gone.
+    #[test]
+    fn an_unreaped_process_of_this_program_is_not_alive() {
+        if !Path::new("/proc/self/status").is_file() {
+            return;
+        }
+        // This test binary, run again, lists its tests and exits: same program name.
+        let mut child = std::process::Command::new(std::env::current_exe().unwrap())
+            .arg("--list")
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let pid = child.id();
+        let status = format!("/proc/{pid}/status");
+        let mut zombie = false;
+        for _ in 0..500 {
+            let s = fs::read_to_string(&status).unwrap_or_default();
+            if s.lines()
+                .any(|l| l.starts_with("State:") && l.contains('Z'))
+            {
+                zombie = true;
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        assert!(zombie, "the child exited within 5 s and was not reaped");
+        assert!(!process_alive(pid));
+        child.wait().unwrap();
     }
 
     #[test]
