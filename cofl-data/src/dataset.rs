@@ -391,7 +391,7 @@ pub fn synth(
     check_compatible(root, cfg, shard)?;
     fs::create_dir_all(root.join("scenes")).map_err(|e| io_err(root, e))?;
     record_generator(root, cfg, shard)?;
-    remove_stale_stages(&root.join("scenes"))?;
+    crate::outdir::remove_stale_stages(&root.join("scenes"))?;
     let indices = shard.scenes(cfg.scenes);
     let total = indices.len();
     let done = std::sync::atomic::AtomicUsize::new(0);
@@ -646,28 +646,6 @@ fn record_generator(root: &Path, cfg: &SynthConfig, shard: Shard) -> Result<()> 
     };
     let text = serde_json::to_string_pretty(&rec).map_err(|e| io_err(&path, e))?;
     atomic_write(&path, text.as_bytes())
-}
-
-/// Remove the staging directories (`.ID.partial-PID`) that a killed synthesis left behind: those
-/// whose process is gone.
-fn remove_stale_stages(scenes: &Path) -> Result<()> {
-    for e in fs::read_dir(scenes)
-        .map_err(|e| io_err(scenes, e))?
-        .flatten()
-    {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let Some(pid) = name
-            .strip_prefix('.')
-            .and_then(|n| n.rsplit_once(".partial-"))
-            .and_then(|(_, pid)| pid.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        if !crate::outdir::process_alive(pid) {
-            fs::remove_dir_all(e.path()).map_err(|err| io_err(&e.path(), err))?;
-        }
-    }
-    Ok(())
 }
 
 /// Refuse an output directory that holds a dataset (or scene folders) made by another generator

@@ -1,4 +1,5 @@
-//! Output directories of the dataset commands: which process a staging directory belongs to, and
+//! Output directories of the dataset commands: which process a staging directory belongs to (and
+//! removing the stages of dead ones), and
 //! output datasets written whole (a hidden sibling stage renamed onto `--out` at the end).
 
 use std::fs;
@@ -45,6 +46,28 @@ pub fn process_alive(pid: u32) -> bool {
         (Some(a), Some(b)) => a == b,
         _ => true,
     }
+}
+
+/// Remove the staging directories (`.ID.partial-PID`) that a killed synthesis left behind: those
+/// whose process is gone.
+pub(crate) fn remove_stale_stages(scenes: &Path) -> Result<()> {
+    for e in fs::read_dir(scenes)
+        .map_err(|e| io_err(scenes, e))?
+        .flatten()
+    {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .strip_prefix('.')
+            .and_then(|n| n.rsplit_once(".partial-"))
+            .and_then(|(_, pid)| pid.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if !process_alive(pid) {
+            fs::remove_dir_all(e.path()).map_err(|err| io_err(&e.path(), err))?;
+        }
+    }
+    Ok(())
 }
 
 /// A new dataset directory `out` written whole: everything goes into a hidden sibling stage
