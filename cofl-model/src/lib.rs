@@ -11,3 +11,6 @@ pub mod predictor;
 pub mod siglip;
 pub mod tiny_trainer;
 pub mod tokenizer;
+
+#[cfg(test)]
+mod testing;

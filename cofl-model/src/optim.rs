@@ -200,10 +200,10 @@ impl AdamW {
 mod tests {
     use super::*;
     use candle_core::Device;
-    use candle_nn::{Init, VarBuilder};
+    use candle_nn::Init;
 
     fn quadratic(varmap: &VarMap) -> Result<(Var, Tensor)> {
-        let vb = VarBuilder::from_varmap(varmap, DType::F32, &Device::Cpu);
+        let vb = crate::testing::var_builder(varmap, 16, DType::F32);
         let w = vb.get_with_hints(3, "w", Init::Const(1.0))?;
         let target = Tensor::new(&[0.5f32, -1.0, 2.0], &Device::Cpu)?;
         let var = varmap

@@ -190,7 +190,7 @@ mod tests {
     use candle_nn::VarMap;
 
     fn grounder(vm: &VarMap) -> Result<GoalGrounder> {
-        let vb = VarBuilder::from_varmap(vm, DType::F64, &Device::Cpu);
+        let vb = crate::testing::var_builder(vm, 11, DType::F64);
         GoalGrounder::new(5, 6, 3, Activation::Relu, vb)
     }
 
@@ -247,9 +247,21 @@ mod tests {
         let dev = Device::Cpu;
         let vm = VarMap::new();
         let g = grounder(&vm)?;
-        let feats = Var::from_tensor(&Tensor::randn(0f64, 1.0, (2, 8, 8, 5), &dev)?)?;
-        let mask = Var::from_tensor(&Tensor::rand(0f64, 1.0, (2, 64), &dev)?)?;
-        let text = Var::from_tensor(&Tensor::randn(0f64, 1.0, (2, 3), &dev)?)?;
+        let feats = Var::from_tensor(&crate::testing::randn(
+            106,
+            0.0,
+            1.0,
+            (2, 8, 8, 5),
+            DType::F64,
+        )?)?;
+        let mask = Var::from_tensor(&crate::testing::uniform(
+            107,
+            0.0,
+            1.0,
+            (2, 64),
+            DType::F64,
+        )?)?;
+        let text = Var::from_tensor(&crate::testing::randn(108, 0.0, 1.0, (2, 3), DType::F64)?)?;
         let logits = g.forward(feats.as_tensor(), mask.as_tensor(), text.as_tensor())?;
         assert_eq!(logits.dims(), &[2, 64]);
         let p = GoalGrounder::probabilities(&logits)?
@@ -295,11 +307,16 @@ mod tests {
     /// relations such as "the leftmost" can be learned.
     #[test]
     fn the_receptive_field_spans_the_grid() -> Result<()> {
-        let dev = Device::Cpu;
         let g = grounder(&VarMap::new())?;
-        let feats = Tensor::randn(0f64, 1.0, (1, 16, 16, 5), &dev)?;
-        let mask = Var::from_tensor(&Tensor::rand(0f64, 1.0, (1, 256), &dev)?)?;
-        let text = Tensor::randn(0f64, 1.0, (1, 3), &dev)?;
+        let feats = crate::testing::randn(109, 0.0, 1.0, (1, 16, 16, 5), DType::F64)?;
+        let mask = Var::from_tensor(&crate::testing::uniform(
+            110,
+            0.0,
+            1.0,
+            (1, 256),
+            DType::F64,
+        )?)?;
+        let text = crate::testing::randn(111, 0.0, 1.0, (1, 3), DType::F64)?;
         let logits = g.forward(&feats, mask.as_tensor(), &text)?;
         let grads = logits.narrow(1, 0, 1)?.sum_all()?.backward()?;
         let gm = grads

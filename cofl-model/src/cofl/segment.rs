@@ -163,7 +163,7 @@ mod tests {
     use candle_nn::VarMap;
 
     fn segmenter(vm: &VarMap, channels: &[usize]) -> Result<Segmenter> {
-        let vb = VarBuilder::from_varmap(vm, DType::F32, &Device::Cpu);
+        let vb = crate::testing::var_builder(vm, 12, DType::F32);
         Segmenter::new(channels, 5, Activation::Relu, vb)
     }
 
@@ -173,7 +173,7 @@ mod tests {
         let vm = VarMap::new();
         let s = segmenter(&vm, &[4, 6, 8, 8])?;
         assert_eq!(s.divisor(), 16);
-        let x = Tensor::randn(0f32, 1.0, (2, 3, 32, 32), &dev)?;
+        let x = crate::testing::randn(101, 0.0, 1.0, (2, 3, 32, 32), DType::F32)?;
         assert_eq!(s.forward(&x)?.dims(), &[2, 64, 5]);
         let odd = Tensor::zeros((1, 3, 24, 24), DType::F32, &dev)?;
         assert!(s.forward(&odd).is_err());
@@ -192,9 +192,14 @@ mod tests {
     /// 4 × 4 patch (the opposite corner of the view, through the coarsest stage).
     #[test]
     fn a_cell_sees_the_whole_view() -> Result<()> {
-        let dev = Device::Cpu;
         let s = segmenter(&VarMap::new(), &[4, 6, 8, 8, 8])?;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (1, 3, 64, 64), &dev)?)?;
+        let x = Var::from_tensor(&crate::testing::randn(
+            102,
+            0.0,
+            1.0,
+            (1, 3, 64, 64),
+            DType::F32,
+        )?)?;
         let logits = s.forward(x.as_tensor())?;
         let grads = logits.narrow(1, 0, 1)?.sum_all()?.backward()?;
         let g = grads.get(x.as_tensor()).expect("gradient");
@@ -218,7 +223,7 @@ mod tests {
         let dev = Device::Cpu;
         let vm = VarMap::new();
         let s = segmenter(&vm, &[4, 6, 8])?;
-        let x = Tensor::randn(0f32, 1.0, (2, 3, 32, 32), &dev)?;
+        let x = crate::testing::randn(103, 0.0, 1.0, (2, 3, 32, 32), DType::F32)?;
         let labels: Vec<u32> = (0..2 * 64).map(|i| ((i / 8) % 5) as u32).collect();
         let labels = Tensor::from_vec(labels, 2 * 64, &dev)?;
         let loss = |s: &Segmenter| -> Result<Tensor> {

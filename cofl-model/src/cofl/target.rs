@@ -123,7 +123,7 @@ mod tests {
     use candle_nn::VarMap;
 
     fn mask_of(vm: &VarMap) -> Result<TargetMask> {
-        let vb = VarBuilder::from_varmap(vm, DType::F64, &Device::Cpu);
+        let vb = crate::testing::var_builder(vm, 13, DType::F64);
         TargetMask::new(3, 4, 5, vb)
     }
 
@@ -161,7 +161,7 @@ mod tests {
         let dev = Device::Cpu;
         let vm = VarMap::new();
         let tm = mask_of(&vm)?;
-        let ctx = Tensor::randn(0f64, 1.0, (1, 4, 5), &dev)?;
+        let ctx = crate::testing::randn(104, 0.0, 1.0, (1, 4, 5), DType::F64)?;
         // A 4 × 4 mask onto 2 × 2 tokens: only cell (row 3, col 0) is set.
         let mut m = vec![0f64; 16];
         m[3 * 4] = 0.8;
@@ -203,7 +203,13 @@ mod tests {
         let dev = Device::Cpu;
         let tm = mask_of(&VarMap::new())?;
         let pooled = Var::from_tensor(&Tensor::new(&[[0.5f64, -0.2, 0.1]], &dev)?)?;
-        let sem = Var::from_tensor(&Tensor::randn(0f64, 1.0, (1, 16, 4), &dev)?)?;
+        let sem = Var::from_tensor(&crate::testing::randn(
+            105,
+            0.0,
+            1.0,
+            (1, 16, 4),
+            DType::F64,
+        )?)?;
         let out = tm.forward(pooled.as_tensor(), sem.as_tensor())?;
         let loss = (out.mask.sqr()?.sum_all()? + out.category_logits.sum_all()?)?;
         let g = loss.backward()?;

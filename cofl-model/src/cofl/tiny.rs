@@ -775,11 +775,11 @@ mod tests {
             ..TinyEncoderConfig::tiny()
         };
         let vm = VarMap::new();
-        let model = TinyCofl::new(&cfg, &enc, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+        let model = TinyCofl::new(&cfg, &enc, crate::testing::var_builder(&vm, 14, DType::F32))?;
         let names: Vec<String> = vm.data().lock().unwrap().keys().cloned().collect();
         assert!(names.iter().any(|n| n.starts_with("segment.down.0")));
         assert!(!names.iter().any(|n| n.starts_with("pixel.semantic")));
-        let images = Tensor::randn(0f32, 1.0, (2, 3, 32, 32), &dev)?;
+        let images = crate::testing::randn(112, 0.0, 1.0, (2, 3, 32, 32), DType::F32)?;
         let ids = Tensor::new(&[[1u32, 2, 3], [4, 5, 6]], &dev)?;
         let encoded = model.encode(&images, &ids, None)?;
         let logits = encoded
@@ -823,12 +823,12 @@ mod tests {
             segmenter_channels: vec![4, 6, 8],
             ..plain.clone()
         };
-        let images = Tensor::randn(0f32, 1.0, (2, 3, 32, 32), &dev)?;
+        let images = crate::testing::randn(113, 0.0, 1.0, (2, 3, 32, 32), DType::F32)?;
         let ids = Tensor::new(&[[1u32, 2, 3], [4, 5, 0]], &dev)?;
         let mask = Tensor::new(&[[1f32, 1., 1.], [1., 1., 0.]], &dev)?;
         for enc in [&plain, &grounded] {
             let vm = VarMap::new();
-            let model = TinyCofl::new(&cfg, enc, VarBuilder::from_varmap(&vm, DType::F32, &dev))?;
+            let model = TinyCofl::new(&cfg, enc, crate::testing::var_builder(&vm, 14, DType::F32))?;
             let want = model
                 .encode(&images, &ids, Some(&mask))?
                 .pixel
@@ -846,7 +846,7 @@ mod tests {
         let model = TinyCofl::new(
             &cfg,
             &TinyEncoderConfig::tiny(),
-            VarBuilder::from_varmap(&vm, DType::F32, &dev),
+            crate::testing::var_builder(&vm, 14, DType::F32),
         )?;
         assert!(model.dense_goal_logits(&images, &ids, None)?.is_none());
         Ok(())

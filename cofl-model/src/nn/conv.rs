@@ -294,7 +294,7 @@ impl CustomOp1 for Col2Im {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::Var;
 
     /// Forward values and every gradient of the im2col path against Candle's conv2d.
     #[allow(clippy::too_many_arguments)]
@@ -309,10 +309,16 @@ mod tests {
         p: usize,
         bias: bool,
     ) {
-        let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (b, c, h, w), &dev).unwrap()).unwrap();
-        let wt = Var::from_tensor(&Tensor::randn(0f32, 0.2, (o, c, k, k), &dev).unwrap()).unwrap();
-        let bs = Var::from_tensor(&Tensor::randn(0f32, 0.2, o, &dev).unwrap()).unwrap();
+        let x = Var::from_tensor(
+            &crate::testing::randn(120, 0.0, 1.0, (b, c, h, w), DType::F32).unwrap(),
+        )
+        .unwrap();
+        let wt = Var::from_tensor(
+            &crate::testing::randn(121, 0.0, 0.2, (o, c, k, k), DType::F32).unwrap(),
+        )
+        .unwrap();
+        let bs = Var::from_tensor(&crate::testing::randn(122, 0.0, 0.2, o, DType::F32).unwrap())
+            .unwrap();
         let conv = Conv::new(
             wt.as_tensor().clone(),
             bias.then(|| bs.as_tensor().clone()),
@@ -322,7 +328,7 @@ mod tests {
         let y0 = conv.forward_reference(x.as_tensor()).unwrap();
         let y1 = conv.forward(x.as_tensor()).unwrap();
         assert_eq!(y0.dims(), y1.dims());
-        let g = Tensor::randn(0f32, 1.0, y0.dims(), &dev).unwrap();
+        let g = crate::testing::randn(123, 0.0, 1.0, y0.dims(), DType::F32).unwrap();
         let grads = |y: &Tensor| {
             let gr = (y * &g).unwrap().sum_all().unwrap().backward().unwrap();
             let mut v = vec![

@@ -721,7 +721,7 @@ mod tests {
     fn fused_and_composed_paths_agree() -> Result<()> {
         let dev = Device::Cpu;
         let map = VarMap::new();
-        let vb = VarBuilder::from_varmap(&map, DType::F32, &dev);
+        let vb = crate::testing::var_builder(&map, 15, DType::F32);
         let attn = Attention::new(32, 4, vb.pp("attn"))?;
         let norm = LayerNorm::new(32, 1e-5, vb.pp("norm"))?;
         let ffn = FeedForward::new(32, 48, Activation::Relu, vb.pp("ffn"))?;
@@ -732,8 +732,8 @@ mod tests {
                 var.set(&var.randn_like(0.5, 1.0)?)?;
             }
         }
-        let x = Tensor::randn(0f32, 1.0, (2, 7, 32), &dev)?.affine(3.0, 1.5)?;
-        let kv = Tensor::randn(0f32, 1.0, (2, 5, 32), &dev)?;
+        let x = crate::testing::randn(114, 0.0, 1.0, (2, 7, 32), DType::F32)?.affine(3.0, 1.5)?;
+        let kv = crate::testing::randn(115, 0.0, 1.0, (2, 5, 32), DType::F32)?;
         // Parameters are variables: the composed path. Detached copies: the fused path.
         let detach = |m: &Tensor| m.detach();
         let composed = (norm.forward(&x)?, attn.forward_residual(&x, &kv, None)?);
@@ -837,10 +837,10 @@ mod tests {
     fn fused_linear_matches_brute_force() -> Result<()> {
         let dev = Device::Cpu;
         let (m, k, n) = (9, 13, 6);
-        let x = Tensor::randn(0f32, 1.0, (3, 3, k), &dev)?;
-        let r = Tensor::randn(0f32, 1.0, (3, 3, n), &dev)?;
-        let b = Tensor::randn(0f32, 1.0, n, &dev)?;
-        let w = Tensor::randn(0f32, 1.0, (n, k), &dev)?;
+        let x = crate::testing::randn(116, 0.0, 1.0, (3, 3, k), DType::F32)?;
+        let r = crate::testing::randn(117, 0.0, 1.0, (3, 3, n), DType::F32)?;
+        let b = crate::testing::randn(118, 0.0, 1.0, n, DType::F32)?;
+        let w = crate::testing::randn(119, 0.0, 1.0, (n, k), DType::F32)?;
         // The same matrix W, (n, k) row-major as a Var (kept as it is) and frozen (stored
         // transposed by `Dense::new`).
         let w_var = Var::from_tensor(&w)?;

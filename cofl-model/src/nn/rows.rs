@@ -49,7 +49,7 @@ pub fn scale_shift(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::{Device, Var};
+    use candle_core::{DType, Var};
 
     fn close(a: &Tensor, b: &Tensor) -> f32 {
         let d = (a - b).unwrap().abs().unwrap().max_all().unwrap();
@@ -58,11 +58,15 @@ mod tests {
 
     #[test]
     fn linear_2d_matches_the_broadcast_linear_with_its_gradients() {
-        let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (3, 5, 7), &dev).unwrap()).unwrap();
-        let w = Var::from_tensor(&Tensor::randn(0f32, 0.3, (4, 7), &dev).unwrap()).unwrap();
-        let b = Var::from_tensor(&Tensor::randn(0f32, 0.3, 4, &dev).unwrap()).unwrap();
-        let g = Tensor::randn(0f32, 1.0, (3, 5, 4), &dev).unwrap();
+        let x =
+            Var::from_tensor(&crate::testing::randn(124, 0.0, 1.0, (3, 5, 7), DType::F32).unwrap())
+                .unwrap();
+        let w =
+            Var::from_tensor(&crate::testing::randn(125, 0.0, 0.3, (4, 7), DType::F32).unwrap())
+                .unwrap();
+        let b = Var::from_tensor(&crate::testing::randn(126, 0.0, 0.3, 4, DType::F32).unwrap())
+            .unwrap();
+        let g = crate::testing::randn(127, 0.0, 1.0, (3, 5, 4), DType::F32).unwrap();
         let reference = candle_nn::Linear::new(w.as_tensor().clone(), Some(b.as_tensor().clone()));
         let y0 = candle_core::Module::forward(&reference, x.as_tensor()).unwrap();
         let y1 = linear_2d(x.as_tensor(), w.as_tensor(), Some(b.as_tensor())).unwrap();
@@ -82,11 +86,15 @@ mod tests {
 
     #[test]
     fn scale_shift_matches_the_broadcast_form_with_its_gradients() {
-        let dev = Device::Cpu;
-        let x = Var::from_tensor(&Tensor::randn(0f32, 1.0, (2, 3, 4, 6), &dev).unwrap()).unwrap();
-        let w = Var::from_tensor(&Tensor::randn(0f32, 1.0, 6, &dev).unwrap()).unwrap();
-        let b = Var::from_tensor(&Tensor::randn(0f32, 1.0, 6, &dev).unwrap()).unwrap();
-        let g = Tensor::randn(0f32, 1.0, (2, 3, 4, 6), &dev).unwrap();
+        let x = Var::from_tensor(
+            &crate::testing::randn(128, 0.0, 1.0, (2, 3, 4, 6), DType::F32).unwrap(),
+        )
+        .unwrap();
+        let w = Var::from_tensor(&crate::testing::randn(129, 0.0, 1.0, 6, DType::F32).unwrap())
+            .unwrap();
+        let b = Var::from_tensor(&crate::testing::randn(130, 0.0, 1.0, 6, DType::F32).unwrap())
+            .unwrap();
+        let g = crate::testing::randn(131, 0.0, 1.0, (2, 3, 4, 6), DType::F32).unwrap();
         let y0 = x
             .as_tensor()
             .broadcast_mul(w.as_tensor())
