@@ -25,7 +25,7 @@ use cofl::data::loader::Split;
 use cofl::data_job::run_synth;
 use cofl::eval_job::{EvalJob, run_eval};
 use cofl::methods::{MethodSettings, default_method_names};
-use cofl::train_job::{TrainConfig, run_train};
+use cofl::train_job::{RunOptions, TrainConfig, run_train};
 
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
@@ -58,7 +58,7 @@ fn main() -> Result<()> {
         ..shipped
     };
     let run = root.join("run");
-    let r = run_train(&data, &cfg, &run, true, None)?;
+    let r = run_train(&data, &cfg, &run, &RunOptions::new(true, None))?;
     println!(
         "trained {} parameters for {} steps at {:.1} samples/s; validation loss {:.4}",
         r.parameters,

@@ -19,7 +19,7 @@ pub const SCRATCH_PEAK_LR: f64 = 1e-3;
 use crate::data_job::run_synth;
 use crate::eval_job::{EvalJob, EvalReport, run_eval};
 use crate::methods::{MethodSettings, default_method_names};
-use crate::train_job::{TrainConfig, run_train};
+use crate::train_job::{RunOptions, TrainConfig, run_train};
 
 /// Seed of the demo's evaluation scenes (never used for training data).
 pub const DEMO_SEED: u64 = 4_242_001;
@@ -170,7 +170,7 @@ pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
             ..shipped
         };
         let run = job.out.join("run");
-        run_train(&train_data, &tc, &run, job.progress, None)?;
+        run_train(&train_data, &tc, &run, &RunOptions::new(job.progress, None))?;
         run
     } else {
         job.checkpoint

@@ -17,7 +17,7 @@ use cofl_model::tokenizer::encode;
 
 use crate::io::write_atomic;
 use crate::presets::DpTrainConfig;
-use crate::train_job::{LoopSettings, Preset, TrainReport, resume_state, train_loop};
+use crate::train_job::{LoopSettings, Preset, RunOptions, TrainReport, resume_state, train_loop};
 
 /// The target waypoints of a sample: `start` followed by its reference trajectory, resampled
 /// by arc length to `n` points (the start first).
@@ -154,8 +154,7 @@ pub fn run_train_dp(
     data: &Path,
     cfg: &DpTrainConfig,
     out: &Path,
-    progress: bool,
-    stop_after: Option<usize>,
+    opts: &RunOptions,
 ) -> Result<TrainReport> {
     let (ds, tok, vocab_size) =
         crate::train_job::open_training_set(data, cfg.encoders.max_text_len)?;
@@ -211,15 +210,7 @@ pub fn run_train_dp(
             trainer,
             val_draw: 0,
         };
-        train_loop(
-            &ds,
-            &settings,
-            &mut preset,
-            out,
-            state,
-            progress,
-            stop_after,
-        )
+        train_loop(&ds, &settings, &mut preset, out, state, opts)
     })();
     drop(lock);
     if r.is_err() && created && !out.join("state.json").exists() {

@@ -44,4 +44,5 @@ pub mod sim;
 pub mod sim_job;
 pub mod study;
 pub mod train_job;
+pub mod train_loop;
 pub mod vlm;

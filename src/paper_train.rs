@@ -20,7 +20,7 @@ use cofl_model::paper_trainer::{FeatureBatch, FrozenSiglip, HeadTrainer, TextFea
 use cofl_model::tiny_trainer::StepStats;
 
 use crate::io::{read_npy, write_atomic, write_atomic_npy};
-use crate::train_job::{LoopSettings, Preset, TrainReport, resume_state, train_loop};
+use crate::train_job::{LoopSettings, Preset, RunOptions, TrainReport, resume_state, train_loop};
 
 pub use crate::presets::PaperTrainConfig;
 
@@ -213,8 +213,7 @@ pub fn run_train_paper(
     data: &Path,
     cfg: &PaperTrainConfig,
     out: &Path,
-    progress: bool,
-    stop_after: Option<usize>,
+    opts: &RunOptions,
 ) -> Result<TrainReport> {
     if cfg.siglip.as_os_str().is_empty() {
         bail!(
@@ -280,13 +279,5 @@ pub fn run_train_paper(
         cache,
         trainer,
     };
-    train_loop(
-        &ds,
-        &settings,
-        &mut preset,
-        out,
-        state,
-        progress,
-        stop_after,
-    )
+    train_loop(&ds, &settings, &mut preset, out, state, opts)
 }

@@ -4,7 +4,8 @@
 //! - **One writer.** [`RunLock`] holds `RUN/.lock` (the writer's PID) for the life of a run; a
 //!   second `cofl train` on the same directory is refused while that process lives, and a lock
 //!   left by a killed process is taken over.
-//! - **Whole checkpoints.** Every end-of-epoch checkpoint (weights, optimiser, run files) is
+//! - **Whole checkpoints.** Every checkpoint (at the end of each epoch, and inside long epochs
+//!   every `--checkpoint-every` of training) (weights, optimiser, run files) is
 //!   written into a staging directory, renamed in one step to `RUN/ckpt-STEP/`, and only then
 //!   named by `state.json` (itself written atomically): `state.json` always names a complete
 //!   checkpoint that matches it. The top-level `RUN/model.safetensors` and

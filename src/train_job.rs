@@ -9,18 +9,15 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
 use cofl_data::loader::{Dataset, Example, LoaderConfig, Split};
-use cofl_data::sampler::QuerySampler;
-use cofl_model::optim::CosineSchedule;
 use cofl_model::tiny_trainer::{HostBatch, StepStats, TinyTrainer};
 use cofl_model::tokenizer::{build_word_tokenizer, encode, instruction_words};
 
-use crate::io::{read_toml_or_default, write_atomic, write_png};
+use crate::io::{read_toml_or_default, write_atomic};
 use crate::presets::{DpTrainConfig, PaperTrainConfig};
 use cofl_model::dp::{DpMethod, DpSize};
 
@@ -29,6 +26,8 @@ use cofl_model::dp::{DpMethod, DpSize};
 pub const TOKENIZER_SAMPLES: usize = 6;
 
 pub use crate::presets::TrainConfig;
+pub use crate::train_loop::{DEFAULT_CHECKPOINT_EVERY_S, RunOptions, plot_curves};
+pub(crate) use crate::train_loop::{LoopSettings, Preset, train_loop};
 
 /// The resumable part of a run (`state.json`).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -54,6 +53,10 @@ pub struct TrainState {
     /// What the run trains on ([`data_fingerprint`]); a resume with other data is refused.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub data: Option<String>,
+    /// Examples of epoch `epoch` already trained on: non-zero in a checkpoint written inside an
+    /// epoch ([`RunOptions::checkpoint_every_s`]), whose resume continues that epoch.
+    #[serde(default)]
+    pub epoch_examples: usize,
 }
 
 /// A short description of a dataset that changes when its samples do: counts per split, the
@@ -108,29 +111,6 @@ fn content_hash(ds: &Dataset) -> u64 {
 pub(crate) struct Resume {
     pub(crate) state: TrainState,
     pub(crate) dir: PathBuf,
-}
-
-/// One line of `log.jsonl`.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct LogLine {
-    step: usize,
-    epoch: usize,
-    loss: f64,
-    loss_dir: f64,
-    loss_mag: f64,
-    lr: f64,
-    grad_norm: f64,
-    samples_per_s: f64,
-    #[serde(default)]
-    loss_goal: f64,
-    #[serde(default)]
-    loss_dense_goal: f64,
-    #[serde(default)]
-    loss_semantic: f64,
-    #[serde(default)]
-    loss_target: f64,
-    #[serde(default)]
-    elapsed_s: f64,
 }
 
 /// What a run reports.
@@ -265,34 +245,6 @@ fn save_run_files(dir: &Path, cfg: &TrainConfig, tok: &tokenizers::Tokenizer) ->
     write_atomic(&dir.join("tokenizer.json"), tok_json.as_bytes())
 }
 
-/// The parts of a run the shared loop needs from a preset.
-pub(crate) trait Preset {
-    /// One optimiser step on `examples`.
-    fn step(&mut self, examples: &[Example], lr: f64, clip: f64) -> Result<StepStats>;
-    /// Losses of `examples` without an update.
-    fn eval(&mut self, examples: &[Example]) -> Result<StepStats>;
-    /// Weights (and optimiser state) plus the files that make `dir` a checkpoint.
-    fn save(&self, dir: &Path, with_optimizer: bool) -> Result<()>;
-    /// Trainable parameters.
-    fn param_count(&self) -> usize;
-}
-
-/// Loop settings shared by the presets.
-pub(crate) struct LoopSettings {
-    pub(crate) epochs: usize,
-    pub(crate) batch_size: usize,
-    pub(crate) lr: f64,
-    pub(crate) warmup_steps: usize,
-    pub(crate) min_lr_ratio: f64,
-    pub(crate) clip: f64,
-    pub(crate) loader: LoaderConfig,
-    /// Wall-clock budget in seconds (see [`TrainConfig::budget_s`]).
-    pub(crate) budget_s: Option<f64>,
-    /// Validation queries, when they differ from the training ones (see
-    /// [`TrainConfig::val_sampler`]).
-    pub(crate) val_queries: Option<(QuerySampler, usize)>,
-}
-
 /// Read `out/state.json` when `out` holds a run whose `config.json` equals `cfg` up to the
 /// epoch count (which may change between invocations: the cosine schedule is stretched) and that
 /// trained on `ds`; repair what a kill inside a save left (see [`crate::run_dir`]).
@@ -346,145 +298,6 @@ where
         );
     }
     Ok(Some(Resume { state, dir }))
-}
-
-pub(crate) fn train_loop(
-    ds: &Arc<Dataset>,
-    s: &LoopSettings,
-    preset: &mut dyn Preset,
-    out: &Path,
-    mut state: TrainState,
-    progress: bool,
-    stop_after: Option<usize>,
-) -> Result<TrainReport> {
-    let n_train = ds.split(Split::Train).len();
-    let steps_per_epoch = n_train.div_ceil(s.batch_size);
-    let schedule = CosineSchedule {
-        warmup_steps: s.warmup_steps,
-        total_steps: steps_per_epoch * s.epochs,
-        min_ratio: s.min_lr_ratio,
-    };
-    let pb = indicatif::ProgressBar::new((steps_per_epoch * s.epochs) as u64);
-    if !progress {
-        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
-    pb.set_position(state.step as u64);
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(out.join("log.jsonl"))
-        .with_context(|| format!("{}: cannot open the log", out.display()))?;
-    let (t0, mut seen) = (Instant::now(), 0usize);
-    let last = match s.budget_s {
-        // A budget run goes over as many epochs as its time allows.
-        Some(_) => stop_after.map_or(usize::MAX, |k| state.epoch.saturating_add(k)),
-        None => stop_after.map_or(s.epochs, |k| (state.epoch + k).min(s.epochs)),
-    };
-    // Warm-up by steps, then the cosine by the share of the budget spent (or of the steps).
-    let lr_factor = |step: usize, elapsed: f64| match s.budget_s {
-        Some(budget) if step >= s.warmup_steps => {
-            let p = (elapsed / budget).clamp(0.0, 1.0);
-            s.min_lr_ratio + (1.0 - s.min_lr_ratio) * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
-        }
-        _ => schedule.factor(step),
-    };
-    let out_of_time = |st: &TrainState| s.budget_s.is_some_and(|b| st.elapsed_s >= b);
-    for epoch in state.epoch..last {
-        if out_of_time(&state) {
-            break;
-        }
-        let mut it = ds.loader(Split::Train, &s.loader, epoch as u64);
-        let mut waited = Instant::now();
-        loop {
-            let chunk: Vec<Example> = it
-                .by_ref()
-                .take(s.batch_size)
-                .collect::<cofl_data::Result<_>>()?;
-            if chunk.is_empty() {
-                break;
-            }
-            let t = Instant::now();
-            let lr = s.lr * lr_factor(state.step, state.elapsed_s);
-            let st = preset.step(&chunk, lr, s.clip)?;
-            state.step += 1;
-            seen += chunk.len();
-            state.samples += chunk.len();
-            // Training time includes waiting for the loader (it is part of the step's cost).
-            state.elapsed_s += waited.elapsed().as_secs_f64();
-            waited = Instant::now();
-            let line = LogLine {
-                step: state.step,
-                epoch,
-                loss: st.loss,
-                loss_dir: st.loss_dir,
-                loss_mag: st.loss_mag,
-                lr,
-                grad_norm: st.grad_norm,
-                samples_per_s: chunk.len() as f64 / t.elapsed().as_secs_f64().max(1e-9),
-                loss_goal: st.loss_goal,
-                loss_dense_goal: st.loss_dense_goal,
-                loss_semantic: st.loss_semantic,
-                loss_target: st.loss_target,
-                elapsed_s: state.elapsed_s,
-            };
-            use std::io::Write;
-            writeln!(log, "{}", serde_json::to_string(&line)?)?;
-            pb.set_message(format!("loss {:.4}", line.loss));
-            pb.inc(1);
-            if out_of_time(&state) {
-                break;
-            }
-        }
-        // Validation (the whole val split, fixed queries).
-        let mut val_cfg = LoaderConfig {
-            shuffle: false,
-            ..s.loader.clone()
-        };
-        if let Some((sampler, queries)) = s.val_queries {
-            val_cfg.sampler = sampler;
-            val_cfg.queries = queries;
-        }
-        let mut vit = ds.loader(Split::Val, &val_cfg, 0);
-        let (mut sum, mut n) = (0.0, 0usize);
-        loop {
-            let chunk: Vec<Example> = vit
-                .by_ref()
-                .take(s.batch_size)
-                .collect::<cofl_data::Result<_>>()?;
-            if chunk.is_empty() {
-                break;
-            }
-            sum += preset.eval(&chunk)?.loss * chunk.len() as f64;
-            n += chunk.len();
-        }
-        let val = if n > 0 { sum / n as f64 } else { f64::NAN };
-        state.val_losses.push((n > 0).then_some(val));
-        state.epoch = epoch + 1;
-        // A whole checkpoint first, committed by state.json (see `crate::run_dir`).
-        let name = crate::run_dir::checkpoint_name(state.step);
-        crate::run_dir::stage_checkpoint(out, &name, |d| preset.save(d, true))?;
-        if n > 0 && state.best_val_loss.is_none_or(|b| val < b) {
-            state.best_val_loss = Some(val);
-            crate::run_dir::save_best(out, |d| preset.save(d, false))?;
-        }
-        state.checkpoint = Some(name.clone());
-        state.data = Some(data_fingerprint(ds));
-        write_atomic(
-            &out.join("state.json"),
-            serde_json::to_string_pretty(&state)?.as_bytes(),
-        )?;
-        crate::run_dir::publish_checkpoint(out, &name)?;
-        plot_curves(out)?;
-    }
-    pb.finish_and_clear();
-    // Also at the end, so rerunning a finished run redraws its curves.
-    plot_curves(out)?;
-    Ok(TrainReport {
-        out: out.to_path_buf(),
-        state,
-        samples_per_s: seen as f64 / t0.elapsed().as_secs_f64().max(1e-9),
-        parameters: preset.param_count(),
-    })
 }
 
 struct TinyPreset {
@@ -578,10 +391,8 @@ pub struct TrainJob {
     pub config: PresetConfig,
     /// Run directory.
     pub out: PathBuf,
-    /// Draw a progress bar.
-    pub progress: bool,
-    /// End this invocation after that many epochs.
-    pub stop_after: Option<usize>,
+    /// The progress bar, `--stop-after`, `--checkpoint-every`.
+    pub options: RunOptions,
 }
 
 impl TrainJob {
@@ -663,27 +474,23 @@ impl TrainJob {
 
     /// Train (or resume) the run.
     pub fn run(&self) -> Result<TrainReport> {
-        if let Some(k) = self.stop_after {
+        if let Some(k) = self.options.stop_after {
             crate::limits::check_range("--stop-after", k, 1, crate::limits::MAX_EPOCHS)?;
         }
+        let every = self.options.checkpoint_every_s;
+        anyhow::ensure!(
+            every.is_finite() && every >= 0.0,
+            "--checkpoint-every must be a duration of zero or more"
+        );
+        let opts = &self.options;
         match &self.config {
-            PresetConfig::Tiny(cfg) => {
-                run_train(&self.data, cfg, &self.out, self.progress, self.stop_after)
+            PresetConfig::Tiny(cfg) => run_train(&self.data, cfg, &self.out, opts),
+            PresetConfig::Paper(cfg) => {
+                crate::paper_train::run_train_paper(&self.data, cfg, &self.out, opts)
             }
-            PresetConfig::Paper(cfg) => crate::paper_train::run_train_paper(
-                &self.data,
-                cfg,
-                &self.out,
-                self.progress,
-                self.stop_after,
-            ),
-            PresetConfig::Dp(cfg) => crate::dp_train::run_train_dp(
-                &self.data,
-                cfg,
-                &self.out,
-                self.progress,
-                self.stop_after,
-            ),
+            PresetConfig::Dp(cfg) => {
+                crate::dp_train::run_train_dp(&self.data, cfg, &self.out, opts)
+            }
         }
     }
 }
@@ -723,14 +530,13 @@ pub(crate) fn open_training_set(
 }
 
 /// Train the tiny preset on `data` into the run directory `out`, resuming when `out` holds a run
-/// with the same configuration. `stop_after` ends this invocation after that many epochs (for job
-/// schedulers with time limits); rerunning continues exactly where it stopped.
+/// with the same configuration (see [`RunOptions`] for the progress bar, stopping after some
+/// epochs and checkpoints inside epochs).
 pub fn run_train(
     data: &Path,
     cfg: &TrainConfig,
     out: &Path,
-    progress: bool,
-    stop_after: Option<usize>,
+    opts: &RunOptions,
 ) -> Result<TrainReport> {
     let (ds, tok, vocab_size) = open_training_set(data, cfg.encoders.max_text_len)?;
     let mut cfg = cfg.clone();
@@ -739,7 +545,7 @@ pub fn run_train(
     let created = !out.exists();
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
     let lock = crate::run_dir::RunLock::take(out)?;
-    let r = train_in(&ds, data, cfg, tok, out, progress, stop_after);
+    let r = train_in(&ds, data, cfg, tok, out, opts);
     drop(lock);
     // A run that failed before its first checkpoint leaves no directory it created behind.
     if r.is_err() && created && !out.join("state.json").exists() {
@@ -755,8 +561,7 @@ fn train_in(
     cfg: TrainConfig,
     tok: tokenizers::Tokenizer,
     out: &Path,
-    progress: bool,
-    stop_after: Option<usize>,
+    opts: &RunOptions,
 ) -> Result<TrainReport> {
     if cfg.semantic_weight > 0.0 {
         let labels = ds
@@ -842,70 +647,5 @@ fn train_in(
         },
     };
     let mut preset = TinyPreset { cfg, tok, trainer };
-    train_loop(ds, &settings, &mut preset, out, state, progress, stop_after)
-}
-
-/// Draw the training loss (per step, grey; running mean, blue) and the validation loss (at the
-/// end of each epoch, orange) against the step, on a log scale, into `out/curves.png`.
-pub fn plot_curves(out: &Path) -> Result<()> {
-    use crate::plot::{Chart, Series, draw};
-    let text = std::fs::read_to_string(out.join("log.jsonl")).unwrap_or_default();
-    let lines: Vec<LogLine> = text
-        .lines()
-        .filter_map(|l| serde_json::from_str::<LogLine>(l).ok())
-        .collect();
-    let state: TrainState = std::fs::read_to_string(out.join("state.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
-    let train: Vec<(f64, f64)> = lines.iter().map(|l| (l.step as f64, l.loss)).collect();
-    let k = (train.len() / 40).max(1);
-    let smooth: Vec<(f64, f64)> = (0..train.len())
-        .step_by(k)
-        .chain(train.len().checked_sub(1))
-        .map(|i| {
-            let a = i.saturating_sub(k);
-            let m = train[a..=i].iter().map(|p| p.1).sum::<f64>() / (i - a + 1) as f64;
-            (train[i].0, m)
-        })
-        .collect();
-    // Validation runs at the end of each epoch: at the epoch's last logged step.
-    let val: Vec<(f64, f64)> = state
-        .val_losses
-        .iter()
-        .enumerate()
-        .filter_map(|(e, v)| {
-            let step = lines
-                .iter()
-                .filter(|l| l.epoch == e)
-                .map(|l| l.step)
-                .max()?;
-            v.map(|v| (step as f64, v))
-        })
-        .collect();
-    let series = |name: &str, color, width, markers, points| Series {
-        name: name.into(),
-        color,
-        width,
-        markers,
-        points,
-    };
-    let img = draw(&Chart {
-        title: format!(
-            "training run {}",
-            out.file_name().map_or(out.display().to_string(), |n| n
-                .to_string_lossy()
-                .into_owned())
-        ),
-        x_label: "step".into(),
-        y_label: "flow loss".into(),
-        log_y: true,
-        size: (720, 420),
-        series: vec![
-            series("training loss", [200, 200, 200], 1, false, train),
-            series("running mean", [31, 119, 180], 2, false, smooth),
-            series("validation loss", [255, 127, 14], 2, true, val),
-        ],
-    })?;
-    write_png(&out.join("curves.png"), &img)
+    train_loop(ds, &settings, &mut preset, out, state, opts)
 }

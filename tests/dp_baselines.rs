@@ -16,7 +16,7 @@ use cofl::methods::MethodSettings;
 use cofl::methods::dp::{DpFlags, DpSettings, apply_dp_flags, evaluate_dp};
 use cofl::model::dp::{DpMethod, DpSize, TransformerConfig, UnetConfig};
 use cofl::presets::DpTrainConfig;
-use cofl::train_job::{PresetConfig, TrainJob, TrainOverrides, TrainPreset};
+use cofl::train_job::{PresetConfig, RunOptions, TrainJob, TrainOverrides, TrainPreset};
 
 fn scratch(name: &str) -> PathBuf {
     let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
@@ -80,8 +80,7 @@ fn each_baseline_trains_resumes_and_evaluates() {
             data: data.clone(),
             config: PresetConfig::Dp(small(m)),
             out: run.clone(),
-            progress: false,
-            stop_after: None,
+            options: RunOptions::default(),
         };
         let r = job.run().unwrap();
         assert!(r.state.step > 0 && r.state.best_val_loss.unwrap().is_finite());

@@ -13,7 +13,7 @@ use cofl::eval_job::{EvalJob, run_eval};
 use cofl::methods::{MethodSettings, method_names};
 use cofl::navigate_job::{NavigateJob, run_navigate};
 use cofl::rollout::RolloutParams;
-use cofl::train_job::{TrainConfig, run_train};
+use cofl::train_job::{RunOptions, TrainConfig, run_train};
 
 fn scratch(name: &str) -> PathBuf {
     let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
@@ -75,7 +75,13 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
     grounder.semantic_weight = 0.5;
     grounder.target_weight = 0.5;
     grounder.dense_goal_weight = 1.0;
-    let g = run_train(&data, &grounder, &d.join("grounder"), false, None).unwrap();
+    let g = run_train(
+        &data,
+        &grounder,
+        &d.join("grounder"),
+        &RunOptions::default(),
+    )
+    .unwrap();
     assert!(g.state.step > 0);
     let log = std::fs::read_to_string(d.join("grounder").join("log.jsonl")).unwrap();
     let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
@@ -85,7 +91,7 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
     hinted.goal_hint = true;
     hinted.goal_hint_cells = 8; // image_size 32 / 4: the grounder's grid
     hinted.model.magnitude_log_weight = 0.3;
-    run_train(&data, &hinted, &d.join("hinted"), false, None).unwrap();
+    run_train(&data, &hinted, &d.join("hinted"), &RunOptions::default()).unwrap();
     let json = d.join("eval.json");
     let mut options = std::collections::BTreeMap::new();
     let mut o = serde_json::Map::new();
@@ -215,7 +221,7 @@ fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
     let data = d.join("data");
     run_synth(&data, &synth, Shard::ALL, false).unwrap();
     let run = d.join("run");
-    let report = run_train(&data, &tiny_train_config(), &run, false, None).unwrap();
+    let report = run_train(&data, &tiny_train_config(), &run, &RunOptions::default()).unwrap();
     assert!(report.state.step > 0);
     assert!(report.samples_per_s > 0.0);
     for f in [
@@ -389,7 +395,7 @@ fn paper_preset_trains_the_head_on_cached_frozen_features_and_evaluates() {
     .unwrap();
     cfg.siglip = siglip.clone();
     let run = d.join("run");
-    let r = run_train_paper(&data, &cfg, &run, false, None).unwrap();
+    let r = run_train_paper(&data, &cfg, &run, &RunOptions::default()).unwrap();
     assert!(r.state.step > 0 && r.state.best_val_loss.unwrap().is_finite());
     // One feature file per distinct view and per distinct instruction used.
     let n_files = |sub: &str| {
@@ -418,8 +424,7 @@ fn paper_preset_trains_the_head_on_cached_frozen_features_and_evaluates() {
             ..cfg.clone()
         },
         &run,
-        false,
-        None,
+        &RunOptions::default(),
     )
     .unwrap();
     assert_eq!(r2.state.epoch, 2);

@@ -153,8 +153,13 @@ pub(super) fn train(a: TrainArgs) -> Result<()> {
         data: a.data,
         config: TrainJob::config_from_file_and_overrides(preset, a.config.as_deref(), &overrides)?,
         out: a.out,
-        progress: !a.quiet,
-        stop_after: a.stop_after,
+        options: cofl::train_job::RunOptions {
+            progress: !a.quiet,
+            stop_after: a.stop_after,
+            checkpoint_every_s: a
+                .checkpoint_every
+                .unwrap_or(cofl::train_job::DEFAULT_CHECKPOINT_EVERY_S),
+        },
     };
     println!("{}", job.run()?.summary_line());
     Ok(())

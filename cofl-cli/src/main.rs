@@ -321,6 +321,10 @@ struct TrainArgs {
     /// this time and the run ends when it is spent (summed over resumed invocations).
     #[arg(long, value_name = "TIME", value_parser = cofl::io::parse_duration)]
     budget: Option<f64>,
+    /// Also checkpoint inside an epoch after this much training time (e.g. 30s, 10m; default 10m),
+    /// so a killed run loses at most that much; resuming continues the epoch exactly.
+    #[arg(long, value_name = "TIME", value_parser = cofl::io::parse_duration)]
+    checkpoint_every: Option<f64>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,

@@ -208,3 +208,86 @@ fn killed_training_resumes_to_the_same_weights_and_refuses_other_data() {
         "optimizer.safetensors",
     );
 }
+
+/// The log's lines without their timings (`samples_per_s`, `elapsed_s`).
+fn log_lines(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["samples_per_s"] = serde_json::Value::Null;
+            v["elapsed_s"] = serde_json::Value::Null;
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn training_killed_inside_an_epoch_resumes_from_its_checkpoint_there() {
+    let d = scratch("train_mid");
+    std::fs::write(
+        d.join("s.toml"),
+        "val_fraction = 0.25\n[render]\nsize = 48\noblique_views = 0\n[samples]\nper_view = 2\nmin_target_pixels = 6\n",
+    )
+    .unwrap();
+    run_ok(
+        &d,
+        &[
+            "data", "synth", "--scenes", "6", "--config", "s.toml", "--seed", "3", "--quiet",
+            "--out", "data",
+        ],
+    );
+    std::fs::write(
+        d.join("t.toml"),
+        "epochs = 2\nbatch_size = 2\nqueries = 16\nimage_size = 32\nwarmup_steps = 2\n[model]\nhidden_size = 16\nnum_attention_heads = 2\nintermediate_size = 32\nvision_hidden_size = 16\ntext_hidden_size = 16\nnum_fourier_features = 4\nmagnitude_hidden_sizes = [8]\ndirection_hidden_sizes = [8]\n[encoders]\ncnn_channels = [4, 8]\ngrid_size = 4\ntext_intermediate_size = 32\n",
+    )
+    .unwrap();
+    let train = |out: &'static str| {
+        vec![
+            "train", "--quiet", "--data", "data", "--config", "t.toml", "--out", out,
+        ]
+    };
+    run_ok(&d, &train("whole"));
+    // Checkpoints after every step; killed as soon as state.json names one inside an epoch.
+    let mut args = train("killed");
+    args.extend(["--checkpoint-every", "0.001s"]);
+    let mut child = cofl(&d, &args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let state_at = |run: &str| -> Option<serde_json::Value> {
+        serde_json::from_str(&std::fs::read_to_string(d.join(run).join("state.json")).ok()?).ok()
+    };
+    let mut mid = None;
+    while mid.is_none() && child.try_wait().unwrap().is_none() {
+        mid = state_at("killed").filter(|s| s["epoch_examples"].as_u64().unwrap_or(0) > 0);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let _ = child.kill();
+    child.wait().unwrap();
+    let mid = mid.expect("state.json named a checkpoint inside an epoch before the run ended");
+    assert!(mid["step"].as_u64().unwrap() > 0, "{mid}");
+    // The resume continues that epoch: the same weights, optimiser, best checkpoint, state and log.
+    run_ok(&d, &train("killed"));
+    for f in [
+        "model.safetensors",
+        "optimizer.safetensors",
+        "best/model.safetensors",
+    ] {
+        assert_eq!(
+            std::fs::read(d.join("whole").join(f)).unwrap(),
+            std::fs::read(d.join("killed").join(f)).unwrap(),
+            "{f}: killed inside an epoch and resumed, the same bytes"
+        );
+    }
+    let state = |run: &str| {
+        let mut v = state_at(run).unwrap();
+        v["elapsed_s"] = serde_json::Value::Null;
+        v
+    };
+    assert_eq!(state("whole"), state("killed"));
+    assert_eq!(state("killed")["epoch_examples"], 0);
+    assert_eq!(log_lines(&d.join("whole")), log_lines(&d.join("killed")));
+}

@@ -356,6 +356,20 @@ impl Dataset {
     /// computed ahead by a background thread on a pool of [`LoaderConfig::workers`] threads of its
     /// own (the order and the examples do not depend on the number of threads).
     pub fn loader(self: &Arc<Self>, split: Split, cfg: &LoaderConfig, epoch: u64) -> Loader {
+        self.loader_from(split, cfg, epoch, 0)
+    }
+
+    /// [`Dataset::loader`] without its first `skip` examples: the rest of an epoch that a
+    /// checkpoint interrupted. Each example depends only on the seed, the epoch and its sample,
+    /// never on its position, so these are exactly the examples the whole epoch would yield
+    /// after its first `skip` (nothing is computed for the skipped ones).
+    pub fn loader_from(
+        self: &Arc<Self>,
+        split: Split,
+        cfg: &LoaderConfig,
+        epoch: u64,
+        skip: usize,
+    ) -> Loader {
         let mut order: Vec<usize> = {
             let wanted: std::collections::HashSet<&str> =
                 self.split(split).iter().map(|r| r.id.as_str()).collect();
@@ -371,6 +385,7 @@ impl Dataset {
                 order.swap(i, rand::RngExt::random_range(&mut rng, 0..=i));
             }
         }
+        order.drain(..skip.min(order.len()));
         let len = order.len();
         let chunk = cfg.prefetch.max(1);
         let (tx, rx) = sync_channel::<Result<Example>>(chunk * 2);

@@ -165,6 +165,20 @@ fn the_loader_is_deterministic_and_samples_the_annotated_field() {
                 .all(|t| t[0].is_finite() && t[1].is_finite())
         );
     }
+    // The rest of an interrupted epoch is the whole epoch's tail, example for example.
+    let skip = a.len() / 2;
+    let rest: Vec<_> = ds
+        .loader_from(Split::All, &three, 0, skip)
+        .map(|e| e.unwrap())
+        .collect();
+    assert_eq!(rest.len(), a.len() - skip);
+    for (x, y) in a[skip..].iter().zip(&rest) {
+        assert_eq!(
+            (&x.id, &x.queries, &x.targets),
+            (&y.id, &y.queries, &y.targets)
+        );
+    }
+    assert_eq!(ds.loader_from(Split::All, &lc, 0, a.len() + 7).count(), 0);
     let c: Vec<_> = ds
         .loader(Split::All, &lc, 1)
         .map(|e| e.unwrap().id)

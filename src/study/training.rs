@@ -27,7 +27,7 @@ use super::{Column, Panel, StudyEntry, StudyJob, StudyRow, StudyTable};
 use crate::checkpoint::Checkpoint;
 use crate::eval_job::{EvalJob, run_eval};
 use crate::io::write_atomic;
-use crate::train_job::{TrainConfig, TrainState, run_train};
+use crate::train_job::{RunOptions, TrainConfig, TrainState, run_train};
 
 /// The default base configuration: the tiny recipe (`models/cofl-tiny/train.toml`).
 const TINY_RECIPE: &str = include_str!("../../models/cofl-tiny/train.toml");
@@ -284,7 +284,7 @@ fn train_variant(job: &StudyJob, v: &Variant, run: &Path) -> Result<()> {
         );
     }
     let progress = job.progress && job.jobs == 1;
-    run_train(&job.data, &cfg, run, progress, None)
+    run_train(&job.data, &cfg, run, &RunOptions::new(progress, None))
         .with_context(|| format!("variant {} ({})", v.name, run.display()))?;
     Ok(())
 }
