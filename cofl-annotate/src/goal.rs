@@ -11,6 +11,7 @@ use crate::side::Side;
 
 /// What to annotate toward: a category, optionally one of its instances and a side.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TargetSpec {
     /// Category name as in the label table (case-insensitive, `_` and spaces equivalent).
     pub category: String,

@@ -20,6 +20,7 @@ pub enum Role {
 
 /// One row of a label table.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LabelEntry {
     /// The pixel value of the semantic map.
     pub index: u32,
@@ -36,6 +37,7 @@ pub struct LabelEntry {
 
 /// The label table `R` of the paper: index → name, role, targetability.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LabelMap {
     entries: Vec<LabelEntry>,
 }

@@ -131,7 +131,7 @@ fn cell(v: f64) -> usize {
 /// Serialized externally tagged in snake_case: `{"region": "lower_left"}`,
 /// `{"ordinal": {"rank": 2, "from": "left"}}`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum Descriptor {
     /// The only instance in a cell of the 3×3 grid (*"the chair in the lower left"*).
     Region(Region),

@@ -207,7 +207,7 @@ pub enum InstructionError {
 
 /// What an instruction means: the target category, the side of it to reach, and which instance.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub struct Meaning {
     /// The category name as in the label table (`chest_of_drawers`).
     pub category: String,
@@ -255,7 +255,7 @@ impl Meaning {
 
 /// An instruction text together with its meaning, as stored in the dataset.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub struct Instruction {
     /// The natural-language instruction.
     pub text: String,
