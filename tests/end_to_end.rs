@@ -87,6 +87,44 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
     let first: serde_json::Value = serde_json::from_str(log.lines().next().unwrap()).unwrap();
     let ce = first["loss_dense_goal"].as_f64().unwrap();
     assert!(ce.is_finite() && ce > 0.0, "{first}");
+    // Grounding with the mirror average is exactly mirror-equivariant: the flipped view under the
+    // mirrored instruction gets the flipped distribution.
+    {
+        use cofl::checkpoint::grounded::{GoalCells, PaintRule, predict_goal};
+        let ck = cofl::checkpoint::Checkpoint::open(&d.join("grounder")).unwrap();
+        let view = image::RgbImage::from_fn(40, 40, |x, y| {
+            image::Rgb([(x * 6) as u8, (y * 5) as u8, ((x * y) % 251) as u8])
+        });
+        let text = "go to the left side of the second chair from the right";
+        let rule = PaintRule {
+            threshold: 0.3,
+            cells: GoalCells::All,
+            mirror: true,
+        };
+        let a = predict_goal(&ck, &view, text, 8, rule).unwrap();
+        let mirrored = cofl::annotate::instruction::mirror_text(text);
+        let flipped = image::imageops::flip_horizontal(&view);
+        let b = predict_goal(&ck, &flipped, &mirrored, 8, rule).unwrap();
+        let flip =
+            |v: &[f32]| -> Vec<f32> { (0..64).map(|k| v[(k / 8) * 8 + 7 - k % 8]).collect() };
+        assert_eq!(flip(&a.probs), b.probs);
+        let plain = predict_goal(
+            &ck,
+            &view,
+            text,
+            8,
+            PaintRule {
+                mirror: false,
+                ..rule
+            },
+        )
+        .unwrap();
+        assert_ne!(
+            plain.probs, a.probs,
+            "the mirror pass changes the prediction"
+        );
+        assert!((a.probs.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+    }
     let mut hinted = tiny_train_config();
     hinted.goal_hint = true;
     hinted.goal_hint_cells = 8; // image_size 32 / 4: the grounder's grid

@@ -4,7 +4,7 @@
 use cofl_annotate::Side;
 use cofl_annotate::instruction::{
     Descriptor, Instruction, InstructionError, MPCAT40_TARGETS, Meaning, Region, Vocabulary,
-    describe, parse, resolve, synthesize,
+    describe, mirror_text, parse, resolve, synthesize,
 };
 use proptest::prelude::*;
 use rand::SeedableRng;
@@ -721,6 +721,12 @@ proptest! {
                     parse(&vocab, &instruction.text),
                     Ok(m.without_instance()),
                     "text {:?}", instruction.text
+                );
+                // The mirrored text means the mirrored meaning (a view flipped left to right).
+                prop_assert_eq!(
+                    parse(&vocab, &mirror_text(&instruction.text)),
+                    Ok(m.mirrored().without_instance()),
+                    "mirrored text {:?}", mirror_text(&instruction.text)
                 );
                 prop_assert_eq!(m.resolve(&instances), Some(instance));
                 match m.descriptor {

@@ -13,7 +13,10 @@
 //!
 //! `cells` chooses among the cells at or above the threshold ([`GoalCells`]): `all` of them (the
 //! default), or only the 8-connected group of them that holds the most probability (`mass`), so
-//! that a grounder torn between two instances paints one.
+//! that a grounder torn between two instances paints one. `"mirror": true` averages the
+//! grounder's distribution with the one it predicts on the view flipped left to right under the
+//! mirrored instruction ([`cofl_annotate::instruction::mirror_text`]), flipped back: one more
+//! grounder pass, and a prediction that is exactly mirror-equivariant.
 
 use std::any::Any;
 use std::path::{Path, PathBuf};
@@ -52,6 +55,9 @@ struct GroundedConfig {
     /// Which of the cells at or above the threshold are painted.
     #[serde(default)]
     cells: GoalCells,
+    /// Average with the prediction on the mirrored view and instruction.
+    #[serde(default)]
+    mirror: bool,
 }
 
 /// Which of the cells at or above the painting threshold are painted.
@@ -73,6 +79,9 @@ pub struct PaintRule {
     pub threshold: f64,
     /// Which candidates are painted.
     pub cells: GoalCells,
+    /// Average the distribution with the grounder's on the view flipped left to right under the
+    /// mirrored instruction, flipped back (see the module docs).
+    pub mirror: bool,
 }
 
 /// The default painting threshold (a fraction of the most likely cell's probability).
@@ -160,12 +169,19 @@ pub fn predict_goal(
             grounder.dir().display()
         )
     })?;
-    let Some((p, side)) = tiny.goal_distribution(image, instruction)? else {
+    let Some((mut p, side)) = tiny.goal_distribution(image, instruction)? else {
         bail!(
             "{}: the grounder has no pixel path (no dense goal logits)",
             grounder.dir().display()
         );
     };
+    if rule.mirror {
+        let flipped = image::imageops::flip_horizontal(image);
+        let text = cofl_annotate::instruction::mirror_text(instruction);
+        if let Some((q, _)) = tiny.goal_distribution(&flipped, &text)? {
+            average_mirrored(&mut p, &q, side);
+        }
+    }
     if side != cells {
         bail!(
             "{}: predicts a {side}×{side} goal grid; the hinted model was trained with \
@@ -179,6 +195,14 @@ pub fn predict_goal(
         probs: p,
         painted,
     })
+}
+
+/// `p = (p + q mirrored left to right) / 2` for two row-major `side × side` grids.
+fn average_mirrored(p: &mut [f32], q: &[f32], side: usize) {
+    for (k, v) in p.iter_mut().enumerate() {
+        let (r, c) = (k / side, k % side);
+        *v = (*v + q[r * side + (side - 1 - c)]) * 0.5;
+    }
 }
 
 /// `image` with the painted cells of `goal` painted in.
@@ -217,6 +241,7 @@ fn open_grounded(
         rule: PaintRule {
             threshold: cfg.threshold,
             cells: cfg.cells,
+            mirror: cfg.mirror,
         },
     }))
 }
@@ -254,10 +279,23 @@ impl CheckpointModel for GroundedModel {
 
 #[cfg(test)]
 mod tests {
-    use super::{GoalCells, PaintRule, painted_cells};
+    use super::{GoalCells, PaintRule, average_mirrored, painted_cells};
 
     fn rule(threshold: f64, cells: GoalCells) -> PaintRule {
-        PaintRule { threshold, cells }
+        PaintRule {
+            threshold,
+            cells,
+            mirror: false,
+        }
+    }
+
+    #[test]
+    fn the_mirrored_prediction_is_flipped_back_before_averaging() {
+        // 2 × 3: the mirrored grid's column c is the view's column 2 − c.
+        let mut p = vec![0.6f32, 0.0, 0.0, 0.0, 0.4, 0.0];
+        let q = [0.0f32, 0.0, 0.2, 0.0, 0.8, 0.0];
+        average_mirrored(&mut p, &q, 3);
+        assert_eq!(p, vec![0.4, 0.0, 0.0, 0.0, 0.6, 0.0]);
     }
 
     #[test]

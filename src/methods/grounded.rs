@@ -30,7 +30,9 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
            the view of the hinted model of --checkpoint",
     options: "grounder=DIR (a tiny checkpoint with a goal grounder; required), threshold=0.3 \
               (cells whose probability is at least this fraction of the largest are painted), cells=all \
-              (all of those, or mass: only their 8-connected group of largest probability)",
+              (all of those, or mass: only their 8-connected group of largest probability), mirror=false \
+              (true: also ground the view flipped left to right under the mirrored instruction and \
+              average)",
     needs_checkpoint: true,
     default: false,
     build: |ctx| {
@@ -54,6 +56,10 @@ pub struct GroundedOptions {
     /// Which of the cells at or above the threshold are painted.
     #[serde(default)]
     pub cells: GoalCells,
+    /// Average the grounder's prediction with its prediction on the mirrored view and
+    /// instruction (one more grounder pass).
+    #[serde(default)]
+    pub mirror: bool,
 }
 
 fn default_threshold() -> f64 {
@@ -92,6 +98,7 @@ impl<'a> Grounded<'a> {
             rule: PaintRule {
                 threshold: opts.threshold,
                 cells: opts.cells,
+                mirror: opts.mirror,
             },
             settings,
             last_goal: None,

@@ -89,6 +89,7 @@
 // grammar's word classes, shared by the other three), `descriptors` (regions, descriptors and
 // their resolution), `synthesis` (surface forms and `synthesize`) and `parse` (the parser).
 mod descriptors;
+mod mirror;
 mod parse;
 mod synthesis;
 mod vocabulary;
@@ -100,6 +101,7 @@ use crate::side::Side;
 use descriptors::validate;
 
 pub use descriptors::{Descriptor, ParseRegionError, Region, describe, resolve};
+pub use mirror::mirror_text;
 pub use parse::parse;
 pub use synthesis::synthesize;
 pub use vocabulary::{MPCAT40_TARGETS, Vocabulary};
