@@ -18,6 +18,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use candle_core::{Device, Module, Tensor, Var};
+use cofl_model::dp::unet::Conv1d;
 use cofl_model::nn::conv::Conv;
 use cofl_model::nn::rows::{linear_2d, scale_shift};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -57,6 +58,27 @@ fn bench(c: &mut Criterion) {
             bch.iter(|| step(&conv.forward_reference(x.as_tensor()).unwrap(), &g))
         });
         group.bench_function(format!("conv/{name}/im2col"), |bch| {
+            bch.iter(|| step(&conv.forward(x.as_tensor()).unwrap(), &g))
+        });
+    }
+    // The tiny DP-C U-Net's 1-D convolutions (batch 16, T = 100, kernel 5; the stride-2
+    // downsampling has kernel 3).
+    for (name, ci, co, l, k, s) in [
+        ("unet_in_2to32_l100", 2, 32, 100, 5, 1),
+        ("unet_block_64_l50", 64, 64, 50, 5, 1),
+        ("unet_down_32_l100_s2", 32, 32, 100, 3, 2),
+    ] {
+        let x = var(&[16, ci, l], 1.0);
+        let conv = Conv1d::new(
+            var(&[co, ci, k], 0.1).as_tensor().clone(),
+            var(&[co], 0.1).as_tensor().clone(),
+            s,
+        );
+        let g = Tensor::randn(0f32, 1.0, (16, co, l / s), &Device::Cpu).unwrap();
+        group.bench_function(format!("unet_conv/{name}/candle"), |bch| {
+            bch.iter(|| step(&conv.forward_reference(x.as_tensor()).unwrap(), &g))
+        });
+        group.bench_function(format!("unet_conv/{name}/matmul"), |bch| {
             bch.iter(|| step(&conv.forward(x.as_tensor()).unwrap(), &g))
         });
     }

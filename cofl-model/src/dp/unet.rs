@@ -115,7 +115,7 @@ struct ConvBlock {
 /// A 1-D convolution with "same" padding `k/2` and stride 1 or 2 (keys `weight` (out, in, k),
 /// `bias` (out); PyTorch's `Conv1d` initialisation).
 #[derive(Debug, Clone)]
-struct Conv1d {
+pub struct Conv1d {
     weight: Tensor,
     bias: Tensor,
     stride: usize,
@@ -144,11 +144,54 @@ fn conv1d(c_in: usize, c_out: usize, k: usize, stride: usize, vb: VarBuilder) ->
 }
 
 impl Conv1d {
+    /// The layer of `weight` `(O, C, k)` (k odd), `bias` `(O)` and stride 1 or 2.
+    pub fn new(weight: Tensor, bias: Tensor, stride: usize) -> Self {
+        Self {
+            weight,
+            bias,
+            stride,
+        }
+    }
+
     fn out_channels(&self) -> usize {
         self.weight.dims()[0]
     }
     /// x: (B, C_in, L) → (B, C_out, L) (stride 1) or (B, C_out, L/2) (stride 2, L even).
-    fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    ///
+    /// As one batched matrix product `W (O, C·k) · cols (B, C·k, L')` over the `k` shifted views
+    /// of the padded input (stride 2 keeps every other column before the product): the backward
+    /// pass is two GEMMs and copies, where Candle's `conv2d` backward runs a direct convolution
+    /// (see `benches/train_ops.rs`, `unet_conv`).
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let (c_out, c_w, k) = self.weight.dims3()?;
+        let (b, c, l) = x.dims3()?;
+        if c != c_w {
+            candle_core::bail!("conv1d: input has {c} channels, kernel {c_w}");
+        }
+        if self.stride == 2 && l % 2 != 0 {
+            candle_core::bail!("a stride-2 convolution needs an even length, not {l}");
+        }
+        let xp = x.pad_with_zeros(2, k / 2, k / 2)?;
+        let taps = (0..k)
+            .map(|j| xp.narrow(2, j, l))
+            .collect::<Result<Vec<_>>>()?;
+        let cols = Tensor::stack(&taps, 2)?.reshape((b, c * k, l))?;
+        let cols = if self.stride == 2 {
+            cols.reshape((b, c * k, l / 2, 2))?
+                .narrow(3, 0, 1)?
+                .squeeze(3)?
+        } else {
+            cols
+        };
+        self.weight
+            .reshape((c_out, c * k))?
+            .broadcast_matmul(&cols)?
+            .broadcast_add(&self.bias.reshape((1, c_out, 1))?)
+    }
+
+    /// The same convolution by Candle's `conv2d` over the padded input as a height-1 image (the
+    /// reference the tests and `benches/train_ops.rs` compare with).
+    pub fn forward_reference(&self, x: &Tensor) -> Result<Tensor> {
         let k = self.weight.dim(2)?;
         let (b, _, l) = x.dims3()?;
         let xp = x.pad_with_zeros(2, k / 2, k / 2)?.unsqueeze(2)?;
@@ -157,9 +200,6 @@ impl Conv1d {
             .squeeze(2)?;
         let c = self.out_channels();
         let y = if self.stride == 2 {
-            if l % 2 != 0 {
-                candle_core::bail!("a stride-2 convolution needs an even length, not {l}");
-            }
             y.reshape((b, c, l / 2, 2))?.narrow(3, 0, 1)?.squeeze(3)?
         } else {
             y
@@ -453,6 +493,57 @@ mod tests {
                     "stride {stride}, {i}: {num} vs {}",
                     g[i]
                 );
+            }
+        }
+        Ok(())
+    }
+
+    /// The matrix-product convolution against Candle's `conv2d`: outputs and all three gradients.
+    #[test]
+    fn convolution_matches_candle_conv2d_with_its_gradients() -> Result<()> {
+        use candle_core::Var;
+        for (stride, k, l) in [(1usize, 5usize, 12usize), (2, 3, 16), (1, 1, 7), (2, 5, 4)] {
+            let x = Var::from_tensor(&crate::testing::randn(31, 0.0, 1.0, (3, 4, l), DType::F64)?)?;
+            let c = Conv1d {
+                weight: Var::from_tensor(&crate::testing::randn(
+                    32,
+                    0.0,
+                    0.5,
+                    (6, 4, k),
+                    DType::F64,
+                )?)?
+                .as_tensor()
+                .clone(),
+                bias: Var::from_tensor(&crate::testing::randn(33, 0.0, 0.5, 6, DType::F64)?)?
+                    .as_tensor()
+                    .clone(),
+                stride,
+            };
+            let g = crate::testing::randn(34, 0.0, 1.0, (3, 6, l / stride), DType::F64)?;
+            let run = |y: Tensor| -> Result<Vec<Vec<f64>>> {
+                let grads = (y.clone() * &g)?.sum_all()?.backward()?;
+                let mut out = vec![y.flatten_all()?.to_vec1::<f64>()?];
+                for t in [x.as_tensor(), &c.weight, &c.bias] {
+                    out.push(
+                        grads
+                            .get(t)
+                            .ok_or_else(|| candle_core::Error::Msg("no gradient".into()))?
+                            .flatten_all()?
+                            .to_vec1::<f64>()?,
+                    );
+                }
+                Ok(out)
+            };
+            let got = run(c.forward(x.as_tensor())?)?;
+            let want = run(c.forward_reference(x.as_tensor())?)?;
+            for (part, (a, b)) in got.iter().zip(&want).enumerate() {
+                assert_eq!(a.len(), b.len());
+                for (u, v) in a.iter().zip(b) {
+                    assert!(
+                        (u - v).abs() < 1e-9,
+                        "stride {stride}, k {k}, part {part}: {u} vs {v}"
+                    );
+                }
             }
         }
         Ok(())
