@@ -271,6 +271,7 @@ pub fn run_train_paper(
             goal_hint: false,
             goal_hint_cells: 0,
             semantic_grid: 0,
+            mirror: false,
         },
     };
     let cache = FeatureCache::new(&out.join("features"), towers, Arc::clone(&ds))?;

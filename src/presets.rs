@@ -86,6 +86,10 @@ pub struct TrainConfig {
     /// `g × g` grid that hold goal pixels (`cofl_data::hint::paint_cell_hint`), the format in
     /// which a goal predictor's output is painted.
     pub goal_hint_cells: usize,
+    /// Data augmentation: mirror a seeded half of the training examples left to right (view,
+    /// points, field vectors, grids and the instruction's *left* ↔ *right*;
+    /// `cofl_data::mirror`). Validation examples are never mirrored.
+    pub mirror: bool,
 }
 
 impl Default for TrainConfig {
@@ -117,6 +121,7 @@ impl Default for TrainConfig {
             init_from: None,
             goal_hint: false,
             goal_hint_cells: 0,
+            mirror: false,
         }
     }
 }

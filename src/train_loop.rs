@@ -260,6 +260,7 @@ pub(crate) fn train_loop(
         // Validation (the whole val split, fixed queries).
         let mut val_cfg = LoaderConfig {
             shuffle: false,
+            mirror: false,
             ..s.loader.clone()
         };
         if let Some((sampler, queries)) = s.val_queries {

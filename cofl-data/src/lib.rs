@@ -11,6 +11,7 @@ pub mod f16npy;
 pub mod hint;
 pub mod import;
 pub mod loader;
+pub mod mirror;
 pub mod outdir;
 pub mod render;
 pub mod sampler;

@@ -77,6 +77,8 @@ pub struct LoaderConfig {
     pub goal_hint_cells: usize,
     /// Side of the grid of [`Example::semantic`] (0: none).
     pub semantic_grid: usize,
+    /// Mirror a seeded half of the examples left to right ([`crate::mirror`]; data augmentation).
+    pub mirror: bool,
 }
 
 impl Default for LoaderConfig {
@@ -93,6 +95,7 @@ impl Default for LoaderConfig {
             goal_hint: false,
             goal_hint_cells: 0,
             semantic_grid: 0,
+            mirror: false,
         }
     }
 }
@@ -392,11 +395,16 @@ impl Dataset {
         let ds = Arc::clone(self);
         let cfg = cfg.clone();
         std::thread::spawn(move || {
-            let one = |i: usize| {
+            let one = |i: usize| -> Result<Example> {
                 let seed = cfg.seed
                     ^ epoch.wrapping_mul(0xD1B5_4A32_D192_ED03)
                     ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-                ds.example(&ds.samples[i], &cfg, seed)
+                let e = ds.example(&ds.samples[i], &cfg, seed)?;
+                Ok(if cfg.mirror && crate::mirror::mirror_pick(seed) {
+                    e.mirrored()
+                } else {
+                    e
+                })
             };
             // One worker: this thread itself. More: a pool of their own (if it cannot be built,
             // this thread alone).

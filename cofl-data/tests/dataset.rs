@@ -179,6 +179,29 @@ fn the_loader_is_deterministic_and_samples_the_annotated_field() {
         );
     }
     assert_eq!(ds.loader_from(Split::All, &lc, 0, a.len() + 7).count(), 0);
+    // Mirroring on: every example is the plain one or exactly its mirror image, seeded per
+    // example (the same ones in every run).
+    let mirror = LoaderConfig {
+        mirror: true,
+        ..lc.clone()
+    };
+    let mut mirrored = 0;
+    for (x, y) in a.iter().zip(ds.loader(Split::All, &mirror, 0)) {
+        let y = y.unwrap();
+        let same = |e: &cofl_data::loader::Example| {
+            (&e.id, &e.image, &e.instruction, &e.queries, &e.targets)
+                == (&y.id, &y.image, &y.instruction, &y.queries, &y.targets)
+        };
+        if !same(x) {
+            assert!(same(&x.mirrored()), "{}: neither plain nor mirrored", x.id);
+            mirrored += 1;
+        }
+    }
+    assert!(
+        mirrored > 0 && mirrored < a.len(),
+        "{mirrored} of {}",
+        a.len()
+    );
     let c: Vec<_> = ds
         .loader(Split::All, &lc, 1)
         .map(|e| e.unwrap().id)
