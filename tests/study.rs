@@ -125,6 +125,47 @@ fn rollout_rule_and_grid_size_run_on_a_checkpoint_without_training() {
     );
 }
 
+/// The DP studies on the shipped tiny DP-T-DDPM: a row per step count (segment count) beside the
+/// shipped CoFL's reference row, and a CoFL checkpoint is refused.
+#[test]
+fn the_dp_studies_sweep_steps_and_segments_of_a_dp_checkpoint() {
+    let d = scratch("dp");
+    let data = d.join("data");
+    tiny_synth(&data, 23);
+    let dp = cofl::methods::dp::default_checkpoint(cofl::model::dp::DpMethod::TDdpm);
+    let keys = ["fge", "cr", "curv", "success", "latency_ms"];
+    let out = d.join("dp-steps");
+    let mut j = job("dp-steps", &data, &out);
+    j.limit = 2;
+    j.checkpoint = Some(dp.clone());
+    let report = run_study(&j).unwrap();
+    let doc = check_outputs(&out, 9, &keys);
+    assert_eq!(
+        doc["table"]["rows"][0]["variant"],
+        "CoFL (shipped, reference)"
+    );
+    assert_eq!(doc["table"]["rows"][1]["values"]["episodes"], 2.0);
+    let lat: Vec<f64> = report.table.rows[1..]
+        .iter()
+        .map(|r| r.values["latency_ms"].unwrap())
+        .collect();
+    assert!(lat[7] > lat[0], "20 steps cost more than 1: {lat:?}");
+    let out = d.join("rh-segments");
+    let mut j = job("rh-segments", &data, &out);
+    j.limit = 2;
+    j.checkpoint = Some(dp);
+    let report = run_study(&j).unwrap();
+    check_outputs(&out, 7, &keys);
+    assert!(report.markdown.contains("n = 10"));
+    // The segments re-query the policy: the trajectories differ from one open-loop chunk.
+    let fge = |i: usize| report.table.rows[i].values["fge"].unwrap();
+    assert_ne!(fge(1), fge(6));
+    let mut j = job("dp-steps", &data, &d.join("wrong"));
+    j.checkpoint = Some(tiny_checkpoint_dir());
+    let e = cofl::io::error_line(&run_study(&j).unwrap_err());
+    assert!(e.contains("DP baseline"), "{e}");
+}
+
 fn state(run: &Path) -> TrainState {
     serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).unwrap()).unwrap()
 }

@@ -68,8 +68,8 @@ enum Command {
     /// results.json, table.md, trials.jsonl and, with --render, a PNG strip per trial.
     Sim(sim_args::SimArgs),
     /// The paper's ablations and sweeps: every variant trained at the same budget (or, for
-    /// rollout-rule and grid-size, one checkpoint) and evaluated on the same validation episodes;
-    /// writes table.md, study.json and plot.png.
+    /// rollout-rule, grid-size, dp-steps and rh-segments, one checkpoint) and evaluated on the same
+    /// validation episodes; writes table.md, study.json and plot.png.
     Study(study_args::StudyArgs),
     /// Trajectories of a checkpoint from one or many starts on one BEV image and instruction.
     Navigate(NavigateArgs),

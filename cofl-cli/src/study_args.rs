@@ -27,7 +27,8 @@ pub(crate) struct StudyArgs {
     /// Validation episodes, evenly spread over the split.
     #[arg(long, default_value_t = DEFAULT_LIMIT, value_name = "N")]
     limit: usize,
-    /// The checkpoint of rollout-rule and grid-size.
+    /// The checkpoint of the studies that evaluate one: rollout-rule and grid-size (a CoFL
+    /// checkpoint), dp-steps and rh-segments (a DP baseline's, e.g. models/dp-t-ddpm-tiny).
     #[arg(long, value_name = "RUN")]
     checkpoint: Option<PathBuf>,
     /// Base training configuration of a training study (TOML of TrainConfig; default: the tiny

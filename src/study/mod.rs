@@ -10,15 +10,13 @@
 //! | `training` | `fusion-depth`, `decoder-depth`, `width`, `query-self-attention`, `coverage` | yes: one tiny run per variant in `OUT/runs/VARIANT`, resumable |
 //! | `rollout_rule` | `rollout-rule`: the time rule on a checkpoint's field and on the ground-truth field | no |
 //! | `grid_size` | `grid-size`: the query grid g̃, accuracy and latency | no |
+//! | `dp` | `dp-steps`, `rh-segments`: a DP checkpoint's sampler steps and pseudo receding horizon | no |
 //!
 //! A new study is a [`StudyEntry`] (name, help, whether it trains or needs `--checkpoint`, and
 //! its `run` function returning a [`StudyTable`]) and one line of [`REGISTRY`]; the table,
-//! JSON and plot are written by [`run_study`] for all of them. The DP baselines' studies
-//! (`dp-steps`: sampling steps, `rh-segments`: receding-horizon segments) plug in the same way
-//! once the DP baselines exist: a `dp` file whose entries evaluate the DP checkpoint of
-//! `--checkpoint` with each step count or segment count (an inference study like `grid-size`)
-//! through the DP method of `crate::methods`.
+//! JSON and plot are written by [`run_study`] for all of them.
 
+mod dp;
 mod grid_size;
 mod inference;
 mod plot;
@@ -132,8 +130,7 @@ pub struct StudyEntry {
     pub run: fn(&StudyJob) -> Result<StudyTable>,
 }
 
-/// Every study, in `--help` order. The DP studies (`dp-steps`, `rh-segments`) join here as
-/// entries of a `dp` file (see the module documentation).
+/// Every study, in `--help` order.
 pub const REGISTRY: &[StudyEntry] = &[
     training::FUSION_DEPTH,
     training::DECODER_DEPTH,
@@ -142,6 +139,8 @@ pub const REGISTRY: &[StudyEntry] = &[
     training::COVERAGE,
     rollout_rule::ENTRY,
     grid_size::ENTRY,
+    dp::STEPS,
+    dp::SEGMENTS,
 ];
 
 /// `cofl study --help`'s list of studies.
@@ -211,7 +210,7 @@ pub fn run_study(job: &StudyJob) -> Result<StudyReport> {
     } else {
         anyhow::ensure!(
             job.checkpoint.is_none(),
-            "--checkpoint applies only to rollout-rule and grid-size, not {} (it trains its own)",
+            "--checkpoint applies only to the studies that evaluate one (rollout-rule, grid-size, dp-steps, rh-segments), not {} (it trains its own)",
             entry.name
         );
     }
