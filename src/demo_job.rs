@@ -10,6 +10,7 @@ use anyhow::{Context, Result};
 
 use cofl_data::dataset::{Shard, SynthConfig};
 use cofl_data::loader::Split;
+use cofl_rollout::RolloutParams;
 
 use crate::checkpoint::{shipped_checkpoint_dir, tiny_checkpoint_dir};
 
@@ -187,7 +188,15 @@ pub fn run_demo(job: &DemoJob) -> Result<DemoReport> {
                 .iter()
                 .map(|s| s.to_string())
                 .collect(),
-            settings: MethodSettings::default(),
+            // The checkpoint's own time rule, as `cofl eval` without rule flags.
+            settings: MethodSettings {
+                rollout: crate::checkpoint::rollout_for(
+                    RolloutParams::default(),
+                    false,
+                    Some(&checkpoint),
+                )?,
+                ..MethodSettings::default()
+            },
             method_options: Default::default(),
             limit: Some(job.episodes),
             json: Some(job.out.join("eval.json")),

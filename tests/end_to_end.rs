@@ -247,6 +247,52 @@ fn the_shipped_grounded_pipeline_navigates_the_shipped_example() {
     assert!((end[0] - ex.start[0]).abs() + (end[1] - ex.start[1]).abs() > 1e-3);
 }
 
+/// A checkpoint's `config.json` may name the time rule it was tuned with: the commands use it
+/// unless a rule flag is given, and a bad rule is an error naming the file.
+#[test]
+fn a_checkpoint_names_its_time_rule_and_flags_override_it() {
+    use cofl::checkpoint::{configured_rule, rollout_for};
+    use cofl::rollout::TimeRule;
+    let shipped = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/cofl-grounded");
+    let tuned = TimeRule::Stabilized {
+        alpha: 1.0,
+        beta: 0.1,
+    };
+    assert_eq!(configured_rule(&shipped).unwrap(), Some(tuned));
+    let flags = RolloutParams {
+        steps: 50,
+        ..RolloutParams::default()
+    };
+    let used = rollout_for(flags, false, Some(&shipped)).unwrap();
+    assert_eq!((used.steps, used.rule), (50, tuned));
+    assert_eq!(rollout_for(flags, true, Some(&shipped)).unwrap(), flags);
+    assert_eq!(rollout_for(flags, false, None).unwrap(), flags);
+    let tiny = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/cofl-tiny");
+    assert_eq!(rollout_for(flags, false, Some(&tiny)).unwrap(), flags);
+    let d = scratch("rule");
+    for (rule, want) in [
+        (
+            r#"{"mode": "stabilized", "alpha": 1.0, "beta": 0.0}"#,
+            "beta",
+        ),
+        (
+            r#"{"mode": "stabilized", "alpha": 1.0, "beta": 0.1, "gamma": 2}"#,
+            "gamma",
+        ),
+        (r#"{"mode": "sideways"}"#, "sideways"),
+    ] {
+        std::fs::write(
+            d.join("config.json"),
+            format!(
+                r#"{{"preset": "grounded", "grounder": "g", "hinted": "h", "rollout": {rule}}}"#
+            ),
+        )
+        .unwrap();
+        let e = configured_rule(&d).unwrap_err().to_string();
+        assert!(e.contains("config.json") && e.contains(want), "{e}");
+    }
+}
+
 #[test]
 fn synth_train_eval_writes_a_table_a_gallery_and_finite_numbers() {
     let d = scratch("train_eval");

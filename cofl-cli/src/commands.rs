@@ -183,6 +183,7 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
         &methods,
         &mut method_options,
     )?;
+    let rollout = a.rule.params_for(a.checkpoint.as_deref())?;
     let job = EvalJob {
         data: a.data,
         split: a.split.parse()?,
@@ -191,7 +192,7 @@ pub(super) fn eval(a: EvalArgs) -> Result<()> {
         settings: MethodSettings {
             grid: a.grid,
             halo: a.halo,
-            rollout: a.rule.params()?,
+            rollout,
         },
         method_options,
         limit: a.limit,
@@ -216,13 +217,14 @@ pub(super) fn navigate(a: NavigateArgs) -> Result<()> {
         a.start.as_deref().map(parse_point).transpose()?,
         a.starts.as_deref(),
     )?;
+    let rollout = a.rule.params_for(Some(a.checkpoint.as_path()))?;
     let job = NavigateJob {
         checkpoint: a.checkpoint,
         image: a.image,
         instruction: a.instruction,
         starts,
         grid: a.grid,
-        rollout: a.rule.params()?,
+        rollout,
         dense: a.dense,
         halo: a.halo,
         repeat: a.repeat,
@@ -238,15 +240,17 @@ pub(super) fn bench(a: BenchArgs) -> Result<()> {
     use cofl::checkpoint::{shipped_checkpoint_dir, shipped_example};
     let ex = shipped_example();
     let start = a.start.as_deref().map(parse_point).transpose()?;
+    let checkpoint = (!a.no_tiny).then(|| a.checkpoint.unwrap_or_else(shipped_checkpoint_dir));
+    let rollout = a.rule.params_for(checkpoint.as_deref())?;
     let job = BenchJob {
-        checkpoint: (!a.no_tiny).then(|| a.checkpoint.unwrap_or_else(shipped_checkpoint_dir)),
+        checkpoint,
         paper: !a.no_paper,
         image: a.image.unwrap_or(ex.image),
         instruction: a.instruction.unwrap_or(ex.instruction),
         start: start.unwrap_or(ex.start),
         grids: a.grids.unwrap_or_else(|| PAPER_GRIDS.to_vec()),
         halo: a.halo,
-        rollout: a.rule.params()?,
+        rollout,
         repeat: a.repeat,
         out: a.out,
         append: a.append,

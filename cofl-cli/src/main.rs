@@ -452,25 +452,34 @@ struct RuleArgs {
     /// Euler steps T (Δt = 1/T).
     #[arg(long, value_name = "T", default_value_t = cofl::rollout::DEFAULT_STEPS)]
     steps: usize,
-    /// α of the stabilized rule v/((1−t)+β·t^α).
+    /// α of the stabilized rule v/((1−t)+β·t^α) (default 1).
     #[arg(long, value_name = "A", allow_hyphen_values = true)]
     alpha: Option<f64>,
-    /// β of the stabilized rule.
+    /// β of the stabilized rule (default 0.01).
     #[arg(long, value_name = "B", allow_hyphen_values = true)]
     beta: Option<f64>,
-    /// Time rescaling rule.
-    #[arg(long, value_enum, default_value_t = ModeArg::Stabilized)]
-    mode: ModeArg,
+    /// Time rescaling rule [default: stabilized]. Without --mode, --alpha and --beta, a
+    /// checkpoint whose config.json names the rule it was tuned with (models/cofl-grounded: β =
+    /// 0.1) is rolled out with that rule.
+    #[arg(long, value_enum)]
+    mode: Option<ModeArg>,
 }
 
 impl RuleArgs {
     fn params(&self) -> Result<cofl::rollout::RolloutParams> {
-        let mode = match self.mode {
+        let mode = match self.mode.unwrap_or(ModeArg::Stabilized) {
             ModeArg::Stabilized => RuleMode::Stabilized,
             ModeArg::InverseTime => RuleMode::InverseTime,
             ModeArg::UnitSpeed => RuleMode::UnitSpeed,
         };
         rollout_params(self.steps, mode, self.alpha, self.beta)
+    }
+
+    /// The settings for a rollout of the checkpoint in `dir`: the flags', with the checkpoint's
+    /// own time rule when no rule flag is given.
+    fn params_for(&self, dir: Option<&std::path::Path>) -> Result<cofl::rollout::RolloutParams> {
+        let given = self.mode.is_some() || self.alpha.is_some() || self.beta.is_some();
+        cofl::checkpoint::rollout_for(self.params()?, given, dir)
     }
 }
 

@@ -18,7 +18,7 @@ pub const DEFAULT_STEPS: usize = 100;
 
 /// How the field velocity `v` is rescaled at step `k` (`t_k = k/T`) before the Euler update.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case", tag = "mode")]
+#[serde(rename_all = "kebab-case", tag = "mode", deny_unknown_fields)]
 pub enum TimeRule {
     /// `ṽ = v / ((1 − t_k) + β·t_k^α)`, the paper's default.
     Stabilized {
@@ -75,7 +75,8 @@ impl TimeRule {
         }
     }
 
-    fn validate(&self) -> Result<()> {
+    /// Checks the stabilizer's parameters (`α ≥ 0`, `β > 0`, both finite).
+    pub fn validate(&self) -> Result<()> {
         if let TimeRule::Stabilized { alpha, beta } = *self
             && !(alpha.is_finite() && alpha >= 0.0 && beta.is_finite() && beta > 0.0)
         {

@@ -16,7 +16,10 @@
 //! that a grounder torn between two instances paints one. `"mirror": true` averages the
 //! grounder's distribution with the one it predicts on the view flipped left to right under the
 //! mirrored instruction ([`cofl_annotate::instruction::mirror_text`]), flipped back: one more
-//! grounder pass, and a prediction that is exactly mirror-equivariant.
+//! grounder pass, and a prediction that is exactly mirror-equivariant. `"rollout"` names the
+//! Euler time rule the pipeline was tuned with (`{"mode": "stabilized", "alpha": 1.0, "beta":
+//! 0.1}`); `cofl eval`, `navigate`, `bench` and `demo` use it unless `--mode`, `--alpha` or
+//! `--beta` say otherwise ([`super::rollout_for`]).
 
 use std::any::Any;
 use std::path::{Path, PathBuf};
@@ -58,6 +61,11 @@ struct GroundedConfig {
     /// Average with the prediction on the mirrored view and instruction.
     #[serde(default)]
     mirror: bool,
+    /// The Euler time rule this pipeline was tuned with (read by
+    /// [`super::configured_rule`]; the commands use it unless told another).
+    #[serde(default)]
+    #[allow(dead_code)]
+    rollout: Option<cofl_rollout::TimeRule>,
 }
 
 /// Which of the cells at or above the painting threshold are painted.

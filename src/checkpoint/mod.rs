@@ -45,6 +45,42 @@ fn find_shipped(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
 }
 
+/// The Euler time rule a checkpoint was tuned with: the `"rollout"` object of its `config.json`
+/// (`{"mode": "stabilized", "alpha": 1.0, "beta": 0.1}`, grounded checkpoints), `None` when it
+/// names none. An unreadable or invalid rule is an error naming the file.
+pub fn configured_rule(dir: &Path) -> Result<Option<cofl_rollout::TimeRule>> {
+    let path = dir.join("config.json");
+    let value: serde_json::Value = serde_json::from_str(&read_file(&path)?)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let Some(rule) = value.get("rollout") else {
+        return Ok(None);
+    };
+    let rule: cofl_rollout::TimeRule = serde_json::from_value(rule.clone())
+        .map_err(|e| anyhow::anyhow!("{}: rollout: {e}", path.display()))?;
+    rule.validate()
+        .map_err(|e| anyhow::anyhow!("{}: rollout: {e}", path.display()))?;
+    Ok(Some(rule))
+}
+
+/// `params` with the time rule of the checkpoint in `dir` ([`configured_rule`]) when the user
+/// gave none (`rule_given`: `--mode`, `--alpha` or `--beta`) and the checkpoint names one; the
+/// step count stays `params`'.
+pub fn rollout_for(
+    params: cofl_rollout::RolloutParams,
+    rule_given: bool,
+    dir: Option<&Path>,
+) -> Result<cofl_rollout::RolloutParams> {
+    match dir {
+        Some(d) if !rule_given && d.join("config.json").is_file() => {
+            Ok(cofl_rollout::RolloutParams {
+                rule: configured_rule(d)?.unwrap_or(params.rule),
+                ..params
+            })
+        }
+        _ => Ok(params),
+    }
+}
+
 /// The shipped checkpoint's directory ([`SHIPPED_CHECKPOINT`]).
 pub fn shipped_checkpoint_dir() -> PathBuf {
     find_shipped(SHIPPED_CHECKPOINT)
