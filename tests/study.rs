@@ -145,11 +145,12 @@ fn the_dp_studies_sweep_steps_and_segments_of_a_dp_checkpoint() {
         "CoFL (shipped, reference)"
     );
     assert_eq!(doc["table"]["rows"][1]["values"]["episodes"], 2.0);
-    let lat: Vec<f64> = report.table.rows[1..]
+    // The step count changes the samples (the noise seed is fixed): K = 1 and K = 20 differ.
+    let fge1: Vec<f64> = report.table.rows[1..]
         .iter()
-        .map(|r| r.values["latency_ms"].unwrap())
+        .map(|r| r.values["fge"].unwrap())
         .collect();
-    assert!(lat[7] > lat[0], "20 steps cost more than 1: {lat:?}");
+    assert_ne!(fge1[0], fge1[7], "{fge1:?}");
     let out = d.join("rh-segments");
     let mut j = job("rh-segments", &data, &out);
     j.limit = 2;
