@@ -240,7 +240,7 @@ fn training_killed_inside_an_epoch_resumes_from_its_checkpoint_there() {
     );
     std::fs::write(
         d.join("t.toml"),
-        "epochs = 2\nbatch_size = 2\nqueries = 16\nimage_size = 32\nwarmup_steps = 2\n[model]\nhidden_size = 16\nnum_attention_heads = 2\nintermediate_size = 32\nvision_hidden_size = 16\ntext_hidden_size = 16\nnum_fourier_features = 4\nmagnitude_hidden_sizes = [8]\ndirection_hidden_sizes = [8]\n[encoders]\ncnn_channels = [4, 8]\ngrid_size = 4\ntext_intermediate_size = 32\n",
+        "epochs = 3\nbatch_size = 2\nqueries = 16\nimage_size = 32\nwarmup_steps = 2\n[model]\nhidden_size = 16\nnum_attention_heads = 2\nintermediate_size = 32\nvision_hidden_size = 16\ntext_hidden_size = 16\nnum_fourier_features = 4\nmagnitude_hidden_sizes = [8]\ndirection_hidden_sizes = [8]\n[encoders]\ncnn_channels = [4, 8]\ngrid_size = 4\ntext_intermediate_size = 32\n",
     )
     .unwrap();
     let train = |out: &'static str| {
