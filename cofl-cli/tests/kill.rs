@@ -132,6 +132,31 @@ fn killed_synthesis_resumes_to_the_same_bytes_and_refuses_another_seed() {
     );
 }
 
+/// `run`'s state.json without its timing (`elapsed_s`).
+fn state_of(run: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("state.json")).unwrap()).unwrap();
+    v["elapsed_s"] = serde_json::Value::Null;
+    v
+}
+
+/// A killed and resumed run `killed` ends as the uninterrupted `whole`: the same weights,
+/// optimiser state, best checkpoint and state.
+fn assert_same_run(whole: &Path, killed: &Path) {
+    for f in [
+        "model.safetensors",
+        "optimizer.safetensors",
+        "best/model.safetensors",
+    ] {
+        assert_eq!(
+            std::fs::read(whole.join(f)).unwrap(),
+            std::fs::read(killed.join(f)).unwrap(),
+            "{f}: a killed and resumed run ends with the same bytes"
+        );
+    }
+    assert_eq!(state_of(whole), state_of(killed));
+}
+
 #[test]
 fn killed_training_resumes_to_the_same_weights_and_refuses_other_data() {
     let d = scratch("train");
@@ -170,25 +195,8 @@ fn killed_training_resumes_to_the_same_weights_and_refuses_other_data() {
     }
     assert!(kills > 0, "no run was killed (whole run: {whole_ms} ms)");
     run_ok(&d, &train("killed", "data"));
-    for f in [
-        "model.safetensors",
-        "optimizer.safetensors",
-        "best/model.safetensors",
-    ] {
-        assert_eq!(
-            std::fs::read(d.join("whole").join(f)).unwrap(),
-            std::fs::read(d.join("killed").join(f)).unwrap(),
-            "{f}: a killed and resumed run ends with the same bytes"
-        );
-    }
-    let state = |run: &str| {
-        let mut v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(d.join(run).join("state.json")).unwrap())
-                .unwrap();
-        v["elapsed_s"] = serde_json::Value::Null;
-        v
-    };
-    assert_eq!(state("whole"), state("killed"));
+    assert_same_run(&d.join("whole"), &d.join("killed"));
+    let state = |run: &str| state_of(&d.join(run));
     // Resuming with other data, or without the optimiser state, is refused.
     run_err(&d, &train("whole", "other"), "other data");
     let ck = state("whole")["checkpoint"].as_str().unwrap().to_string();
@@ -271,23 +279,7 @@ fn training_killed_inside_an_epoch_resumes_from_its_checkpoint_there() {
     assert!(mid["step"].as_u64().unwrap() > 0, "{mid}");
     // The resume continues that epoch: the same weights, optimiser, best checkpoint, state and log.
     run_ok(&d, &train("killed"));
-    for f in [
-        "model.safetensors",
-        "optimizer.safetensors",
-        "best/model.safetensors",
-    ] {
-        assert_eq!(
-            std::fs::read(d.join("whole").join(f)).unwrap(),
-            std::fs::read(d.join("killed").join(f)).unwrap(),
-            "{f}: killed inside an epoch and resumed, the same bytes"
-        );
-    }
-    let state = |run: &str| {
-        let mut v = state_at(run).unwrap();
-        v["elapsed_s"] = serde_json::Value::Null;
-        v
-    };
-    assert_eq!(state("whole"), state("killed"));
-    assert_eq!(state("killed")["epoch_examples"], 0);
+    assert_same_run(&d.join("whole"), &d.join("killed"));
+    assert_eq!(state_of(&d.join("killed"))["epoch_examples"], 0);
     assert_eq!(log_lines(&d.join("whole")), log_lines(&d.join("killed")));
 }

@@ -13,13 +13,11 @@
 
 use anyhow::{Context, Result, bail};
 
-use cofl_data::loader::Split;
 use cofl_model::dp::DpMethod;
 
-use super::inference::summary_values;
+use super::inference::{summary_values, val_eval_job};
 use super::{Column, Panel, StudyEntry, StudyJob, StudyRow, StudyTable};
 use crate::checkpoint::{Checkpoint, DpModel, shipped_checkpoint_dir};
-use crate::eval_job::EvalJob;
 use crate::methods::dp::{DpSettings, evaluate_dp};
 
 /// The registry line of `dp-steps`.
@@ -73,20 +71,7 @@ fn sweep(
 ) -> Result<StudyTable> {
     let (method, dir) = dp_method(job)?;
     let cofl = shipped_checkpoint_dir();
-    let base = EvalJob {
-        data: job.data.clone(),
-        split: Split::Val,
-        checkpoint: Some(cofl.clone()),
-        methods: vec!["cofl".into()],
-        settings: job.settings,
-        method_options: Default::default(),
-        limit: Some(job.limit),
-        json: None,
-        episodes: None,
-        out: None,
-        gallery_rows: 0,
-        goal_hint: false,
-    };
+    let base = val_eval_job(job, cofl.clone(), vec!["cofl".into()]);
     let mut rows = Vec::new();
     let mut episodes = 0.0;
     for (i, (variant, x, settings)) in variants.into_iter().enumerate() {

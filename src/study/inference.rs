@@ -3,7 +3,7 @@
 //! as a row's values.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 
@@ -40,6 +40,29 @@ pub(super) fn for_each_val_episode(
     }
     pb.finish_and_clear();
     Ok(chosen.len())
+}
+
+/// The evaluation of `methods` (on `checkpoint`) over the study's validation episodes: `cofl eval
+/// --split val --limit N` with the study's grid and rollout, nothing written.
+pub(super) fn val_eval_job(
+    job: &super::StudyJob,
+    checkpoint: PathBuf,
+    methods: Vec<String>,
+) -> crate::eval_job::EvalJob {
+    crate::eval_job::EvalJob {
+        data: job.data.clone(),
+        split: Split::Val,
+        checkpoint: Some(checkpoint),
+        methods,
+        settings: job.settings,
+        method_options: BTreeMap::new(),
+        limit: Some(job.limit),
+        json: None,
+        episodes: None,
+        out: None,
+        gallery_rows: 0,
+        goal_hint: false,
+    }
 }
 
 /// Scores from many methods' rollouts, summarised per method key.

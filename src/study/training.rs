@@ -18,11 +18,10 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 
-use cofl_data::loader::Split;
 use cofl_data::sampler::QuerySampler;
 use cofl_rollout::RolloutParams;
 
-use super::inference::summary_values;
+use super::inference::{summary_values, val_eval_job};
 use super::{Column, Panel, StudyEntry, StudyJob, StudyRow, StudyTable};
 use crate::checkpoint::Checkpoint;
 use crate::eval_job::{EvalJob, run_eval};
@@ -333,18 +332,8 @@ fn evaluate_variant(
     };
     let report = run_eval(
         &EvalJob {
-            data: job.data.clone(),
-            split: Split::Val,
-            checkpoint: Some(checkpoint.clone()),
-            methods: vec!["cofl".into()],
-            settings: job.settings,
-            method_options: BTreeMap::new(),
-            limit: Some(job.limit),
-            json: None,
-            episodes: None,
-            out: None,
-            gallery_rows: 0,
             goal_hint: v.cfg.goal_hint,
+            ..val_eval_job(job, checkpoint.clone(), vec!["cofl".into()])
         },
         job.progress,
     )
