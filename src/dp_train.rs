@@ -183,7 +183,21 @@ pub fn run_train_dp(
         )?;
         if let Some(r) = &resumed {
             trainer.load(&r.dir)?;
+        } else if let Some(init) = &cfg.init_from {
+            let file = if init.is_dir() {
+                init.join("model.safetensors")
+            } else {
+                init.clone()
+            };
+            let (copied, total) = trainer
+                .init_from(&file)
+                .with_context(|| format!("init_from {}", file.display()))?;
+            eprintln!(
+                "warm start from {}: {copied} of {total} tensors copied",
+                file.display()
+            );
         }
+        trainer.freeze_encoders(cfg.freeze_encoders);
         let state = resumed.map(|r| r.state).unwrap_or_default();
         let settings = LoopSettings {
             epochs: cfg.epochs,

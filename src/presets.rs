@@ -372,6 +372,13 @@ pub struct DpTrainConfig {
     /// `s_Δ = median ‖Δx‖` over every step of every training trajectory resampled to
     /// `dp.horizon + 1` points; computed when the run starts (`None` before).
     pub s_delta: Option<f64>,
+    /// Warm start of a fresh run: a checkpoint directory (or its `model.safetensors`) whose
+    /// tensors matching this policy's names and shapes are copied — from a CoFL checkpoint, its
+    /// image and text encoders and its fusion stack.
+    pub init_from: Option<PathBuf>,
+    /// Keep the image and text encoders at their `init_from` values (the paper's frozen shared
+    /// encoder); the fusion stack and the denoiser train.
+    pub freeze_encoders: bool,
 }
 
 impl Default for DpTrainConfig {
@@ -426,6 +433,8 @@ impl DpTrainConfig {
             seed: 7,
             budget_s: None,
             s_delta: None,
+            init_from: None,
+            freeze_encoders: false,
         }
     }
 
@@ -471,6 +480,12 @@ impl DpTrainConfig {
         }
         if let Some(s) = self.s_delta {
             check_real(&key("s_delta"), s, 1e-9, 10.0)?;
+        }
+        if self.freeze_encoders && self.init_from.is_none() {
+            anyhow::bail!(
+                "{}: true needs init_from (frozen encoders would keep their random initialisation)",
+                key("freeze_encoders")
+            );
         }
         self.dp
             .validate()

@@ -107,6 +107,35 @@ fn each_baseline_trains_resumes_and_evaluates() {
         );
         ckpts.push((m, best));
     }
+    // A warm start on another checkpoint's encoders, kept frozen: the encoders leave the run
+    // exactly as they came in.
+    let source = ckpts[0].1.clone();
+    let mut warm = small(DpMethod::CFlow);
+    warm.init_from = Some(source.clone());
+    warm.freeze_encoders = true;
+    let run = d.join("warm");
+    TrainJob {
+        data: data.clone(),
+        config: PresetConfig::Dp(warm),
+        out: run.clone(),
+        options: RunOptions::default(),
+    }
+    .run()
+    .unwrap();
+    let load = |p: &Path| candle_core::safetensors::load(p, &candle_core::Device::Cpu).unwrap();
+    let (before, after) = (
+        load(&source.join("model.safetensors")),
+        load(&run.join("best/model.safetensors")),
+    );
+    let encoders: Vec<&String> = after
+        .keys()
+        .filter(|k| k.starts_with("image_encoder.") || k.starts_with("text_encoder."))
+        .collect();
+    assert!(!encoders.is_empty());
+    for k in encoders {
+        let v = |t: &candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(v(&after[k]), v(&before[k]), "{k} changed");
+    }
     let mut options = BTreeMap::new();
     let methods: Vec<String> = ["naive"]
         .iter()
@@ -261,6 +290,19 @@ fn bad_flags_and_configs_are_one_clear_error() {
     .unwrap_err()
     .to_string();
     assert!(e.contains("bogus"), "{e}");
+    // Frozen encoders need weights to freeze.
+    std::fs::write(&f, "method = \"dp-c-ddpm\"\nfreeze_encoders = true\n").unwrap();
+    let e = TrainJob::config_from_file_and_overrides(
+        TrainPreset::Dp(DpMethod::CDdpm),
+        Some(&f),
+        &TrainOverrides::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("freeze_encoders") && e.contains("init_from"),
+        "{e}"
+    );
     // The DP recipe shares the shipped CoFL tiny encoder and fusion widths.
     let shipped: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(cofl::checkpoint::tiny_checkpoint_dir().join("config.json"))

@@ -131,6 +131,33 @@ impl StepStats {
     }
 }
 
+/// Warm start: copy every tensor of the safetensors file `weights` whose name and shape match a
+/// variable of `varmap` (the rest keep their values). Returns (copied, variables). Errors when
+/// nothing matches (the file is not a checkpoint of a related model).
+pub fn copy_matching(varmap: &VarMap, weights: &Path, device: &Device) -> Result<(usize, usize)> {
+    let tensors = candle_core::safetensors::load(weights, device)?;
+    let data = varmap
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("var map lock poisoned".into()))?;
+    let mut copied = 0;
+    for (name, var) in data.iter() {
+        if let Some(t) = tensors.get(name)
+            && t.shape() == var.shape()
+        {
+            var.set(&t.to_dtype(var.dtype())?)?;
+            copied += 1;
+        }
+    }
+    if copied == 0 {
+        candle_core::bail!(
+            "{}: no tensor matches a variable of this model",
+            weights.display()
+        );
+    }
+    Ok((copied, data.len()))
+}
+
 /// Write `model.safetensors` (and, with an optimiser, `optimizer.safetensors`) into `dir`, each
 /// through a temporary name.
 pub fn save_state(varmap: &VarMap, opt: Option<&AdamW>, dir: &Path) -> Result<()> {
@@ -433,28 +460,7 @@ impl TinyTrainer {
     /// variable of this model (the rest keep their initialisation). Returns (copied, variables).
     /// Errors when nothing matches (the file is not a checkpoint of this family).
     pub fn init_from(&mut self, weights: &Path) -> Result<(usize, usize)> {
-        let tensors = candle_core::safetensors::load(weights, &self.device)?;
-        let data = self
-            .varmap
-            .data()
-            .lock()
-            .map_err(|_| candle_core::Error::Msg("var map lock poisoned".into()))?;
-        let mut copied = 0;
-        for (name, var) in data.iter() {
-            if let Some(t) = tensors.get(name)
-                && t.shape() == var.shape()
-            {
-                var.set(&t.to_dtype(var.dtype())?)?;
-                copied += 1;
-            }
-        }
-        if copied == 0 {
-            candle_core::bail!(
-                "{}: no tensor matches a variable of this model",
-                weights.display()
-            );
-        }
-        Ok((copied, data.len()))
+        copy_matching(&self.varmap, weights, &self.device)
     }
 
     /// Load what [`TinyTrainer::save`] wrote (the optimiser state only when present).

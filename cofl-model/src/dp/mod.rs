@@ -356,8 +356,24 @@ impl DpPolicy {
 
     /// images: (B, 3, S, S), ids: (B, Nt) u32, mask: optional (B, Nt) → C: (B, grid², d).
     pub fn context(&self, images: &Tensor, ids: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
-        let (zc, pooled) = self.text_encoder.forward(ids, mask)?;
-        let zv = self.image_encoder.forward(images)?;
+        self.context_with(images, ids, mask, false)
+    }
+
+    /// [`Self::context`]; with `frozen_encoders` the image and text encoders' outputs are
+    /// detached from the graph, so a backward pass reaches only the fusion stack (the paper's
+    /// frozen shared encoder).
+    pub fn context_with(
+        &self,
+        images: &Tensor,
+        ids: &Tensor,
+        mask: Option<&Tensor>,
+        frozen_encoders: bool,
+    ) -> Result<Tensor> {
+        let (mut zc, mut pooled) = self.text_encoder.forward(ids, mask)?;
+        let mut zv = self.image_encoder.forward(images)?;
+        if frozen_encoders {
+            (zc, pooled, zv) = (zc.detach(), pooled.detach(), zv.detach());
+        }
         self.fusion.forward(&zv, &zc, &pooled, mask)
     }
 

@@ -209,3 +209,60 @@ fn sampling_with_a_fixed_seed_is_deterministic() -> Result<()> {
     }
     Ok(())
 }
+
+/// A warm start copies the encoders and the fusion stack of another checkpoint, and frozen
+/// encoders stay bit for bit what was copied while the fusion stack and the denoiser train.
+#[test]
+fn a_warm_started_policy_keeps_frozen_encoders() -> Result<()> {
+    use super::trainer::{DpBatch, DpTrainer};
+    let (model, enc) = small_encoder();
+    let dp = small_dp(DpMethod::CFlow);
+    let opt = AdamWConfig {
+        lr: 1e-2,
+        ..AdamWConfig::default()
+    };
+    let dir = std::env::temp_dir().join(format!("cofl-dp-warm-{}", std::process::id()));
+    let source = DpTrainer::new(&dp, &model, &enc, opt, 1)?;
+    source.save(&dir, false)?;
+    let weights = dir.join("model.safetensors");
+    let mut t = DpTrainer::new(&dp, &model, &enc, opt, 2)?;
+    let (copied, total) = t.init_from(&weights)?;
+    assert_eq!(copied, total, "the same architecture copies every tensor");
+    t.freeze_encoders(true);
+    let b = 2;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+    let batch = DpBatch {
+        batch: b,
+        size: 32,
+        pixels: schedule::gaussian(&mut rng, b * 3 * 32 * 32),
+        ids: vec![1, 2, 3, 4, 5, 6, 7, 8],
+        mask: vec![1.0; 8],
+        text_len: 4,
+        starts: vec![0.2, 0.3, 0.7, 0.6],
+        displacements: (0..b * 16 * 2).map(|i| ((i as f32) * 0.37).sin()).collect(),
+    };
+    for _ in 0..3 {
+        t.train_step(&batch, 1e-2, 1.0)?;
+    }
+    t.save(&dir.join("after"), false)?;
+    let before = candle_core::safetensors::load(&weights, &Device::Cpu)?;
+    let after = candle_core::safetensors::load(dir.join("after/model.safetensors"), &Device::Cpu)?;
+    let (mut frozen, mut moved) = (0, 0);
+    for (name, a) in &after {
+        let same =
+            a.flatten_all()?.to_vec1::<f32>()? == before[name].flatten_all()?.to_vec1::<f32>()?;
+        if name.starts_with("image_encoder.") || name.starts_with("text_encoder.") {
+            assert!(same, "{name} changed although the encoders are frozen");
+            frozen += 1;
+        } else if !same {
+            moved += 1;
+        }
+    }
+    assert!(frozen > 0, "no encoder tensor in the checkpoint");
+    assert!(
+        moved > 0,
+        "neither the fusion stack nor the denoiser trained"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}

@@ -12,7 +12,7 @@ use super::{DpConfig, DpPolicy};
 use crate::cofl::{CoflConfig, TinyEncoderConfig};
 use crate::nn::seeded_var_builder;
 use crate::optim::{AdamW, AdamWConfig};
-use crate::tiny_trainer::{load_state, save_state};
+use crate::tiny_trainer::{copy_matching, load_state, save_state};
 
 /// One batch of trajectories in host memory.
 #[derive(Debug, Clone)]
@@ -42,6 +42,7 @@ pub struct DpTrainer {
     opt: AdamW,
     device: Device,
     seed: u64,
+    frozen_encoders: bool,
 }
 
 impl DpTrainer {
@@ -64,7 +65,23 @@ impl DpTrainer {
             opt,
             device,
             seed,
+            frozen_encoders: false,
         })
+    }
+
+    /// Keep the image and text encoders as they are (no gradient reaches them, so AdamW leaves
+    /// them untouched); the fusion stack and the denoiser still train. Meant after
+    /// [`Self::init_from`] a trained CoFL checkpoint: the encoder is then shared and frozen, as
+    /// the paper's SigLIP 2 encoder is.
+    pub fn freeze_encoders(&mut self, frozen: bool) {
+        self.frozen_encoders = frozen;
+    }
+
+    /// Warm start: copy every tensor of the safetensors file `weights` whose name and shape
+    /// match a variable of this policy (a CoFL checkpoint gives its `image_encoder.*`,
+    /// `text_encoder.*` and `fusion.*`). Returns (copied, variables).
+    pub fn init_from(&mut self, weights: &Path) -> Result<(usize, usize)> {
+        copy_matching(&self.varmap, weights, &self.device)
     }
 
     /// The policy.
@@ -95,7 +112,9 @@ impl DpTrainer {
         let ids = Tensor::from_slice(&b.ids, (b.batch, b.text_len), d)?;
         let mask = Tensor::from_slice(&b.mask, (b.batch, b.text_len), d)?;
         let start = Tensor::from_slice(&b.starts, (b.batch, 2), d)?;
-        let ctx = self.policy.context(&img, &ids, Some(&mask))?;
+        let ctx = self
+            .policy
+            .context_with(&img, &ids, Some(&mask), self.frozen_encoders)?;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
             self.seed ^ draw.wrapping_mul(0x9E37_79B9_7F4A_7C15),
         );
