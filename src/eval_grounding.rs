@@ -107,6 +107,34 @@ pub fn score(goal: &PredictedGoal, truth: &Goal) -> GroundingScore {
     s
 }
 
+/// The semantic value covering most pixels of `cell` (row-major) of a `side × side` grid laid
+/// over `semantic` (the lowest value on a tie; `None` for a cell outside the grid or a cell that
+/// holds no pixel). What the grounder's top cell looked at: the category it confused the
+/// instructed one with, or the floor.
+pub fn cell_label(semantic: &Array2<u16>, side: usize, cell: usize) -> Option<u16> {
+    let (h, w) = semantic.dim();
+    if side == 0 || cell >= side * side {
+        return None;
+    }
+    let (r, c) = (cell / side, cell % side);
+    let rows = (r * h / side)..((r + 1) * h / side);
+    let cols = (c * w / side)..((c + 1) * w / side);
+    let mut counts = std::collections::BTreeMap::<u16, usize>::new();
+    for y in rows {
+        for x in cols.clone() {
+            *counts.entry(semantic[(y, x)]).or_default() += 1;
+        }
+    }
+    // The largest count; among equal counts the lowest value (the map iterates in order).
+    counts
+        .into_iter()
+        .fold(None, |best: Option<(u16, usize)>, (v, n)| match best {
+            Some((_, m)) if m >= n => best,
+            _ => Some((v, n)),
+        })
+        .map(|(v, _)| v)
+}
+
 /// Score `goal` against goal sources alone (any resolution); `miss` is left `None`.
 pub fn score_cells(goal: &PredictedGoal, sources: &Array2<bool>) -> GroundingScore {
     let side = goal.side;
@@ -359,6 +387,38 @@ mod tests {
         assert_eq!(at(2).miss, Some(Miss::GoalInstance));
         // Cell (3, 3) (centre 0.875, 0.875) is far from both boxes.
         assert_eq!(at(15).miss, Some(Miss::OffCategory));
+    }
+
+    #[test]
+    fn a_cell_is_labelled_by_its_majority_value() {
+        // 6×6 map on a 2-cell grid: cell 0 (rows 0–2, cols 0–2) holds five 7s and four 3s.
+        let mut m = Array2::<u16>::zeros((6, 6));
+        for (y, x) in [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1)] {
+            m[(y, x)] = 7;
+        }
+        for (y, x) in [(1, 2), (2, 0), (2, 1), (2, 2)] {
+            m[(y, x)] = 3;
+        }
+        assert_eq!(cell_label(&m, 2, 0), Some(7));
+        // Cell 3 is all zeros.
+        assert_eq!(cell_label(&m, 2, 3), Some(0));
+        for y in 0..3 {
+            for x in 3..6 {
+                m[(y, x)] = if x < 4 || (x == 4 && y < 2) { 9 } else { 4 };
+            }
+        }
+        // Column 3 and (0,4),(1,4) are 9 (5 pixels); the rest 4 (4 pixels).
+        assert_eq!(cell_label(&m, 2, 1), Some(9));
+        m[(2, 3)] = 1; // four 9s, four 4s, one 1
+        assert_eq!(
+            cell_label(&m, 2, 1),
+            Some(4),
+            "a tie goes to the lower value"
+        );
+        assert_eq!(cell_label(&m, 2, 4), None);
+        assert_eq!(cell_label(&m, 0, 0), None);
+        // A grid finer than the map: cells without a pixel.
+        assert_eq!(cell_label(&Array2::<u16>::zeros((2, 2)), 4, 0), None);
     }
 
     #[test]

@@ -441,6 +441,15 @@ pub fn run_eval_with(
                         "regions": region,
                         "seed": seed,
                         "grounding": grounding,
+                        "category": rec.target.category,
+                        "top_label": m.predicted_goal().and_then(|g| {
+                            let v = crate::eval_grounding::cell_label(
+                                &ep.semantic,
+                                g.side,
+                                grounding.map_or(0, |s| s.top_cell),
+                            )?;
+                            ds.labels().get(u32::from(v)).map(|e| e.name.clone())
+                        }),
                     });
                     lines.push_str(&serde_json::to_string(&line)?);
                     lines.push('\n');
