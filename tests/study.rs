@@ -161,6 +161,24 @@ fn the_dp_studies_sweep_steps_and_segments_of_a_dp_checkpoint() {
     // The segments re-query the policy: the trajectories differ from one open-loop chunk.
     let fge = |i: usize| report.table.rows[i].values["fge"].unwrap();
     assert_ne!(fge(1), fge(6));
+    // Without --checkpoint: each shipped baseline is a series of its own.
+    let out = d.join("rh-all");
+    let mut j = job("rh-segments", &data, &out);
+    j.limit = 1;
+    let report = run_study(&j).unwrap();
+    check_outputs(&out, 1 + 3 * 6, &keys);
+    let series: std::collections::BTreeSet<&str> = report
+        .table
+        .rows
+        .iter()
+        .map(|r| r.series.as_str())
+        .collect();
+    assert_eq!(series.len(), 4, "CoFL and the three baselines: {series:?}");
+    assert!(
+        report.markdown.contains("DP-C-Flow/ODE n = 10"),
+        "{}",
+        report.markdown
+    );
     let mut j = job("dp-steps", &data, &d.join("wrong"));
     j.checkpoint = Some(tiny_checkpoint_dir());
     let e = cofl::io::error_line(&run_study(&j).unwrap_err());

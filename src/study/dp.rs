@@ -1,5 +1,6 @@
-//! The Diffusion-Policy studies (the paper's two DP figures), on one DP checkpoint
-//! (`--checkpoint`, e.g. `models/dp-t-ddpm-tiny`), no training:
+//! The Diffusion-Policy studies (the paper's two DP figures), no training, on one DP checkpoint
+//! (`--checkpoint`, e.g. `models/dp-t-ddpm-tiny`) or, without `--checkpoint`, on each shipped
+//! baseline (`models/dp-*-tiny`, one series per method, as the paper's figure draws them):
 //!
 //! - `dp-steps`: the sampler steps K ∈ {1, 2, 3, 5, 7, 10, 15, 20} — accuracy and latency;
 //! - `rh-segments`: the pseudo receding horizon, n ∈ {1, 2, 3, 4, 5, 10} segments at 5 sampler
@@ -18,23 +19,23 @@ use cofl_model::dp::DpMethod;
 use super::inference::{summary_values, val_eval_job};
 use super::{Column, Panel, StudyEntry, StudyJob, StudyRow, StudyTable};
 use crate::checkpoint::{Checkpoint, DpModel, shipped_checkpoint_dir};
-use crate::methods::dp::{DpSettings, evaluate_dp};
+use crate::methods::dp::{DpSettings, default_checkpoint, evaluate_dp};
 
 /// The registry line of `dp-steps`.
 pub(super) const STEPS: StudyEntry = StudyEntry {
     name: "dp-steps",
-    help: "the DP checkpoint's sampler steps K in {1, 2, 3, 5, 7, 10, 15, 20}: accuracy and latency (the paper's DP steps figure)",
+    help: "the sampler steps K in {1, 2, 3, 5, 7, 10, 15, 20} of the DP checkpoint (default: each shipped DP baseline): accuracy and latency (the paper's DP steps figure)",
     trains: false,
-    needs_checkpoint: true,
+    needs_checkpoint: false,
     run: run_steps,
 };
 
 /// The registry line of `rh-segments`.
 pub(super) const SEGMENTS: StudyEntry = StudyEntry {
     name: "rh-segments",
-    help: "the DP checkpoint's pseudo receding-horizon segments n in {1, 2, 3, 4, 5, 10} at 5 sampler steps (the paper's appendix figure)",
+    help: "the pseudo receding-horizon segments n in {1, 2, 3, 4, 5, 10} at 5 sampler steps of the DP checkpoint (default: each shipped DP baseline) (the paper's appendix figure)",
     trains: false,
-    needs_checkpoint: true,
+    needs_checkpoint: false,
     run: run_segments,
 };
 
@@ -47,9 +48,20 @@ pub const RH_STEPS: usize = 5;
 /// The noise seed of both studies (the paper's appendix: 42).
 pub const SEED: u64 = 42;
 
-/// The DP method of the checkpoint of `job`.
-fn dp_method(job: &StudyJob) -> Result<(DpMethod, std::path::PathBuf)> {
-    let dir = job.checkpoint.clone().context("needs --checkpoint")?;
+/// The DP checkpoints of `job` with their methods: `--checkpoint`, or each shipped baseline.
+fn dp_checkpoints(job: &StudyJob) -> Result<Vec<(DpMethod, std::path::PathBuf)>> {
+    match &job.checkpoint {
+        Some(dir) => Ok(vec![dp_method(dir)?]),
+        None => DpMethod::ALL
+            .iter()
+            .map(|&m| dp_method(&default_checkpoint(m)))
+            .collect(),
+    }
+}
+
+/// The DP method of the checkpoint `dir`.
+fn dp_method(dir: &std::path::Path) -> Result<(DpMethod, std::path::PathBuf)> {
+    let dir = dir.to_path_buf();
     let ck = Checkpoint::open(&dir)?;
     match ck.model::<DpModel>() {
         Some(m) => Ok((m.config.method, dir)),
@@ -61,53 +73,65 @@ fn dp_method(job: &StudyJob) -> Result<(DpMethod, std::path::PathBuf)> {
     }
 }
 
-/// Evaluates the DP checkpoint once per `(variant, x, settings)`, the shipped CoFL alongside the
-/// first, and makes the table.
+/// Evaluates each DP checkpoint once per `(variant, x, settings)`, the shipped CoFL alongside
+/// the first, and makes the table.
 fn sweep(
     job: &StudyJob,
     what: &str,
     x_label: &str,
     variants: Vec<(String, f64, DpSettings)>,
 ) -> Result<StudyTable> {
-    let (method, dir) = dp_method(job)?;
+    let checkpoints = dp_checkpoints(job)?;
     let cofl = shipped_checkpoint_dir();
     let base = val_eval_job(job, cofl.clone(), vec!["cofl".into()]);
     let mut rows = Vec::new();
     let mut episodes = 0.0;
-    for (i, (variant, x, settings)) in variants.into_iter().enumerate() {
-        let mut eval = base.clone();
-        if i > 0 {
-            eval.methods.clear();
-        }
-        let settings = DpSettings {
-            checkpoint: Some(dir.clone()),
-            ..settings
+    for (c, (method, dir)) in checkpoints.iter().enumerate() {
+        // Several baselines: each row names its method.
+        let prefix = if checkpoints.len() > 1 {
+            format!("{} ", method.display_name())
+        } else {
+            String::new()
         };
-        let report = evaluate_dp(&eval, method, &settings, job.progress)
-            .with_context(|| format!("{} {variant}", method.name()))?;
-        for (name, s) in &report.summaries {
-            let values = summary_values(s, "");
-            if name == "cofl" {
-                rows.insert(
-                    0,
-                    StudyRow {
-                        variant: "CoFL (shipped, reference)".into(),
-                        series: "CoFL".into(),
-                        x: f64::NAN,
+        for (i, (variant, x, settings)) in variants.iter().enumerate() {
+            let mut eval = base.clone();
+            if c > 0 || i > 0 {
+                eval.methods.clear();
+            }
+            let settings = DpSettings {
+                checkpoint: Some(dir.clone()),
+                ..settings.clone()
+            };
+            let report = evaluate_dp(&eval, *method, &settings, job.progress)
+                .with_context(|| format!("{} {variant}", method.name()))?;
+            for (name, s) in &report.summaries {
+                let values = summary_values(s, "");
+                if name == "cofl" {
+                    rows.insert(
+                        0,
+                        StudyRow {
+                            variant: "CoFL (shipped, reference)".into(),
+                            series: "CoFL".into(),
+                            x: f64::NAN,
+                            values,
+                        },
+                    );
+                } else if name == method.name() {
+                    episodes = s.episodes as f64;
+                    rows.push(StudyRow {
+                        variant: format!("{prefix}{variant}"),
+                        series: method.display_name().into(),
+                        x: *x,
                         values,
-                    },
-                );
-            } else if name == method.name() {
-                episodes = s.episodes as f64;
-                rows.push(StudyRow {
-                    variant: variant.clone(),
-                    series: method.display_name().into(),
-                    x,
-                    values,
-                });
+                    });
+                }
             }
         }
     }
+    let names: Vec<String> = checkpoints
+        .iter()
+        .map(|(m, dir)| format!("{} ({})", m.display_name(), dir.display()))
+        .collect();
     let col = |key, header, digits| Column {
         key,
         header,
@@ -115,9 +139,8 @@ fn sweep(
     };
     Ok(StudyTable {
         title: format!(
-            "{what} of {} ({}), {episodes} validation episodes of {}, noise seed {SEED}; the reference row is {} at g̃ = {}.",
-            method.display_name(),
-            dir.display(),
+            "{what} of {}, {episodes} validation episodes of {}, noise seed {SEED}; the reference row is {} at g̃ = {}.",
+            names.join(", "),
             job.data.display(),
             cofl.display(),
             job.settings.grid
