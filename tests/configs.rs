@@ -1,10 +1,11 @@
 //! Every committed training configuration parses as a `TrainConfig` (the study rows of
-//! `tools/study/` and the shipped `models/cofl-tiny/train.toml`), and a misspelt key is an error
-//! instead of a silently ignored setting.
+//! `tools/study/` and the shipped `models/cofl-tiny/train.toml`) or, with `preset = "dp"`, as a
+//! valid `DpTrainConfig`, and a misspelt key is an error instead of a silently ignored setting.
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;
 
+use cofl::presets::DpTrainConfig;
 use cofl::train_job::TrainConfig;
 
 fn parse(text: &str) -> Result<TrainConfig, toml::de::Error> {
@@ -23,11 +24,21 @@ fn committed_configs_parse_and_unknown_keys_are_refused() {
     study.sort();
     assert!(study.len() >= 4, "{study:?}");
     files.extend(study);
+    let mut dp = 0;
     for f in &files {
         let text = std::fs::read_to_string(f).unwrap();
+        if text.lines().any(|l| l.trim() == "preset = \"dp\"") {
+            let cfg: DpTrainConfig =
+                toml::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            cfg.validate("")
+                .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            dp += 1;
+            continue;
+        }
         let cfg = parse(&text).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
         assert!(cfg.batch_size > 0, "{}", f.display());
     }
+    assert!(dp >= 3, "the three DP baselines' configurations");
     let shipped = std::fs::read_to_string(&files[0]).unwrap();
     for (typo, at) in [
         ("pixel_channel = 32\n", "[encoders]\n"),
