@@ -83,7 +83,7 @@ fn sweep(
 ) -> Result<StudyTable> {
     let checkpoints = dp_checkpoints(job)?;
     let cofl = shipped_checkpoint_dir();
-    let base = val_eval_job(job, cofl.clone(), vec!["cofl".into()]);
+    let base = val_eval_job(job, cofl.clone(), vec!["cofl".into()])?;
     let mut rows = Vec::new();
     let mut episodes = 0.0;
     for (c, (method, dir)) in checkpoints.iter().enumerate() {

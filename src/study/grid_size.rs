@@ -29,7 +29,9 @@ pub const GRIDS: [usize; 7] = [50, 75, 100, 125, 150, 175, 200];
 fn run(job: &StudyJob) -> Result<StudyTable> {
     let dir = job.checkpoint.as_deref().context("needs --checkpoint")?;
     let checkpoint = Checkpoint::open(dir)?;
-    let params: RolloutParams = job.settings.rollout;
+    // The checkpoint's own time rule when it names one, as `cofl eval` uses it.
+    let params: RolloutParams =
+        crate::checkpoint::rollout_for(job.settings.rollout, false, Some(dir))?;
     let mut scores = Scores::default();
     let mut nodes = [0usize; GRIDS.len()];
     let episodes = for_each_val_episode(&job.data, job.limit, job.progress, |ep| {

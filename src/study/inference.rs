@@ -43,18 +43,23 @@ pub(super) fn for_each_val_episode(
 }
 
 /// The evaluation of `methods` (on `checkpoint`) over the study's validation episodes: `cofl eval
-/// --split val --limit N` with the study's grid and rollout, nothing written.
+/// --split val --limit N` with the study's grid and rollout — under the checkpoint's own time
+/// rule when its `config.json` names one, as `cofl eval` does — nothing written.
 pub(super) fn val_eval_job(
     job: &super::StudyJob,
     checkpoint: PathBuf,
     methods: Vec<String>,
-) -> crate::eval_job::EvalJob {
-    crate::eval_job::EvalJob {
+) -> Result<crate::eval_job::EvalJob> {
+    let rollout = crate::checkpoint::rollout_for(job.settings.rollout, false, Some(&checkpoint))?;
+    Ok(crate::eval_job::EvalJob {
         data: job.data.clone(),
         split: Split::Val,
         checkpoint: Some(checkpoint),
         methods,
-        settings: job.settings,
+        settings: crate::methods::MethodSettings {
+            rollout,
+            ..job.settings
+        },
         method_options: BTreeMap::new(),
         limit: Some(job.limit),
         json: None,
@@ -62,7 +67,7 @@ pub(super) fn val_eval_job(
         out: None,
         gallery_rows: 0,
         goal_hint: false,
-    }
+    })
 }
 
 /// Scores from many methods' rollouts, summarised per method key.
@@ -126,4 +131,41 @@ pub(super) fn summary_values(s: &MethodSummary, prefix: &str) -> BTreeMap<String
     .into_iter()
     .map(|(k, v)| (format!("{prefix}{k}"), v))
     .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A study evaluates a checkpoint under the time rule its `config.json` names (the shipped
+    /// pipeline's β = 0.1), as `cofl eval` does, and under the study's rule otherwise.
+    #[test]
+    fn the_validation_job_takes_the_checkpoints_time_rule() {
+        let job = super::super::StudyJob {
+            study: "dp-steps".into(),
+            data: PathBuf::from("data"),
+            out: PathBuf::from("out"),
+            budget_s: 60.0,
+            limit: 3,
+            checkpoint: None,
+            config: None,
+            jobs: 1,
+            settings: crate::methods::MethodSettings::default(),
+            progress: false,
+        };
+        let shipped = crate::checkpoint::shipped_checkpoint_dir();
+        let want = crate::checkpoint::configured_rule(&shipped)
+            .unwrap()
+            .unwrap();
+        let e = val_eval_job(&job, shipped, vec!["cofl".into()]).unwrap();
+        assert_eq!(e.settings.rollout.rule, want);
+        assert_ne!(
+            want, job.settings.rollout.rule,
+            "the shipped rule is not the default"
+        );
+        let tiny = crate::checkpoint::tiny_checkpoint_dir();
+        let e = val_eval_job(&job, tiny, vec!["cofl".into()]).unwrap();
+        assert_eq!(e.settings.rollout, job.settings.rollout);
+        assert_eq!((e.limit, e.split), (Some(3), Split::Val));
+    }
 }

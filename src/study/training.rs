@@ -333,7 +333,7 @@ fn evaluate_variant(
     let report = run_eval(
         &EvalJob {
             goal_hint: v.cfg.goal_hint,
-            ..val_eval_job(job, checkpoint.clone(), vec!["cofl".into()])
+            ..val_eval_job(job, checkpoint.clone(), vec!["cofl".into()])?
         },
         job.progress,
     )
