@@ -39,6 +39,28 @@ fn tiny_synth(data: &Path) {
     run_synth(data, &synth, Shard::ALL, false).unwrap();
 }
 
+/// Every tensor of a safetensors file as its raw bytes, read from the format itself (an 8-byte
+/// little-endian header length, a JSON header of `data_offsets`, the data).
+fn tensor_bytes(path: &Path) -> BTreeMap<String, Vec<u8>> {
+    let bytes = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: BTreeMap<String, serde_json::Value> =
+        serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let data = &bytes[8 + n..];
+    header
+        .into_iter()
+        .filter(|(k, _)| k != "__metadata__")
+        .map(|(k, v)| {
+            let o = &v["data_offsets"];
+            let (a, b) = (
+                o[0].as_u64().unwrap() as usize,
+                o[1].as_u64().unwrap() as usize,
+            );
+            (k, data[a..b].to_vec())
+        })
+        .collect()
+}
+
 /// The recipe shrunk for a test: 32² images, d = 32, small denoisers, T = 16.
 fn small(method: DpMethod) -> DpTrainConfig {
     let mut c = DpTrainConfig::recipe(method, DpSize::Tiny);
@@ -122,10 +144,9 @@ fn each_baseline_trains_resumes_and_evaluates() {
     }
     .run()
     .unwrap();
-    let load = |p: &Path| candle_core::safetensors::load(p, &candle_core::Device::Cpu).unwrap();
     let (before, after) = (
-        load(&source.join("model.safetensors")),
-        load(&run.join("best/model.safetensors")),
+        tensor_bytes(&source.join("model.safetensors")),
+        tensor_bytes(&run.join("best/model.safetensors")),
     );
     let encoders: Vec<&String> = after
         .keys()
@@ -133,9 +154,14 @@ fn each_baseline_trains_resumes_and_evaluates() {
         .collect();
     assert!(!encoders.is_empty());
     for k in encoders {
-        let v = |t: &candle_core::Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        assert_eq!(v(&after[k]), v(&before[k]), "{k} changed");
+        assert_eq!(after[k], before[k], "{k} changed");
     }
+    assert!(
+        after
+            .iter()
+            .any(|(k, v)| k.starts_with("denoiser.") && before.get(k) != Some(v)),
+        "the denoiser did not train"
+    );
     let mut options = BTreeMap::new();
     let methods: Vec<String> = ["naive"]
         .iter()
