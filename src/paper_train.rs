@@ -272,6 +272,7 @@ pub fn run_train_paper(
             goal_hint_cells: 0,
             semantic_grid: 0,
             mirror: false,
+            shift: 0.0,
         },
     };
     let cache = FeatureCache::new(&out.join("features"), towers, Arc::clone(&ds))?;

@@ -90,6 +90,10 @@ pub struct TrainConfig {
     /// points, field vectors, grids and the instruction's *left* ↔ *right*;
     /// `cofl_data::mirror`). Validation examples are never mirrored.
     pub mirror: bool,
+    /// Data augmentation: translate a seeded half of the training examples by up to this
+    /// fraction of the view (at most 0.5), in whole stride-4 cells, the entering border edge-padded
+    /// (`cofl_data::shift`; 0: never). Validation examples are never shifted.
+    pub shift: f64,
 }
 
 impl Default for TrainConfig {
@@ -122,6 +126,7 @@ impl Default for TrainConfig {
             goal_hint: false,
             goal_hint_cells: 0,
             mirror: false,
+            shift: 0.0,
         }
     }
 }
@@ -244,6 +249,7 @@ impl TrainConfig {
         if let Some(b) = self.budget_s {
             check_real(&key("budget_s"), b, 1e-3, 1e7)?;
         }
+        check_real(&key("shift"), self.shift, 0.0, 0.5)?;
         if self.goal_hint_cells > 256 || (self.goal_hint_cells > 0 && !self.goal_hint) {
             anyhow::bail!(
                 "{} = {}: expected at most 256, and only with goal_hint = true",

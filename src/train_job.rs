@@ -640,6 +640,7 @@ fn train_in(
             goal_hint: cfg.goal_hint,
             goal_hint_cells: cfg.goal_hint_cells,
             mirror: cfg.mirror,
+            shift: cfg.shift,
             semantic_grid: if cfg.semantic_weight > 0.0 {
                 cfg.image_size / 4
             } else {

@@ -261,6 +261,7 @@ pub(crate) fn train_loop(
         let mut val_cfg = LoaderConfig {
             shuffle: false,
             mirror: false,
+            shift: 0.0,
             ..s.loader.clone()
         };
         if let Some((sampler, queries)) = s.val_queries {

@@ -18,5 +18,6 @@ pub mod sampler;
 pub mod samples;
 pub mod scene;
 pub mod scene_gen;
+pub mod shift;
 
 pub use error::{DataError, Result};

@@ -79,6 +79,9 @@ pub struct LoaderConfig {
     pub semantic_grid: usize,
     /// Mirror a seeded half of the examples left to right ([`crate::mirror`]; data augmentation).
     pub mirror: bool,
+    /// Translate a seeded half of the examples by up to this fraction of the view, in whole cells
+    /// of their grids ([`crate::shift`]; data augmentation; 0: never).
+    pub shift: f64,
 }
 
 impl Default for LoaderConfig {
@@ -96,6 +99,7 @@ impl Default for LoaderConfig {
             goal_hint_cells: 0,
             semantic_grid: 0,
             mirror: false,
+            shift: 0.0,
         }
     }
 }
@@ -400,10 +404,14 @@ impl Dataset {
                     ^ epoch.wrapping_mul(0xD1B5_4A32_D192_ED03)
                     ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
                 let e = ds.example(&ds.samples[i], &cfg, seed)?;
-                Ok(if cfg.mirror && crate::mirror::mirror_pick(seed) {
+                let e = if cfg.mirror && crate::mirror::mirror_pick(seed) {
                     e.mirrored()
                 } else {
                     e
+                };
+                Ok(match crate::shift::pick_shift(&e, cfg.shift, seed) {
+                    Some((dx, dy)) => e.shifted(dx, dy),
+                    None => e,
                 })
             };
             // One worker: this thread itself. More: a pool of their own (if it cannot be built,

@@ -202,6 +202,46 @@ fn the_loader_is_deterministic_and_samples_the_annotated_field() {
         "{mirrored} of {}",
         a.len()
     );
+    // Translation on: every example is the plain one or that one shifted by whole cells of its
+    // 16 × 16 grids (4 pixels each), with all of its goal inside.
+    let grids = LoaderConfig {
+        goal_grid: 16,
+        semantic_grid: 16,
+        ..lc.clone()
+    };
+    let shift = LoaderConfig {
+        shift: 0.25,
+        ..grids.clone()
+    };
+    let plain: Vec<_> = ds.loader(Split::All, &grids, 0).map(|e| e.unwrap()).collect();
+    let mut shifted = 0;
+    for (x, y) in plain.iter().zip(ds.loader(Split::All, &shift, 0)) {
+        let y = y.unwrap();
+        let key = |e: &cofl_data::loader::Example| {
+            (
+                e.image.clone(),
+                e.queries.clone(),
+                e.targets.clone(),
+                e.goal_grid.clone(),
+                e.semantic.clone(),
+            )
+        };
+        if key(x) == key(&y) {
+            continue;
+        }
+        let found = (-4..=4)
+            .flat_map(|dx| (-4..=4).map(move |dy| (dx, dy)))
+            .any(|(dx, dy)| key(&x.shifted(dx, dy)) == key(&y));
+        assert!(found, "{}: neither plain nor shifted", x.id);
+        let mass: f32 = y.goal_grid.iter().sum();
+        assert!((mass - x.goal_grid.iter().sum::<f32>()).abs() < 1e-5, "{}", x.id);
+        shifted += 1;
+    }
+    assert!(
+        shifted > 0 && shifted < plain.len(),
+        "{shifted} of {}",
+        plain.len()
+    );
     let c: Vec<_> = ds
         .loader(Split::All, &lc, 1)
         .map(|e| e.unwrap().id)
