@@ -12,9 +12,10 @@ method), per band: the mean difference in within 0.1 and in top cell, in points,
 standard error. Standard library only.
 """
 import argparse
-import json
 import math
 import sys
+
+from episodes import episodes
 
 BANDS = [(0.0, 0.04, "< 0.04"), (0.04, 0.08, "0.04-0.08"), (0.08, 0.15, "0.08-0.15"),
          (0.15, 1.0, ">= 0.15")]
@@ -22,21 +23,11 @@ BANDS = [(0.0, 0.04, "< 0.04"), (0.04, 0.08, "0.04-0.08"), (0.08, 0.15, "0.08-0.
 
 def load(path, method):
     rows = {}
-    with open(path) as f:
-        for n, line in enumerate(f, 1):
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                e = json.loads(line)
-            except json.JSONDecodeError as err:
-                sys.exit(f"{path}: line {n}: {err}")
-            if method is not None and e.get("method") != method:
-                continue
-            goal = e.get("goal")
-            if not goal or len(goal) != 2:
-                sys.exit(f"{path}: line {n}: no \"goal\" point")
-            rows[(e["id"], e.get("method"), e.get("seed"))] = e
+    for n, e in episodes(path, method):
+        goal = e.get("goal")
+        if not goal or len(goal) != 2:
+            sys.exit(f"{path}: line {n}: no \"goal\" point")
+        rows[(e["id"], e.get("method"), e.get("seed"))] = e
     if not rows:
         sys.exit(f"{path}: no episodes")
     return rows

@@ -14,27 +14,13 @@ Standard library only.
 """
 import argparse
 import collections
-import json
 import sys
+
+from episodes import episodes
 
 
 def load(path, method):
-    rows = []
-    with open(path) as f:
-        for n, line in enumerate(f, 1):
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                e = json.loads(line)
-            except json.JSONDecodeError as err:
-                sys.exit(f"{path}: line {n}: {err}")
-            if method is not None and e.get("method") != method:
-                continue
-            if e.get("grounding") is None:
-                continue
-            rows.append(e)
-    return rows
+    return [e for _, e in episodes(path, method) if e.get("grounding") is not None]
 
 
 def pct(a, b):

@@ -10,28 +10,19 @@ matched by id (and method, when a file holds several methods, chosen with --meth
 library only.
 """
 import argparse
-import json
 import math
 import sys
+
+from episodes import episodes
 
 
 def load(path, method):
     rows = {}
-    with open(path) as f:
-        for n, line in enumerate(f, 1):
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                e = json.loads(line)
-            except json.JSONDecodeError as err:
-                sys.exit(f"{path}: line {n}: {err}")
-            if method is not None and e.get("method") != method:
-                continue
-            key = e["id"]
-            if key in rows:
-                sys.exit(f"{path}: episode {key} appears twice (name the method with --method)")
-            rows[key] = e
+    for _, e in episodes(path, method):
+        key = e["id"]
+        if key in rows:
+            sys.exit(f"{path}: episode {key} appears twice (name the method with --method)")
+        rows[key] = e
     return rows
 
 
