@@ -190,7 +190,10 @@ mod tests {
     fn close(a: &[[f32; 2]], b: &[[f32; 2]]) {
         assert_eq!(a.len(), b.len());
         for (p, q) in a.iter().zip(b) {
-            assert!((p[0] - q[0]).abs() < 1e-6 && (p[1] - q[1]).abs() < 1e-6, "{a:?} vs {b:?}");
+            assert!(
+                (p[0] - q[0]).abs() < 1e-6 && (p[1] - q[1]).abs() < 1e-6,
+                "{a:?} vs {b:?}"
+            );
         }
     }
 
@@ -220,8 +223,16 @@ mod tests {
         let s = e.shifted(1, -1); // one cell right, one up
         // Pixel (x, y) shows the source pixel (x − 2, y + 2), clamped into the view.
         assert_eq!(s.image.get_pixel(4, 1), &Rgb([2, 3, 7]));
-        assert_eq!(s.image.get_pixel(0, 0), &Rgb([0, 2, 7]), "left strip repeats column 0");
-        assert_eq!(s.image.get_pixel(5, 7), &Rgb([3, 7, 7]), "bottom strip repeats row 7");
+        assert_eq!(
+            s.image.get_pixel(0, 0),
+            &Rgb([0, 2, 7]),
+            "left strip repeats column 0"
+        );
+        assert_eq!(
+            s.image.get_pixel(5, 7),
+            &Rgb([3, 7, 7]),
+            "bottom strip repeats row 7"
+        );
         assert_eq!(s.goal_grid[2], 1.0, "goal (1, 1) → (0, 2)");
         assert_eq!(s.goal_grid.iter().sum::<f32>(), 1.0);
         assert_eq!(s.semantic[3], 3, "category (1, 2) → (0, 3)");
@@ -229,9 +240,18 @@ mod tests {
         close(&s.trajectory, &[[0.5, 0.25], [0.55, 0.05]]);
         // [0.9, 0.1] leaves on both sides; [0.1, 0.1] leaves at the top; the two that stay are
         // repeated in order.
-        close(&s.queries, &[[0.75, 0.35], [0.45, 0.55], [0.75, 0.35], [0.45, 0.55]]);
-        assert_eq!(s.targets, vec![[-1.0, 0.0], [0.0, -1.0], [-1.0, 0.0], [0.0, -1.0]]);
-        assert_eq!((s.instruction, s.target_labels), (e.instruction, e.target_labels));
+        close(
+            &s.queries,
+            &[[0.75, 0.35], [0.45, 0.55], [0.75, 0.35], [0.45, 0.55]],
+        );
+        assert_eq!(
+            s.targets,
+            vec![[-1.0, 0.0], [0.0, -1.0], [-1.0, 0.0], [0.0, -1.0]]
+        );
+        assert_eq!(
+            (s.instruction, s.target_labels),
+            (e.instruction, e.target_labels)
+        );
     }
 
     #[test]

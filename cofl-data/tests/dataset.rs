@@ -213,7 +213,10 @@ fn the_loader_is_deterministic_and_samples_the_annotated_field() {
         shift: 0.25,
         ..grids.clone()
     };
-    let plain: Vec<_> = ds.loader(Split::All, &grids, 0).map(|e| e.unwrap()).collect();
+    let plain: Vec<_> = ds
+        .loader(Split::All, &grids, 0)
+        .map(|e| e.unwrap())
+        .collect();
     let mut shifted = 0;
     for (x, y) in plain.iter().zip(ds.loader(Split::All, &shift, 0)) {
         let y = y.unwrap();
@@ -234,7 +237,11 @@ fn the_loader_is_deterministic_and_samples_the_annotated_field() {
             .any(|(dx, dy)| key(&x.shifted(dx, dy)) == key(&y));
         assert!(found, "{}: neither plain nor shifted", x.id);
         let mass: f32 = y.goal_grid.iter().sum();
-        assert!((mass - x.goal_grid.iter().sum::<f32>()).abs() < 1e-5, "{}", x.id);
+        assert!(
+            (mass - x.goal_grid.iter().sum::<f32>()).abs() < 1e-5,
+            "{}",
+            x.id
+        );
         shifted += 1;
     }
     assert!(
