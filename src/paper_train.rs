@@ -273,6 +273,8 @@ pub fn run_train_paper(
             semantic_grid: 0,
             mirror: false,
             shift: 0.0,
+            shift_rule: cofl_data::shift::ShiftRule::Category,
+            hint_jitter: 0.0,
         },
     };
     let cache = FeatureCache::new(&out.join("features"), towers, Arc::clone(&ds))?;

@@ -94,6 +94,15 @@ pub struct TrainConfig {
     /// fraction of the view (at most 0.5), in whole stride-4 cells, the entering border edge-padded
     /// (`cofl_data::shift`; 0: never). Validation examples are never shifted.
     pub shift: f64,
+    /// With `shift > 0`: what a shift keeps inside besides the goal — `"category"` (every cell of
+    /// the instructed category, the default) or `"instances"` (at least half of every instance's
+    /// cells: objects may be cut by the border, never removed; `cofl_data::shift::ShiftRule`).
+    pub shift_rule: cofl_data::shift::ShiftRule,
+    /// Data augmentation of a field trained on painted goal cells (`goal_hint_cells > 0`): the
+    /// probability that a training example's cells are jittered the way a grounder's painted
+    /// cells differ from the goal's (`cofl_data::hint_jitter`; 0: never). Validation examples
+    /// keep the exact cells.
+    pub hint_jitter: f64,
 }
 
 impl Default for TrainConfig {
@@ -127,6 +136,8 @@ impl Default for TrainConfig {
             goal_hint_cells: 0,
             mirror: false,
             shift: 0.0,
+            shift_rule: cofl_data::shift::ShiftRule::Category,
+            hint_jitter: 0.0,
         }
     }
 }
@@ -250,6 +261,14 @@ impl TrainConfig {
             check_real(&key("budget_s"), b, 1e-3, 1e7)?;
         }
         check_real(&key("shift"), self.shift, 0.0, 0.5)?;
+        check_real(&key("hint_jitter"), self.hint_jitter, 0.0, 1.0)?;
+        if self.hint_jitter > 0.0 && self.goal_hint_cells == 0 {
+            anyhow::bail!(
+                "{} = {}: only with goal_hint_cells > 0",
+                key("hint_jitter"),
+                self.hint_jitter
+            );
+        }
         if self.goal_hint_cells > 256 || (self.goal_hint_cells > 0 && !self.goal_hint) {
             anyhow::bail!(
                 "{} = {}: expected at most 256, and only with goal_hint = true",

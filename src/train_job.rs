@@ -639,8 +639,10 @@ fn train_in(
             },
             goal_hint: cfg.goal_hint,
             goal_hint_cells: cfg.goal_hint_cells,
+            hint_jitter: cfg.hint_jitter,
             mirror: cfg.mirror,
             shift: cfg.shift,
+            shift_rule: cfg.shift_rule,
             semantic_grid: if cfg.semantic_weight > 0.0 {
                 cfg.image_size / 4
             } else {

@@ -262,6 +262,7 @@ pub(crate) fn train_loop(
             shuffle: false,
             mirror: false,
             shift: 0.0,
+            hint_jitter: 0.0,
             ..s.loader.clone()
         };
         if let Some((sampler, queries)) = s.val_queries {

@@ -56,3 +56,48 @@ fn committed_configs_parse_and_unknown_keys_are_refused() {
         assert!(err.contains("unknown"), "{typo}: {err}");
     }
 }
+
+#[test]
+fn augmentation_settings_are_range_checked() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let hinted = std::fs::read_to_string(root.join("tools/study/hinted-jitter.toml")).unwrap();
+    let cfg = parse(&hinted).unwrap();
+    assert!(cfg.hint_jitter > 0.0 && cfg.goal_hint_cells > 0);
+    cfg.validate("").unwrap();
+    for (bad, why) in [
+        (
+            TrainConfig {
+                hint_jitter: 1.5,
+                ..cfg.clone()
+            },
+            "hint_jitter",
+        ),
+        (
+            TrainConfig {
+                hint_jitter: 0.5,
+                goal_hint_cells: 0,
+                ..cfg.clone()
+            },
+            "only with goal_hint_cells",
+        ),
+        (
+            TrainConfig {
+                shift: 0.7,
+                ..cfg.clone()
+            },
+            "shift",
+        ),
+    ] {
+        let err = bad.validate("").expect_err(why).to_string();
+        assert!(err.contains(why), "{why}: {err}");
+    }
+    let cut = std::fs::read_to_string(root.join("tools/study/ground-cut.toml")).unwrap();
+    assert_eq!(
+        parse(&cut).unwrap().shift_rule,
+        cofl_data::shift::ShiftRule::Instances
+    );
+    let err = parse(&cut.replace("\"instances\"", "\"objects\""))
+        .expect_err("an unknown rule")
+        .to_string();
+    assert!(err.contains("unknown variant"), "{err}");
+}

@@ -9,6 +9,7 @@ pub mod dataset;
 mod error;
 pub mod f16npy;
 pub mod hint;
+pub mod hint_jitter;
 pub mod import;
 pub mod loader;
 pub mod mirror;

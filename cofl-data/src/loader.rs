@@ -75,6 +75,10 @@ pub struct LoaderConfig {
     /// `g > 0` paints the cells of a `g × g` grid that hold goal pixels
     /// ([`crate::hint::paint_cell_hint`]), the format of a goal predictor's output.
     pub goal_hint_cells: usize,
+    /// With [`Self::goal_hint_cells`] `> 0`: the probability that an example's painted cells are
+    /// jittered ([`crate::hint_jitter`], drawn from the example's seed; data augmentation; 0:
+    /// never).
+    pub hint_jitter: f64,
     /// Side of the grid of [`Example::semantic`] (0: none).
     pub semantic_grid: usize,
     /// Mirror a seeded half of the examples left to right ([`crate::mirror`]; data augmentation).
@@ -82,6 +86,8 @@ pub struct LoaderConfig {
     /// Translate a seeded half of the examples by up to this fraction of the view, in whole cells
     /// of their grids ([`crate::shift`]; data augmentation; 0: never).
     pub shift: f64,
+    /// What a shift must keep inside ([`crate::shift::ShiftRule`]).
+    pub shift_rule: crate::shift::ShiftRule,
 }
 
 impl Default for LoaderConfig {
@@ -97,9 +103,11 @@ impl Default for LoaderConfig {
             goal_grid: 0,
             goal_hint: false,
             goal_hint_cells: 0,
+            hint_jitter: 0.0,
             semantic_grid: 0,
             mirror: false,
             shift: 0.0,
+            shift_rule: crate::shift::ShiftRule::Category,
         }
     }
 }
@@ -290,7 +298,15 @@ impl Dataset {
         let mut img = self.image(rec)?;
         if let Some((sources, free)) = &hint {
             if cfg.goal_hint_cells > 0 {
-                let cells = crate::hint::goal_cells(sources, cfg.goal_hint_cells);
+                let mut cells = crate::hint::goal_cells(sources, cfg.goal_hint_cells);
+                if cfg.hint_jitter > 0.0 {
+                    let mut rng =
+                        rand_chacha::ChaCha8Rng::seed_from_u64(rng_seed ^ 0x6A09_E667_F3BC_C908);
+                    if rand::RngExt::random_bool(&mut rng, cfg.hint_jitter.min(1.0)) {
+                        cells =
+                            crate::hint_jitter::jitter_cells(&cells, cfg.goal_hint_cells, &mut rng);
+                    }
+                }
                 crate::hint::paint_cell_hint(&mut img, &cells, cfg.goal_hint_cells);
             } else {
                 crate::hint::paint_goal_hint(&mut img, sources, free);
@@ -409,10 +425,12 @@ impl Dataset {
                 } else {
                     e
                 };
-                Ok(match crate::shift::pick_shift(&e, cfg.shift, seed) {
-                    Some((dx, dy)) => e.shifted(dx, dy),
-                    None => e,
-                })
+                Ok(
+                    match crate::shift::pick_shift(&e, cfg.shift, cfg.shift_rule, seed) {
+                        Some((dx, dy)) => e.shifted(dx, dy),
+                        None => e,
+                    },
+                )
             };
             // One worker: this thread itself. More: a pool of their own (if it cannot be built,
             // this thread alone).

@@ -12,13 +12,32 @@
 //! kept with their targets and repeated in order to make up the count, so a batch keeps its shape.
 //!
 //! A shift is only drawn where it keeps the instruction true of the shifted view
-//! ([`pick_shift`]): all of the goal stays inside, and no cell of the instructed category leaves
-//! (an instance pushed out would change "the leftmost chair"). The start and the reference
-//! trajectory move with the scene and may leave the view (the field's losses do not read them).
+//! ([`pick_shift`]): all of the goal stays inside, and under [`ShiftRule::Category`] no cell of the
+//! instructed category leaves (an instance pushed out would change "the leftmost chair"); under
+//! [`ShiftRule::Instances`] an instance of the category (an 8-connected group of its grid cells)
+//! may be cut by the border but keeps at least half of its cells, so that objects cut by the
+//! view's edge — where the goal beside them lies at the border — occur in training. The start and
+//! the reference trajectory move with the scene and may leave the view (the field's losses do not
+//! read them).
 
+use cofl_geom::connected_components::{Connectivity, connected_components};
+use ndarray::Array2;
 use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
 
 use crate::loader::Example;
+
+/// What a drawn shift must keep inside the view besides the goal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShiftRule {
+    /// Every cell of the instructed category.
+    #[default]
+    Category,
+    /// At least half of the cells of every instance (8-connected group of cells) of the
+    /// instructed category: instances may be cut by the border, never removed.
+    Instances,
+}
 
 /// Tries at drawing an admissible shift before the example is left as it is.
 const TRIES: usize = 8;
@@ -51,13 +70,40 @@ fn leaves(k: usize, g: usize, dx: i64, dy: i64) -> bool {
     !(0..g as i64).contains(&i) || !(0..g as i64).contains(&j)
 }
 
+/// Per instance of the instructed category (8-connected groups of the semantic grid's cells
+/// labelled with one of `target_labels`), its cells, row-major indices.
+fn instances(e: &Example, g: usize) -> Vec<Vec<usize>> {
+    if g == 0 || e.semantic.len() != g * g {
+        return Vec::new();
+    }
+    let mask = Array2::from_shape_fn((g, g), |(i, j)| {
+        e.target_labels.contains(&e.semantic[i * g + j])
+    });
+    let Ok(cc) = connected_components(&mask.view(), Connectivity::Eight) else {
+        return Vec::new();
+    };
+    let mut out = vec![Vec::new(); cc.components.len()];
+    for ((i, j), &l) in cc.labels.indexed_iter() {
+        if l > 0 {
+            out[l as usize - 1].push(i * g + j);
+        }
+    }
+    out
+}
+
 /// The shift `(dx, dy)` in cells (pixels where the example has no grid) that the example drawn
 /// with `seed` gets: none for half of the seeds; otherwise each component uniform in `[−K, K]`
 /// with `K = ⌊max_fraction · g⌋` (`g` the grid's side, or the view's in pixels), redrawn up to
-/// eight times until all of the goal grid's mass and every cell labelled with one of the
-/// example's `target_labels` stay inside and at least half of the queries do. `None` when no
+/// eight times until all of the goal grid's mass stays inside, the instructed category stays
+/// inside as `rule` says (every cell labelled with one of the example's `target_labels`, or at
+/// least half of every instance's cells) and at least half of the queries do. `None` when no
 /// draw is admissible, `max_fraction ≤ 0`, or the view is not square or its grids disagree.
-pub fn pick_shift(e: &Example, max_fraction: f64, seed: u64) -> Option<(i64, i64)> {
+pub fn pick_shift(
+    e: &Example,
+    max_fraction: f64,
+    rule: ShiftRule,
+    seed: u64,
+) -> Option<(i64, i64)> {
     let g = grid_side(e)?;
     let side = if g == 0 { e.image.width() as usize } else { g };
     let k = (max_fraction.clamp(0.0, 1.0) * side as f64).floor() as i64;
@@ -69,6 +115,10 @@ pub fn pick_shift(e: &Example, max_fraction: f64, seed: u64) -> Option<(i64, i64
         return None;
     }
     let step = 1.0 / side as f32;
+    let parts = match rule {
+        ShiftRule::Instances => instances(e, g),
+        ShiftRule::Category => Vec::new(),
+    };
     for _ in 0..TRIES {
         let (dx, dy) = (rng.random_range(-k..=k), rng.random_range(-k..=k));
         if dx == 0 && dy == 0 {
@@ -80,10 +130,17 @@ pub fn pick_shift(e: &Example, max_fraction: f64, seed: u64) -> Option<(i64, i64
                 .enumerate()
                 .all(|(c, &m)| m == 0.0 || !leaves(c, g, dx, dy));
         let targets_stay = g == 0
-            || e.semantic
-                .iter()
-                .enumerate()
-                .all(|(c, l)| !e.target_labels.contains(l) || !leaves(c, g, dx, dy));
+            || match rule {
+                ShiftRule::Category => e
+                    .semantic
+                    .iter()
+                    .enumerate()
+                    .all(|(c, l)| !e.target_labels.contains(l) || !leaves(c, g, dx, dy)),
+                ShiftRule::Instances => parts.iter().all(|cells| {
+                    let inside = cells.iter().filter(|&&c| !leaves(c, g, dx, dy)).count();
+                    2 * inside >= cells.len()
+                }),
+            };
         let kept = e
             .queries
             .iter()
@@ -273,7 +330,12 @@ mod tests {
         let e = example();
         let mut drawn = 0;
         for seed in 0..400u64 {
-            if let Some((dx, dy)) = pick_shift(&e, 0.5, seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)) {
+            if let Some((dx, dy)) = pick_shift(
+                &e,
+                0.5,
+                ShiftRule::Category,
+                seed.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            ) {
                 drawn += 1;
                 assert!((dx, dy) != (0, 0) && dx.abs() <= 2 && dy.abs() <= 2);
                 let s = e.shifted(dx, dy);
@@ -287,15 +349,67 @@ mod tests {
         }
         // Half the seeds draw; a few of those find no admissible shift in eight tries.
         assert!((150..=250).contains(&drawn), "{drawn}");
-        assert_eq!(pick_shift(&e, 0.0, 1), None);
-        assert_eq!(pick_shift(&e, 0.2, 1), None, "⌊0.2 · 4⌋ = 0 cells");
+        assert_eq!(pick_shift(&e, 0.0, ShiftRule::Category, 1), None);
+        assert_eq!(
+            pick_shift(&e, 0.2, ShiftRule::Category, 1),
+            None,
+            "⌊0.2 · 4⌋ = 0 cells"
+        );
     }
 
     #[test]
     fn an_example_whose_grids_disagree_is_left_as_it_is() {
         let mut e = example();
         e.semantic = vec![0; 9];
-        assert!((0..64).all(|s| pick_shift(&e, 0.5, s).is_none()));
+        for rule in [ShiftRule::Category, ShiftRule::Instances] {
+            assert!((0..64).all(|s| pick_shift(&e, 0.5, rule, s).is_none()));
+        }
         assert_eq!(e.shifted(1, 0).queries, e.queries);
+    }
+
+    #[test]
+    fn the_instance_rule_cuts_instances_but_never_removes_one() {
+        // An 8 × 8 grid over a 16-pixel view: the goal at (3, 3); the category in two instances,
+        // a 2 × 2 block at rows 3–4, columns 5–6 and a single cell at (6, 1).
+        let g = 8;
+        let mut goal = vec![0.0; g * g];
+        goal[3 * g + 3] = 1.0;
+        let mut semantic = vec![0u16; g * g];
+        for k in [3 * g + 5, 3 * g + 6, 4 * g + 5, 4 * g + 6, 6 * g + 1] {
+            semantic[k] = 3;
+        }
+        let e = Example {
+            image: RgbImage::from_fn(16, 16, |x, y| Rgb([x as u8, y as u8, 0])),
+            queries: vec![[0.45, 0.45]; 4],
+            targets: vec![[1.0, 0.0]; 4],
+            goal_grid: goal,
+            semantic,
+            ..example()
+        };
+        let blocks = instances(&e, g);
+        assert_eq!(blocks.len(), 2);
+        let (mut cut, mut drawn) = (0, 0);
+        for seed in 0..2000u64 {
+            let seed = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let Some((dx, dy)) = pick_shift(&e, 0.5, ShiftRule::Instances, seed) else {
+                continue;
+            };
+            drawn += 1;
+            let s = e.shifted(dx, dy);
+            assert_eq!(s.goal_grid.iter().sum::<f32>(), 1.0, "({dx}, {dy})");
+            for b in &blocks {
+                let inside = b.iter().filter(|&&c| !leaves(c, g, dx, dy)).count();
+                assert!(2 * inside >= b.len(), "({dx}, {dy}) removes an instance");
+                cut += usize::from(inside < b.len());
+            }
+        }
+        assert!(drawn > 500, "{drawn}");
+        assert!(cut > 0, "no draw cut an instance");
+        // Where the category rule draws, it never cuts.
+        for seed in 0..2000u64 {
+            if let Some((dx, dy)) = pick_shift(&e, 0.5, ShiftRule::Category, seed) {
+                assert!(blocks.iter().flatten().all(|&c| !leaves(c, g, dx, dy)));
+            }
+        }
     }
 }

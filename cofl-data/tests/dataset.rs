@@ -399,3 +399,71 @@ fn generator_configs_reject_unknown_keys_at_every_level() {
     }
     assert!(serde_json::from_str::<SynthConfig>(r#"{"scenes": 2}"#).is_ok());
 }
+
+#[test]
+fn hint_jitter_moves_only_the_painted_cells_and_keeps_the_queries() {
+    let dir = scratch("hint_jitter");
+    synth(&dir, &small(), Shard::ALL, &|_, _| {}).unwrap();
+    let ds = Arc::new(Dataset::open(&dir).unwrap());
+    // 96-pixel views at their own size (no resampling): 16 cells of 6 × 6 pixels.
+    let plain = LoaderConfig {
+        image_size: 96,
+        queries: 50,
+        sampler: QuerySampler::Stratified { grid: 8 },
+        seed: 5,
+        ..LoaderConfig::default()
+    };
+    let exact = LoaderConfig {
+        goal_hint: true,
+        goal_hint_cells: 16,
+        ..plain.clone()
+    };
+    let load = |c: &LoaderConfig| -> Vec<cofl_data::loader::Example> {
+        ds.loader(Split::All, c, 0).map(|e| e.unwrap()).collect()
+    };
+    let (p, e) = (load(&plain), load(&exact));
+    let zero = load(&LoaderConfig {
+        hint_jitter: 0.0,
+        ..exact.clone()
+    });
+    let j = load(&LoaderConfig {
+        hint_jitter: 1.0,
+        ..exact.clone()
+    });
+    let magenta = cofl_data::hint::HINT_COLOR;
+    let painted = |x: &cofl_data::loader::Example| -> Vec<usize> {
+        (0..256)
+            .filter(|k| {
+                x.image
+                    .get_pixel((k % 16 * 6) as u32, (k / 16 * 6) as u32)
+                    .0
+                    == magenta
+            })
+            .collect()
+    };
+    let mut moved = 0;
+    for (((p, e), z), j) in p.iter().zip(&e).zip(&zero).zip(&j) {
+        assert_eq!(z.image, e.image, "{}: jitter 0 is the exact hint", e.id);
+        assert_eq!((&j.queries, &j.targets), (&e.queries, &e.targets));
+        // Every pixel is the hint's colour or the view's own.
+        for (a, b) in j.image.pixels().zip(p.image.pixels()) {
+            assert!(a.0 == magenta || a == b, "{}", j.id);
+        }
+        let (ce, cj) = (painted(e), painted(j));
+        assert!(!cj.is_empty(), "{}: the jittered hint vanished", j.id);
+        for k in &cj {
+            let near = ce
+                .iter()
+                .map(|m| (k / 16).abs_diff(m / 16).max((k % 16).abs_diff(m % 16)))
+                .min()
+                .unwrap();
+            assert!(
+                near <= 2,
+                "{}: cell {k} is {near} cells from the goal",
+                j.id
+            );
+        }
+        moved += usize::from(ce != cj);
+    }
+    assert!(moved > e.len() / 2, "{moved} of {} hints jittered", e.len());
+}
