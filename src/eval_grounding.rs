@@ -135,6 +135,69 @@ pub fn cell_label(semantic: &Array2<u16>, side: usize, cell: usize) -> Option<u1
         .map(|(v, _)| v)
 }
 
+/// How well the grounder's target mask (`PredictedGoal::target`) marks the instructed category:
+/// the category's cells are those whose majority label ([`cell_label`]) is one of its labels.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TargetScore {
+    /// Cells of the category.
+    pub cells: usize,
+    /// Whether the mask's largest value lies on a cell of the category.
+    pub top_on_category: bool,
+    /// Share of the category's cells where the mask is at least one half.
+    pub recall: Option<f64>,
+    /// Share of the cells where the mask is at least one half that are the category's.
+    pub precision: Option<f64>,
+    /// The mask's mean over the category's cells.
+    pub mean_on: Option<f64>,
+    /// The mask's mean over the other cells.
+    pub mean_off: Option<f64>,
+}
+
+/// Score the target mask of `goal` against the semantic map (`None` without a mask, or for a
+/// mask of the wrong size). `labels` are the instructed category's label values.
+pub fn score_target(
+    goal: &PredictedGoal,
+    semantic: &Array2<u16>,
+    labels: &[u32],
+) -> Option<TargetScore> {
+    let side = goal.side;
+    let mask = goal.target.as_ref()?;
+    if side == 0 || mask.len() != side * side {
+        return None;
+    }
+    let on: Vec<bool> = (0..side * side)
+        .map(|k| cell_label(semantic, side, k).is_some_and(|v| labels.contains(&u32::from(v))))
+        .collect();
+    let top = mask
+        .iter()
+        .enumerate()
+        .fold(0usize, |b, (k, &v)| if v > mask[b] { k } else { b });
+    let cells = on.iter().filter(|&&o| o).count();
+    let high = mask.iter().filter(|&&v| v >= 0.5).count();
+    let both = mask
+        .iter()
+        .zip(&on)
+        .filter(|(v, o)| **v >= 0.5 && **o)
+        .count();
+    let mean = |want: bool| {
+        let v: Vec<f64> = mask
+            .iter()
+            .zip(&on)
+            .filter(|(_, o)| **o == want)
+            .map(|(&m, _)| f64::from(m))
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    Some(TargetScore {
+        cells,
+        top_on_category: on[top],
+        recall: (cells > 0).then(|| both as f64 / cells as f64),
+        precision: (high > 0).then(|| both as f64 / high as f64),
+        mean_on: mean(true),
+        mean_off: mean(false),
+    })
+}
+
 /// Score `goal` against goal sources alone (any resolution); `miss` is left `None`.
 pub fn score_cells(goal: &PredictedGoal, sources: &Array2<bool>) -> GroundingScore {
     let side = goal.side;
@@ -320,6 +383,7 @@ mod tests {
             side,
             probs,
             painted: p,
+            target: None,
         }
     }
 
@@ -447,5 +511,31 @@ mod tests {
         assert!((s.misses["off_category"] - 2.0 / 3.0).abs() < 1e-12);
         assert_eq!(s.misses["near_goal"], 0.0);
         assert!(summarize(&[]).is_none());
+    }
+
+    #[test]
+    fn the_target_mask_is_scored_against_the_category_cells() {
+        // A 4 × 4 grid over an 8 × 8 map whose label 7 fills cells (0, 0) and (0, 1).
+        let semantic = Array2::from_shape_fn((8, 8), |(r, c)| if r < 2 && c < 4 { 7 } else { 1 });
+        let mut g = goal(4, 5, &[5]);
+        assert_eq!(score_target(&g, &semantic, &[7]), None, "no mask");
+        let mut mask = vec![0.1f32; 16];
+        mask[0] = 0.9; // on the category
+        mask[9] = 0.95; // the largest, off it
+        mask[10] = 0.6; // off it
+        g.target = Some(mask);
+        let t = score_target(&g, &semantic, &[7]).unwrap();
+        assert_eq!(t.cells, 2);
+        assert!(!t.top_on_category);
+        assert_eq!(t.recall, Some(0.5));
+        assert!((t.precision.unwrap() - 1.0 / 3.0).abs() < 1e-12);
+        assert!((t.mean_on.unwrap() - 0.5).abs() < 1e-6);
+        let off = (0.95 + 0.6 + 0.1 * 12.0) / 14.0;
+        assert!((t.mean_off.unwrap() - off).abs() < 1e-6);
+        // Another category: no cell of it, no recall.
+        let none = score_target(&g, &semantic, &[3]).unwrap();
+        assert_eq!((none.cells, none.recall, none.mean_on), (0, None, None));
+        g.target = Some(vec![0.5; 15]);
+        assert_eq!(score_target(&g, &semantic, &[7]), None, "wrong size");
     }
 }

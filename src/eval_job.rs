@@ -442,6 +442,13 @@ pub fn run_eval_with(
                         "seed": seed,
                         "grounding": grounding,
                         "category": rec.target.category,
+                        "target_mask": m.predicted_goal().and_then(|g| {
+                            crate::eval_grounding::score_target(
+                                g,
+                                &ep.semantic,
+                                &ds.labels().indices_named(&rec.target.category),
+                            )
+                        }),
                         "top_label": m.predicted_goal().and_then(|g| {
                             let v = crate::eval_grounding::cell_label(
                                 &ep.semantic,

@@ -9,7 +9,12 @@ Prints, for the episodes that carry a predicted goal (`"grounding"`):
   within 0.1 of the goal (FGE <= 0.1);
 - for the off-category misses, the semantic label under the top cell (`top_label`: `floor` means
   open floor, another name a confused category);
-- per instructed category (`category`): episodes and how often the top cell was on the goal.
+- per instructed category (`category`): episodes and how often the top cell was on the goal;
+- where the episodes carry the grounder's target mask (`"target_mask"`, from grounders with the
+  target mask): by where the top cell fell, how often the mask's largest value lay on the
+  instructed category and its mean recall (share of the category's cells where the mask is at
+  least one half) — a miss whose mask found the category is grounding proper, one whose mask did
+  not is recognition.
 Standard library only.
 """
 import argparse
@@ -60,6 +65,23 @@ def main():
     print("| category | episodes | top cell on the goal |\n|---|---:|---:|")
     for k in sorted(cats, key=lambda c: (hits[c] / cats[c], -cats[c])):
         print(f"| {k} | {cats[k]} | {pct(hits[k], cats[k])} |")
+    masked = [e for e in rows if e.get("target_mask")]
+    if masked:
+        print("\nthe target mask, by where the top cell fell")
+        print("| top cell | episodes | mask's top on the category | mask recall | within 0.1 if the mask's top is on it / not |")
+        print("|---|---:|---:|---:|---|")
+        groups = collections.defaultdict(list)
+        for e in masked:
+            g = e["grounding"]
+            groups["on a goal cell" if g["top1_hit"] else str(g.get("miss"))].append(e)
+            groups["all"].append(e)
+        for k, es in sorted(groups.items(), key=lambda kv: -len(kv[1])):
+            on = [e for e in es if e["target_mask"]["top_on_category"]]
+            off_ = [e for e in es if not e["target_mask"]["top_on_category"]]
+            rec = [e["target_mask"]["recall"] for e in es if e["target_mask"].get("recall") is not None]
+            mean_rec = f"{sum(rec) / len(rec):.2f}" if rec else "--"
+            ok = lambda xs: pct(sum(x["metrics"]["fge"] <= 0.1 for x in xs), len(xs))
+            print(f"| {k} | {len(es)} | {pct(len(on), len(es))} | {mean_rec} | {ok(on)} / {ok(off_)} |")
 
 
 if __name__ == "__main__":

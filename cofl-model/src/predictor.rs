@@ -154,9 +154,15 @@ impl TinyPredictor {
     /// the grid side, for a model with a pixel path (its goal grounder's, when it has one);
     /// `None` without a pixel path.
     pub fn goal_distribution(&self, input: &HostInput<'_>) -> Result<Option<(Vec<f32>, usize)>> {
+        Ok(self.goal_outputs(input)?.map(|g| (g.probs, g.side)))
+    }
+
+    /// [`Self::goal_distribution`] with the target mask the grounder read, where the model has
+    /// one ([`TinyCofl::dense_goal_outputs`]).
+    pub fn goal_outputs(&self, input: &HostInput<'_>) -> Result<Option<GoalOutputs>> {
         let (img, ids, mask) = input.without_trailing_padding().tensors(&self.device)?;
-        let logits = on_pool(|| self.model.dense_goal_logits(&img, &ids, mask.as_ref()))?;
-        let Some(logits) = logits else {
+        let out = on_pool(|| self.model.dense_goal_outputs(&img, &ids, mask.as_ref()))?;
+        let Some((logits, target)) = out else {
             return Ok(None);
         };
         let cells = logits.dim(1)?;
@@ -165,8 +171,27 @@ impl TinyPredictor {
             candle_core::bail!("{cells} goal cells are not a square grid");
         }
         let p = candle_nn::ops::softmax(&logits, candle_core::D::Minus1)?;
-        Ok(Some((p.flatten_all()?.to_vec1::<f32>()?, side)))
+        let target = target
+            .map(|t| t.flatten_all()?.to_vec1::<f32>())
+            .transpose()?
+            .filter(|t| t.len() == cells);
+        Ok(Some(GoalOutputs {
+            probs: p.flatten_all()?.to_vec1::<f32>()?,
+            side,
+            target,
+        }))
     }
+}
+
+/// What [`TinyPredictor::goal_outputs`] returns for one input.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GoalOutputs {
+    /// The goal distribution over the stride-4 cells (row-major, sums to 1).
+    pub probs: Vec<f32>,
+    /// Cells per side.
+    pub side: usize,
+    /// The target mask over the same cells (values in [0, 1]), for a model with one.
+    pub target: Option<Vec<f32>>,
 }
 
 impl Predictor for TinyPredictor {

@@ -160,6 +160,9 @@ pub struct PredictedGoal {
     pub probs: Vec<f32>,
     /// The painted cells, `side²` flags.
     pub painted: Vec<bool>,
+    /// The target mask the grounder read (`side²` values in [0, 1]: the probability that a cell
+    /// shows the instructed category), for a grounder with one; a diagnostic of `cofl eval`.
+    pub target: Option<Vec<f32>>,
 }
 
 /// The goal the grounder of `grounder` predicts for `instruction` on `image`, on a `cells × cells`
@@ -177,17 +180,21 @@ pub fn predict_goal(
             grounder.dir().display()
         )
     })?;
-    let Some((mut p, side)) = tiny.goal_distribution(image, instruction)? else {
+    let Some(out) = tiny.goal_outputs(image, instruction)? else {
         bail!(
             "{}: the grounder has no pixel path (no dense goal logits)",
             grounder.dir().display()
         );
     };
+    let (mut p, side, mut target) = (out.probs, out.side, out.target);
     if rule.mirror {
         let flipped = image::imageops::flip_horizontal(image);
         let text = cofl_annotate::instruction::mirror_text(instruction);
-        if let Some((q, _)) = tiny.goal_distribution(&flipped, &text)? {
-            average_mirrored(&mut p, &q, side);
+        if let Some(q) = tiny.goal_outputs(&flipped, &text)? {
+            average_mirrored(&mut p, &q.probs, side);
+            if let (Some(t), Some(u)) = (target.as_mut(), q.target.as_ref()) {
+                average_mirrored(t, u, side);
+            }
         }
     }
     if side != cells {
@@ -202,6 +209,7 @@ pub fn predict_goal(
         side,
         probs: p,
         painted,
+        target,
     })
 }
 

@@ -93,6 +93,19 @@ impl TinyModel {
             .goal_distribution(&self.host(&pixels, &ids, &mask))
             .map_err(|e| anyhow::anyhow!("model forward failed: {e}"))
     }
+
+    /// [`Self::goal_distribution`] with the target mask the grounder read, where the model has
+    /// one (`cofl_model::predictor::GoalOutputs`).
+    pub fn goal_outputs(
+        &self,
+        image: &RgbImage,
+        instruction: &str,
+    ) -> Result<Option<cofl_model::predictor::GoalOutputs>> {
+        let (pixels, ids, mask) = self.inputs(image, instruction)?;
+        self.predictor
+            .goal_outputs(&self.host(&pixels, &ids, &mask))
+            .map_err(|e| anyhow::anyhow!("model forward failed: {e}"))
+    }
 }
 
 impl CheckpointModel for TinyModel {

@@ -669,6 +669,19 @@ impl TinyCofl {
         ids: &Tensor,
         mask: Option<&Tensor>,
     ) -> Result<Option<Tensor>> {
+        Ok(self.dense_goal_outputs(images, ids, mask)?.map(|(g, _)| g))
+    }
+
+    /// [`Self::dense_goal_logits`] and, for a model with the target mask, the mask (B, H4·W4)
+    /// the grounder read (`cofl::target`: the probability that a cell shows the instructed
+    /// category) — what splits a grounding miss into recognition (the mask missed the object)
+    /// and grounding proper (the mask found it, the grounder did not use it).
+    pub fn dense_goal_outputs(
+        &self,
+        images: &Tensor,
+        ids: &Tensor,
+        mask: Option<&Tensor>,
+    ) -> Result<Option<(Tensor, Option<Tensor>)>> {
         let Some(pixel) = &self.pixel else {
             return Ok(None);
         };
@@ -683,9 +696,10 @@ impl TinyCofl {
                     candle_core::bail!("the target mask needs the semantic head");
                 };
                 let out = t.forward(&pooled, sem)?;
-                Ok(Some(g.forward(&px.features, &out.mask, &pooled)?))
+                let logits = g.forward(&px.features, &out.mask, &pooled)?;
+                Ok(Some((logits, Some(out.mask))))
             }
-            _ => Ok(Some(px.goal_logits)),
+            _ => Ok(Some((px.goal_logits, None))),
         }
     }
 
@@ -841,6 +855,19 @@ mod tests {
                 .max_all()?
                 .to_scalar::<f32>()?;
             assert!(diff <= 1e-6, "{diff}");
+            // The target mask comes out with the logits where the model has one.
+            let full = model.encode(&images, &ids, Some(&mask))?;
+            let (_, target) = model
+                .dense_goal_outputs(&images, &ids, Some(&mask))?
+                .expect("goal outputs");
+            match (target, full.target) {
+                (Some(got), Some(want)) => {
+                    let diff = (got - &want.mask)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                    assert!(diff <= 1e-6, "{diff}");
+                }
+                (None, None) => assert!(!enc.target_mask),
+                (got, want) => panic!("mask {:?} vs {:?}", got.is_some(), want.is_some()),
+            }
         }
         let vm = VarMap::new();
         let model = TinyCofl::new(
