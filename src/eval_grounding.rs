@@ -151,6 +151,9 @@ pub struct TargetScore {
     pub mean_on: Option<f64>,
     /// The mask's mean over the other cells.
     pub mean_off: Option<f64>,
+    /// Whether the instruction's category head puts its largest probability on one of the
+    /// category's labels (`None` without the head's distribution).
+    pub category_hit: Option<bool>,
 }
 
 /// Score the target mask of `goal` against the semantic map (`None` without a mask, or for a
@@ -188,7 +191,15 @@ pub fn score_target(
             .collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     };
+    let category_hit = goal.category.as_ref().filter(|c| !c.is_empty()).map(|c| {
+        let top = c
+            .iter()
+            .enumerate()
+            .fold(0usize, |b, (k, &v)| if v > c[b] { k } else { b });
+        labels.contains(&(top as u32))
+    });
     Some(TargetScore {
+        category_hit,
         cells,
         top_on_category: on[top],
         recall: (cells > 0).then(|| both as f64 / cells as f64),
@@ -384,6 +395,7 @@ mod tests {
             probs,
             painted: p,
             target: None,
+            category: None,
         }
     }
 
@@ -535,6 +547,18 @@ mod tests {
         // Another category: no cell of it, no recall.
         let none = score_target(&g, &semantic, &[3]).unwrap();
         assert_eq!((none.cells, none.recall, none.mean_on), (0, None, None));
+        assert_eq!(t.category_hit, None, "no category distribution");
+        let mut words = vec![0.01f32; 9];
+        words[7] = 0.9;
+        g.category = Some(words);
+        assert_eq!(
+            score_target(&g, &semantic, &[7]).unwrap().category_hit,
+            Some(true)
+        );
+        assert_eq!(
+            score_target(&g, &semantic, &[3]).unwrap().category_hit,
+            Some(false)
+        );
         g.target = Some(vec![0.5; 15]);
         assert_eq!(score_target(&g, &semantic, &[7]), None, "wrong size");
     }

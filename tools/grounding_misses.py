@@ -11,7 +11,8 @@ Prints, for the episodes that carry a predicted goal (`"grounding"`):
   open floor, another name a confused category);
 - per instructed category (`category`): episodes and how often the top cell was on the goal;
 - where the episodes carry the grounder's target mask (`"target_mask"`, from grounders with the
-  target mask): by where the top cell fell, how often the mask's largest value lay on the
+  target mask): by where the top cell fell, how often the instruction's category head named the
+  instructed category, how often the mask's largest value lay on the
   instructed category and its mean recall (share of the category's cells where the mask is at
   least one half) — a miss whose mask found the category is grounding proper, one whose mask did
   not is recognition.
@@ -68,8 +69,8 @@ def main():
     masked = [e for e in rows if e.get("target_mask")]
     if masked:
         print("\nthe target mask, by where the top cell fell")
-        print("| top cell | episodes | mask's top on the category | mask recall | within 0.1 if the mask's top is on it / not |")
-        print("|---|---:|---:|---:|---|")
+        print("| top cell | episodes | category head right | mask's top on the category | mask recall | within 0.1 if the mask's top is on it / not |")
+        print("|---|---:|---:|---:|---:|---|")
         groups = collections.defaultdict(list)
         for e in masked:
             g = e["grounding"]
@@ -81,7 +82,10 @@ def main():
             rec = [e["target_mask"]["recall"] for e in es if e["target_mask"].get("recall") is not None]
             mean_rec = f"{sum(rec) / len(rec):.2f}" if rec else "--"
             ok = lambda xs: pct(sum(x["metrics"]["fge"] <= 0.1 for x in xs), len(xs))
-            print(f"| {k} | {len(es)} | {pct(len(on), len(es))} | {mean_rec} | {ok(on)} / {ok(off_)} |")
+            heads = [e["target_mask"].get("category_hit") for e in es]
+            heads = [h for h in heads if h is not None]
+            head = pct(sum(heads), len(heads)) if heads else "--"
+            print(f"| {k} | {len(es)} | {head} | {pct(len(on), len(es))} | {mean_rec} | {ok(on)} / {ok(off_)} |")
 
 
 if __name__ == "__main__":

@@ -171,14 +171,22 @@ impl TinyPredictor {
             candle_core::bail!("{cells} goal cells are not a square grid");
         }
         let p = candle_nn::ops::softmax(&logits, candle_core::D::Minus1)?;
-        let target = target
-            .map(|t| t.flatten_all()?.to_vec1::<f32>())
-            .transpose()?
-            .filter(|t| t.len() == cells);
+        let (target, category) = match target {
+            Some(t) => {
+                let mask = t.mask.flatten_all()?.to_vec1::<f32>()?;
+                let words = candle_nn::ops::softmax(&t.category_logits, candle_core::D::Minus1)?;
+                (
+                    (mask.len() == cells).then_some(mask),
+                    Some(words.flatten_all()?.to_vec1::<f32>()?),
+                )
+            }
+            None => (None, None),
+        };
         Ok(Some(GoalOutputs {
             probs: p.flatten_all()?.to_vec1::<f32>()?,
             side,
             target,
+            category,
         }))
     }
 }
@@ -192,6 +200,9 @@ pub struct GoalOutputs {
     pub side: usize,
     /// The target mask over the same cells (values in [0, 1]), for a model with one.
     pub target: Option<Vec<f32>>,
+    /// The instruction's category distribution over the semantic classes (sums to 1), for a
+    /// model with the target mask.
+    pub category: Option<Vec<f32>>,
 }
 
 impl Predictor for TinyPredictor {

@@ -163,6 +163,9 @@ pub struct PredictedGoal {
     /// The target mask the grounder read (`side²` values in [0, 1]: the probability that a cell
     /// shows the instructed category), for a grounder with one; a diagnostic of `cofl eval`.
     pub target: Option<Vec<f32>>,
+    /// The instruction's category distribution over the semantic classes that made the mask
+    /// (of the plain view's pass), for a grounder with a target mask; a diagnostic.
+    pub category: Option<Vec<f32>>,
 }
 
 /// The goal the grounder of `grounder` predicts for `instruction` on `image`, on a `cells × cells`
@@ -186,7 +189,7 @@ pub fn predict_goal(
             grounder.dir().display()
         );
     };
-    let (mut p, side, mut target) = (out.probs, out.side, out.target);
+    let (mut p, side, mut target, category) = (out.probs, out.side, out.target, out.category);
     if rule.mirror {
         let flipped = image::imageops::flip_horizontal(image);
         let text = cofl_annotate::instruction::mirror_text(instruction);
@@ -210,6 +213,7 @@ pub fn predict_goal(
         probs: p,
         painted,
         target,
+        category,
     })
 }
 

@@ -672,16 +672,17 @@ impl TinyCofl {
         Ok(self.dense_goal_outputs(images, ids, mask)?.map(|(g, _)| g))
     }
 
-    /// [`Self::dense_goal_logits`] and, for a model with the target mask, the mask (B, H4·W4)
-    /// the grounder read (`cofl::target`: the probability that a cell shows the instructed
-    /// category) — what splits a grounding miss into recognition (the mask missed the object)
-    /// and grounding proper (the mask found it, the grounder did not use it).
+    /// [`Self::dense_goal_logits`] and, for a model with the target mask, what the grounder read:
+    /// the mask (B, H4·W4; `cofl::target`: the probability that a cell shows the instructed
+    /// category) and the instruction's category logits — what splits a grounding miss into
+    /// recognition (the mask missed the object: the segmenter, or the category head) and
+    /// grounding proper (the mask found it, the grounder did not use it).
     pub fn dense_goal_outputs(
         &self,
         images: &Tensor,
         ids: &Tensor,
         mask: Option<&Tensor>,
-    ) -> Result<Option<(Tensor, Option<Tensor>)>> {
+    ) -> Result<Option<(Tensor, Option<TargetOutput>)>> {
         let Some(pixel) = &self.pixel else {
             return Ok(None);
         };
@@ -697,7 +698,7 @@ impl TinyCofl {
                 };
                 let out = t.forward(&pooled, sem)?;
                 let logits = g.forward(&px.features, &out.mask, &pooled)?;
-                Ok(Some((logits, Some(out.mask))))
+                Ok(Some((logits, Some(out))))
             }
             _ => Ok(Some((px.goal_logits, None))),
         }
@@ -862,7 +863,15 @@ mod tests {
                 .expect("goal outputs");
             match (target, full.target) {
                 (Some(got), Some(want)) => {
-                    let diff = (got - &want.mask)?.abs()?.max_all()?.to_scalar::<f32>()?;
+                    let diff = (got.mask - &want.mask)?
+                        .abs()?
+                        .max_all()?
+                        .to_scalar::<f32>()?;
+                    assert!(diff <= 1e-6, "{diff}");
+                    let diff = (got.category_logits - &want.category_logits)?
+                        .abs()?
+                        .max_all()?
+                        .to_scalar::<f32>()?;
                     assert!(diff <= 1e-6, "{diff}");
                 }
                 (None, None) => assert!(!enc.target_mask),
