@@ -135,6 +135,13 @@ pub fn cell_label(semantic: &Array2<u16>, side: usize, cell: usize) -> Option<u1
         .map(|(v, _)| v)
 }
 
+/// The index of the first largest value (0 for an empty slice).
+fn argmax(v: &[f32]) -> usize {
+    v.iter()
+        .enumerate()
+        .fold(0usize, |b, (k, &x)| if x > v[b] { k } else { b })
+}
+
 /// How well the grounder's target mask (`PredictedGoal::target`) marks the instructed category:
 /// the category's cells are those whose majority label ([`cell_label`]) is one of its labels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -171,10 +178,7 @@ pub fn score_target(
     let on: Vec<bool> = (0..side * side)
         .map(|k| cell_label(semantic, side, k).is_some_and(|v| labels.contains(&u32::from(v))))
         .collect();
-    let top = mask
-        .iter()
-        .enumerate()
-        .fold(0usize, |b, (k, &v)| if v > mask[b] { k } else { b });
+    let top = argmax(mask);
     let cells = on.iter().filter(|&&o| o).count();
     let high = mask.iter().filter(|&&v| v >= 0.5).count();
     let both = mask
@@ -191,13 +195,11 @@ pub fn score_target(
             .collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     };
-    let category_hit = goal.category.as_ref().filter(|c| !c.is_empty()).map(|c| {
-        let top = c
-            .iter()
-            .enumerate()
-            .fold(0usize, |b, (k, &v)| if v > c[b] { k } else { b });
-        labels.contains(&(top as u32))
-    });
+    let category_hit = goal
+        .category
+        .as_ref()
+        .filter(|c| !c.is_empty())
+        .map(|c| labels.contains(&(argmax(c) as u32)));
     Some(TargetScore {
         category_hit,
         cells,
@@ -227,11 +229,7 @@ pub fn score_cells(goal: &PredictedGoal, sources: &Array2<bool>) -> GroundingSco
             miss: None,
         };
     }
-    let top = goal
-        .probs
-        .iter()
-        .enumerate()
-        .fold(0usize, |b, (k, &p)| if p > goal.probs[b] { k } else { b });
+    let top = argmax(&goal.probs);
     let centre = |k: usize| [(k % side) as f64 + 0.5, (k / side) as f64 + 0.5];
     let t = centre(top);
     let top1_distance = truth
