@@ -103,6 +103,18 @@ pub struct TrainConfig {
     /// cells differ from the goal's (`cofl_data::hint_jitter`; 0: never). Validation examples
     /// keep the exact cells.
     pub hint_jitter: f64,
+    /// Train the segmenter alone (`encoders.segmenter_channels`): every step runs only the
+    /// segmenter on the batch's views and optimises its semantic cross-entropy, so the rest of
+    /// the model keeps the weights it started with (`init_from`) and a step costs a fraction of a
+    /// full one. The training and validation losses are that cross-entropy. Needs
+    /// `semantic_weight > 0` (the labels) and no other auxiliary loss.
+    pub segmenter_only: bool,
+    /// Class balance of the optimised semantic loss, in [0, 1]: each stride-4 cell weighs
+    /// `c_k^(−power)` by its class's cell count in the batch, so small objects count against
+    /// floor and walls (`cofl_model::cofl::pixel::class_balance_weights`; 0: the plain
+    /// cross-entropy). The logged and validation semantic losses stay the plain cross-entropy.
+    /// Needs `semantic_weight > 0`.
+    pub semantic_balance: f64,
 }
 
 impl Default for TrainConfig {
@@ -138,6 +150,8 @@ impl Default for TrainConfig {
             shift: 0.0,
             shift_rule: cofl_data::shift::ShiftRule::Category,
             hint_jitter: 0.0,
+            segmenter_only: false,
+            semantic_balance: 0.0,
         }
     }
 }
@@ -313,6 +327,27 @@ impl TrainConfig {
             anyhow::bail!(
                 "{}semantic_weight > 0 needs encoders.pixel_channels > 0 and encoders.semantic_classes > 0",
                 key("")
+            );
+        }
+        check_real(&key("semantic_balance"), self.semantic_balance, 0.0, 1.0)?;
+        if self.semantic_balance > 0.0 && self.semantic_weight <= 0.0 {
+            anyhow::bail!(
+                "{} = {}: only with semantic_weight > 0",
+                key("semantic_balance"),
+                self.semantic_balance
+            );
+        }
+        if self.segmenter_only
+            && (enc.segmenter_channels.is_empty()
+                || self.semantic_weight <= 0.0
+                || self.goal_weight > 0.0
+                || self.dense_goal_weight > 0.0
+                || self.target_weight > 0.0
+                || self.goal_hint)
+        {
+            anyhow::bail!(
+                "{}: trains the segmenter alone: needs encoders.segmenter_channels and semantic_weight > 0, with goal_weight, dense_goal_weight and target_weight 0 and no goal_hint",
+                key("segmenter_only")
             );
         }
         if self.target_weight > 0.0 && !(enc.target_mask && self.semantic_weight > 0.0) {

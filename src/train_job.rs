@@ -230,6 +230,7 @@ fn to_batch(
             Vec::new()
         },
         target_weight: cfg.target_weight,
+        semantic_balance: cfg.semantic_balance,
     })
 }
 
@@ -579,6 +580,7 @@ fn train_in(
         }
     }
     let mut trainer = TinyTrainer::new(&cfg.model, &cfg.encoders, cfg.optim, cfg.seed)?;
+    trainer.set_segmenter_only(cfg.segmenter_only)?;
     let resumed = resume_state(
         out,
         &cfg,

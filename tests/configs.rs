@@ -101,3 +101,55 @@ fn augmentation_settings_are_range_checked() {
         .to_string();
     assert!(err.contains("unknown variant"), "{err}");
 }
+
+/// The segmenter-only mode and the class-balanced semantic loss: the study configs parse and
+/// validate, and every combination the trainer cannot honour is refused naming the key.
+#[test]
+fn segmenter_only_and_semantic_balance_are_checked() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("tools/study/seg-balance.toml")).unwrap();
+    let cfg = parse(&text).unwrap();
+    assert!(cfg.segmenter_only && cfg.semantic_balance == 0.5);
+    cfg.validate("").unwrap();
+    let plain = std::fs::read_to_string(root.join("tools/study/seg-only.toml")).unwrap();
+    let plain = parse(&plain).unwrap();
+    assert!(plain.segmenter_only && plain.semantic_balance == 0.0);
+    plain.validate("").unwrap();
+    let mut no_segmenter = cfg.clone();
+    no_segmenter.encoders.segmenter_channels.clear();
+    for (bad, why) in [
+        (
+            TrainConfig {
+                semantic_balance: 1.5,
+                ..cfg.clone()
+            },
+            "semantic_balance",
+        ),
+        (
+            TrainConfig {
+                semantic_weight: 0.0,
+                ..cfg.clone()
+            },
+            "semantic_balance",
+        ),
+        (
+            TrainConfig {
+                semantic_balance: 0.0,
+                semantic_weight: 0.0,
+                ..cfg.clone()
+            },
+            "segmenter_only",
+        ),
+        (
+            TrainConfig {
+                dense_goal_weight: 1.0,
+                ..cfg.clone()
+            },
+            "segmenter_only",
+        ),
+        (no_segmenter, "segmenter_only"),
+    ] {
+        let err = bad.validate("").expect_err(why).to_string();
+        assert!(err.contains(why), "{why}: {err}");
+    }
+}

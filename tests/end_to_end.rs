@@ -220,6 +220,72 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
     assert!(format!("{e:#}").contains("goal_hint_cells"), "{e:#}");
 }
 
+/// A segmenter-only run (`segmenter_only`, class-balanced): warm-started from a grounder with a
+/// segmenter, every logged loss is the segmenter's plain semantic cross-entropy (no flow loss),
+/// the validation loss is too, and the result opens as a grounder that predicts a goal.
+#[test]
+fn segmenter_only_run_trains_the_segmenter_of_a_grounder() {
+    let d = scratch("segmenter-only");
+    let data = d.join("data");
+    tiny_synth(&data, 12);
+    let mut grounder = tiny_train_config();
+    grounder.encoders.pixel_channels = 8;
+    grounder.encoders.semantic_classes = 64;
+    grounder.encoders.target_mask = true;
+    grounder.encoders.goal_grounder = 8;
+    grounder.encoders.segmenter_channels = vec![4, 6, 8];
+    grounder.semantic_weight = 0.5;
+    grounder.target_weight = 0.5;
+    grounder.dense_goal_weight = 1.0;
+    run_train(
+        &data,
+        &grounder,
+        &d.join("grounder"),
+        &RunOptions::default(),
+    )
+    .unwrap();
+    let seg = TrainConfig {
+        segmenter_only: true,
+        semantic_balance: 0.5,
+        semantic_weight: 1.0,
+        target_weight: 0.0,
+        dense_goal_weight: 0.0,
+        init_from: Some(d.join("grounder")),
+        epochs: 2,
+        ..grounder.clone()
+    };
+    let r = run_train(&data, &seg, &d.join("seg"), &RunOptions::default()).unwrap();
+    assert!(r.state.step > 0);
+    let log = std::fs::read_to_string(d.join("seg").join("log.jsonl")).unwrap();
+    for line in log.lines() {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let (loss, sem) = (
+            v["loss"].as_f64().unwrap(),
+            v["loss_semantic"].as_f64().unwrap(),
+        );
+        assert!(loss.is_finite() && loss > 0.0 && loss == sem, "{v}");
+        assert_eq!(v["loss_dir"].as_f64(), Some(0.0), "{v}");
+        assert_eq!(v["loss_dense_goal"].as_f64(), Some(0.0), "{v}");
+    }
+    let val = r.state.best_val_loss.unwrap();
+    assert!(
+        val.is_finite() && val > 0.0 && val < 64f64.ln() + 1.0,
+        "{val}"
+    );
+    use cofl::checkpoint::grounded::{GoalCells, PaintRule, predict_goal};
+    let ck = cofl::checkpoint::Checkpoint::open(&d.join("seg").join("best")).unwrap();
+    let view = image::RgbImage::from_fn(40, 40, |x, y| {
+        image::Rgb([(x * 6) as u8, (y * 5) as u8, 90])
+    });
+    let rule = PaintRule {
+        threshold: 0.3,
+        cells: GoalCells::All,
+        mirror: false,
+    };
+    let g = predict_goal(&ck, &view, "go to the chair", 8, rule).unwrap();
+    assert!((g.probs.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+}
+
 /// The shipped grounded pipeline (`models/cofl-grounded`) opens as one checkpoint and navigates
 /// the shipped example.
 #[test]

@@ -139,6 +139,7 @@ fn synthetic_batch() -> HostBatch {
         semantic_weight: 0.0,
         target_class: Vec::new(),
         target_weight: 0.0,
+        semantic_balance: 0.0,
     }
 }
 

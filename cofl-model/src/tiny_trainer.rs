@@ -9,7 +9,10 @@ use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
-use crate::cofl::pixel::{semantic_cross_entropy, soft_cross_entropy};
+use crate::cofl::pixel::{
+    class_balance_weights, semantic_cross_entropy, soft_cross_entropy,
+    weighted_semantic_cross_entropy,
+};
 use crate::cofl::{CoflConfig, TinyCofl, TinyEncoderConfig, seeded_var_builder};
 use crate::optim::{AdamW, AdamWConfig};
 
@@ -48,6 +51,11 @@ pub struct HostBatch {
     pub semantic: Vec<u32>,
     /// Weight of the semantic loss in the optimised total.
     pub semantic_weight: f64,
+    /// Class balance of the optimised semantic loss: each cell weighs `c_k^(−power)` by its
+    /// class's count in the batch (`pixel::class_balance_weights`; 0: the plain cross-entropy).
+    /// With gradient slices each slice counts its own cells. The reported `loss_semantic` is
+    /// always the plain cross-entropy.
+    pub semantic_balance: f64,
     /// `[B, K]` distribution of the target's semantic class (uniform over the label indices of
     /// its category), for the target mask's category head (empty: no target loss).
     pub target_class: Vec<f32>,
@@ -84,6 +92,7 @@ impl HostBatch {
             dense_goal_weight: self.dense_goal_weight,
             semantic: rows(&self.semantic, b, lo, hi),
             semantic_weight: self.semantic_weight,
+            semantic_balance: self.semantic_balance,
             target_class: rows(&self.target_class, b, lo, hi),
             target_weight: self.target_weight,
         }
@@ -183,12 +192,29 @@ pub fn load_state(varmap: &mut VarMap, opt: &mut AdamW, dir: &Path) -> Result<()
     Ok(())
 }
 
-/// The flow loss and the optional auxiliary losses of one batch.
+/// Semantic labels must be `batch × cells` classes below `classes`.
+fn check_semantic(labels: &[u32], batch: usize, cells: usize, classes: usize) -> Result<()> {
+    if labels.len() != batch * cells {
+        candle_core::bail!(
+            "semantic grids of {} values for {batch} samples of {cells} cells",
+            labels.len()
+        );
+    }
+    if let Some(&c) = labels.iter().find(|&&c| c as usize >= classes) {
+        candle_core::bail!("semantic class {c} out of the head's {classes} classes");
+    }
+    Ok(())
+}
+
+/// The flow loss and the optional auxiliary losses of one batch (no flow loss in a
+/// segmenter-only step).
 struct Losses {
-    flow: crate::cofl::FlowLoss,
+    flow: Option<crate::cofl::FlowLoss>,
     goal: Option<Tensor>,
     dense: Option<Tensor>,
     semantic: Option<Tensor>,
+    /// The class-balanced semantic loss optimised instead of `semantic` (`semantic_balance > 0`).
+    semantic_balanced: Option<Tensor>,
     target: Option<Tensor>,
 }
 
@@ -198,6 +224,7 @@ pub struct TinyTrainer {
     model: TinyCofl,
     opt: AdamW,
     device: Device,
+    segmenter_only: bool,
 }
 
 impl TinyTrainer {
@@ -218,7 +245,20 @@ impl TinyTrainer {
             model,
             opt,
             device,
+            segmenter_only: false,
         })
+    }
+
+    /// Segmenter-only training: every step computes the segmenter alone on the batch's images
+    /// and optimises its semantic cross-entropy, so no other variable receives a gradient (AdamW
+    /// leaves them untouched) and the reported loss — the validation loss too — is that
+    /// cross-entropy. Errors when the model has no segmenter.
+    pub fn set_segmenter_only(&mut self, on: bool) -> Result<()> {
+        if on && !self.model.has_segmenter() {
+            candle_core::bail!("segmenter-only training needs a model with a segmenter");
+        }
+        self.segmenter_only = on;
+        Ok(())
     }
 
     /// Trainable parameters.
@@ -246,10 +286,13 @@ impl TinyTrainer {
     /// over the batch: of the context tokens (when the batch has goal grids and the model a goal
     /// head) and of the pixel path's dense goal head (when the batch has dense goal grids).
     fn losses(&self, b: &HostBatch) -> Result<Losses> {
+        if self.segmenter_only {
+            return self.segmenter_losses(b);
+        }
         let [img, ids, mask, q, t] = self.tensors(b)?;
         let encoded = self.model.encode(&img, &ids, Some(&mask))?;
         let out = self.model.decode(&q, &encoded)?;
-        let flow = self.model.model().loss(&out.velocity, &t)?;
+        let flow = Some(self.model.model().loss(&out.velocity, &t)?);
         let goal = match self.model.goal_logits(&encoded.context)? {
             Some(logits) if !b.goal_grid.is_empty() => {
                 let n = logits.dim(1)?;
@@ -273,26 +316,15 @@ impl TinyTrainer {
             }
             _ => None,
         };
-        let semantic = match &encoded.pixel {
+        let (semantic, semantic_balanced) = match &encoded.pixel {
             Some(px) if !b.semantic.is_empty() => {
                 let Some(logits) = &px.semantic_logits else {
                     candle_core::bail!("semantic labels given to a model without a semantic head")
                 };
-                let (_, n, k) = logits.dims3()?;
-                if b.semantic.len() != b.batch * n {
-                    candle_core::bail!(
-                        "semantic grids of {} values for {} samples of {n} cells",
-                        b.semantic.len(),
-                        b.batch
-                    );
-                }
-                if let Some(&c) = b.semantic.iter().find(|&&c| c as usize >= k) {
-                    candle_core::bail!("semantic class {c} out of the head's {k} classes");
-                }
-                let labels = Tensor::from_slice(&b.semantic, b.batch * n, &self.device)?;
-                Some(semantic_cross_entropy(logits, &labels)?)
+                let (plain, balanced) = self.semantic_losses(logits, b)?;
+                (Some(plain), balanced)
             }
-            _ => None,
+            _ => (None, None),
         };
         let target = match &encoded.target {
             Some(out) if !b.target_class.is_empty() => {
@@ -318,12 +350,56 @@ impl TinyTrainer {
             goal,
             dense,
             semantic,
+            semantic_balanced,
             target,
         })
     }
 
+    /// A segmenter-only step's loss: the segmenter's semantic cross-entropy on the batch.
+    fn segmenter_losses(&self, b: &HostBatch) -> Result<Losses> {
+        if b.semantic.is_empty() {
+            candle_core::bail!("segmenter-only training needs semantic labels in every batch");
+        }
+        let img = Tensor::from_slice(&b.pixels, (b.batch, 3, b.size, b.size), &self.device)?;
+        let Some(logits) = self.model.segment_logits(&img)? else {
+            candle_core::bail!("segmenter-only training needs a model with a segmenter");
+        };
+        let (semantic, semantic_balanced) = self.semantic_losses(&logits, b)?;
+        Ok(Losses {
+            flow: None,
+            goal: None,
+            dense: None,
+            semantic: Some(semantic),
+            semantic_balanced,
+            target: None,
+        })
+    }
+
+    /// The plain semantic cross-entropy of `logits` against the batch's labels and, with
+    /// `semantic_balance > 0`, the class-balanced one that is optimised instead.
+    fn semantic_losses(&self, logits: &Tensor, b: &HostBatch) -> Result<(Tensor, Option<Tensor>)> {
+        let (_, n, k) = logits.dims3()?;
+        check_semantic(&b.semantic, b.batch, n, k)?;
+        let labels = Tensor::from_slice(&b.semantic, b.batch * n, &self.device)?;
+        let plain = semantic_cross_entropy(logits, &labels)?;
+        let balanced = if b.semantic_balance > 0.0 {
+            let w = class_balance_weights(&b.semantic, b.semantic_balance);
+            let w = Tensor::from_vec(w, b.batch * n, &self.device)?;
+            Some(weighted_semantic_cross_entropy(logits, &labels, &w)?)
+        } else {
+            None
+        };
+        Ok((plain, balanced))
+    }
+
     fn stats(l: &Losses, grad_norm: f64) -> Result<StepStats> {
-        let mut st = StepStats::from_loss(&l.flow, grad_norm)?;
+        let mut st = match &l.flow {
+            Some(flow) => StepStats::from_loss(flow, grad_norm)?,
+            None => StepStats {
+                grad_norm,
+                ..StepStats::default()
+            },
+        };
         if let Some(g) = &l.goal {
             st.loss_goal = f64::from(g.to_scalar::<f32>()?);
         }
@@ -332,6 +408,9 @@ impl TinyTrainer {
         }
         if let Some(g) = &l.semantic {
             st.loss_semantic = f64::from(g.to_scalar::<f32>()?);
+            if l.flow.is_none() {
+                st.loss = st.loss_semantic;
+            }
         }
         if let Some(g) = &l.target {
             st.loss_target = f64::from(g.to_scalar::<f32>()?);
@@ -340,15 +419,22 @@ impl TinyTrainer {
     }
 
     /// The optimised total: the flow loss plus the weighted auxiliary losses.
+    /// Without a flow loss (a segmenter-only step) the total is the semantic cross-entropy.
     fn total(l: &Losses, b: &HostBatch) -> Result<Tensor> {
-        let mut total = l.flow.total.clone();
+        let semantic = l.semantic_balanced.as_ref().or(l.semantic.as_ref());
+        let Some(flow) = &l.flow else {
+            return semantic.cloned().ok_or_else(|| {
+                candle_core::Error::Msg("a step without a flow loss needs the semantic loss".into())
+            });
+        };
+        let mut total = flow.total.clone();
         if let Some(g) = &l.goal {
             total = (total + (g * b.goal_weight)?)?;
         }
         if let Some(g) = &l.dense {
             total = (total + (g * b.dense_goal_weight)?)?;
         }
-        if let Some(g) = &l.semantic {
+        if let Some(g) = semantic {
             total = (total + (g * b.semantic_weight)?)?;
         }
         if let Some(g) = &l.target {
@@ -500,6 +586,7 @@ mod tests {
             dense_goal_weight: 1.0,
             semantic: (0..b * cells).map(|i| (i % 5) as u32).collect(),
             semantic_weight: 0.7,
+            semantic_balance: 0.0,
             target_class: target,
             target_weight: 0.5,
         }
@@ -564,6 +651,63 @@ mod tests {
         let sa = a.train_step(&b, 1e-3, 1.0)?;
         let sc = c.train_step_parts(&b, 1e-3, 1.0, 2)?;
         assert!((sa.grad_norm - sc.grad_norm).abs() <= 1e-4 * sa.grad_norm);
+        Ok(())
+    }
+
+    /// A segmenter-only step moves the segmenter's variables and nothing else, and its loss
+    /// (also the validation loss) is the segmenter's semantic cross-entropy, which falls.
+    #[test]
+    fn segmenter_only_steps_train_the_segmenter_alone() -> Result<()> {
+        let b = batch(4);
+        let mut t = trainer()?;
+        let snapshot = |t: &TinyTrainer| -> Result<Vec<(String, Tensor)>> {
+            let data = t.varmap.data().lock().expect("var map");
+            let mut v: Vec<(String, Tensor)> = data
+                .iter()
+                .map(|(k, v)| Ok((k.clone(), v.as_tensor().copy()?)))
+                .collect::<Result<_>>()?;
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            Ok(v)
+        };
+        let before = snapshot(&t)?;
+        let first = t.eval(&b)?;
+        assert!(first.loss_semantic > 0.0 && first.loss != first.loss_semantic);
+        t.set_segmenter_only(true)?;
+        let seg = t.eval(&b)?;
+        assert_eq!(seg.loss, seg.loss_semantic);
+        assert_eq!(
+            (seg.loss_dir, seg.loss_dense_goal, seg.loss_target),
+            (0.0, 0.0, 0.0)
+        );
+        // The full model's semantic loss is the segmenter's: the same logits.
+        assert!((seg.loss_semantic - first.loss_semantic).abs() < 1e-6);
+        let mut last = seg.loss;
+        for _ in 0..5 {
+            last = t.train_step(&b, 1e-2, 10.0)?.loss;
+        }
+        assert!(t.eval(&b)?.loss < seg.loss, "{} → {last}", seg.loss);
+        let after = snapshot(&t)?;
+        let mut moved = 0;
+        for ((name, x), (_, y)) in before.iter().zip(&after) {
+            let diff: f32 = (x - y)?.abs()?.max_all()?.to_scalar()?;
+            if name.starts_with("segment.") {
+                moved += usize::from(diff > 0.0);
+            } else {
+                assert_eq!(diff, 0.0, "{name} moved");
+            }
+        }
+        assert!(moved > 10, "{moved} segmenter tensors moved");
+        // A model without a segmenter refuses the mode.
+        let mut plain = TinyTrainer::new(
+            &CoflConfig::tiny(),
+            &TinyEncoderConfig {
+                vocab_size: 16,
+                ..TinyEncoderConfig::tiny()
+            },
+            AdamWConfig::default(),
+            5,
+        )?;
+        assert!(plain.set_segmenter_only(true).is_err());
         Ok(())
     }
 

@@ -266,9 +266,83 @@ pub fn semantic_cross_entropy(logits: &Tensor, labels: &Tensor) -> Result<Tensor
     candle_nn::loss::cross_entropy(&logits.reshape((b * n, k))?, labels)
 }
 
+/// Per-cell weights of a class-balanced semantic loss: a cell of class `k` weighs `c_k^(−power)`,
+/// `c_k` the number of cells of class `k` among `labels`, scaled so the weights average 1 over
+/// the cells (`power = 0`: every weight 1; `power = 1`: every class present weighs the same in
+/// total). The counts are the batch's own, so rare classes — small objects — are not drowned by
+/// floor and wall cells.
+pub fn class_balance_weights(labels: &[u32], power: f64) -> Vec<f32> {
+    let mut counts = std::collections::HashMap::<u32, usize>::new();
+    for &l in labels {
+        *counts.entry(l).or_default() += 1;
+    }
+    let raw: Vec<f64> = labels
+        .iter()
+        .map(|l| (counts[l] as f64).powf(-power))
+        .collect();
+    let mean = raw.iter().sum::<f64>() / raw.len().max(1) as f64;
+    raw.iter().map(|w| (w / mean) as f32).collect()
+}
+
+/// `Σ w·(−log softmax(logits)[label]) / Σ w` over the cells: the cross-entropy of `logits`
+/// (B, N, K) against `labels` (B·N, u32) with per-cell weights `weights` (B·N, f32).
+pub fn weighted_semantic_cross_entropy(
+    logits: &Tensor,
+    labels: &Tensor,
+    weights: &Tensor,
+) -> Result<Tensor> {
+    let (b, n, k) = logits.dims3()?;
+    let logp = candle_nn::ops::log_softmax(&logits.reshape((b * n, k))?, D::Minus1)?;
+    let picked = logp.gather(&labels.unsqueeze(1)?, 1)?.squeeze(1)?;
+    let w = weights.to_dtype(picked.dtype())?;
+    let total: f64 = w.sum_all()?.to_dtype(DType::F64)?.to_scalar()?;
+    (picked * w)?.sum_all()? * (-1.0 / total.max(f64::MIN_POSITIVE))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Brute force: weights from the counts by hand, the weighted mean of the cells' negative
+    /// log-likelihoods; power 0 is the plain cross-entropy.
+    #[test]
+    fn balanced_cross_entropy_weighs_classes_by_their_counts() -> Result<()> {
+        let dev = Device::Cpu;
+        let labels: Vec<u32> = vec![0, 0, 0, 1, 0, 2];
+        let w = class_balance_weights(&labels, 1.0);
+        // Counts 4, 1, 1: raw weights 1/4 ×4, 1, 1 → mean 0.5.
+        let want = [0.5f32, 0.5, 0.5, 2.0, 0.5, 2.0];
+        for (a, b) in w.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6, "{w:?}");
+        }
+        assert!(
+            class_balance_weights(&labels, 0.0)
+                .iter()
+                .all(|&x| x == 1.0)
+        );
+        let (b, n, k) = (2usize, 3usize, 3usize);
+        let z: Vec<f64> = (0..b * n * k)
+            .map(|i| ((i * 5) % 7) as f64 * 0.4 - 1.0)
+            .collect();
+        let logits = Tensor::from_vec(z.clone(), (b, n, k), &dev)?;
+        let lt = Tensor::new(labels.as_slice(), &dev)?;
+        let got: f64 =
+            weighted_semantic_cross_entropy(&logits, &lt, &Tensor::new(w.as_slice(), &dev)?)?
+                .to_scalar()?;
+        let (mut num, mut den) = (0.0, 0.0);
+        for (cell, &l) in labels.iter().enumerate() {
+            let row = &z[cell * k..(cell + 1) * k];
+            let lse = row.iter().map(|v| v.exp()).sum::<f64>().ln();
+            num += f64::from(want[cell]) * (lse - row[l as usize]);
+            den += f64::from(want[cell]);
+        }
+        assert!((got - num / den).abs() < 1e-6, "{got} vs {}", num / den);
+        let ones = Tensor::ones(b * n, DType::F32, &dev)?;
+        let plain: f64 = semantic_cross_entropy(&logits, &lt)?.to_scalar()?;
+        let unweighted: f64 = weighted_semantic_cross_entropy(&logits, &lt, &ones)?.to_scalar()?;
+        assert!((plain - unweighted).abs() < 1e-9);
+        Ok(())
+    }
 
     /// Brute force: the mean over cells of `log Σ exp(z) − z[label]`.
     #[test]

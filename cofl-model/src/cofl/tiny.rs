@@ -704,6 +704,17 @@ impl TinyCofl {
         }
     }
 
+    /// Whether the model has a segmenter (`encoders.segmenter_channels`).
+    pub fn has_segmenter(&self) -> bool {
+        self.segment.is_some()
+    }
+
+    /// The segmenter's class logits (B, (S/4)², K) of `images` alone, without the rest of the
+    /// model (`None`: the model has no segmenter). What a segmenter-only training step reads.
+    pub fn segment_logits(&self, images: &Tensor) -> Result<Option<Tensor>> {
+        self.segment.as_ref().map(|s| s.forward(images)).transpose()
+    }
+
     /// With a segmenter, its logits replace the pixel path's semantic logits.
     fn segment_into(&self, images: &Tensor, px: &mut PixelOutput) -> Result<()> {
         if let Some(seg) = &self.segment {
