@@ -35,6 +35,20 @@ fn tiny_train_config() -> TrainConfig {
     cfg
 }
 
+/// [`tiny_train_config`] as a goal grounder: pixel path, semantic head (64 classes), target mask,
+/// goal grounder, and the semantic, target and dense goal losses.
+fn tiny_grounder_config() -> TrainConfig {
+    let mut g = tiny_train_config();
+    g.encoders.pixel_channels = 8;
+    g.encoders.semantic_classes = 64;
+    g.encoders.target_mask = true;
+    g.encoders.goal_grounder = 8;
+    g.semantic_weight = 0.5;
+    g.target_weight = 0.5;
+    g.dense_goal_weight = 1.0;
+    g
+}
+
 /// The registered methods that run with `--checkpoint` alone (the VLM baselines need an
 /// endpoint: `tests/vlm_baselines.rs` runs them against a loopback stub).
 fn single_checkpoint_methods() -> Vec<&'static str> {
@@ -67,14 +81,7 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
     let d = scratch("grounded");
     let data = d.join("data");
     tiny_synth(&data, 12);
-    let mut grounder = tiny_train_config();
-    grounder.encoders.pixel_channels = 8;
-    grounder.encoders.semantic_classes = 64;
-    grounder.encoders.target_mask = true;
-    grounder.encoders.goal_grounder = 8;
-    grounder.semantic_weight = 0.5;
-    grounder.target_weight = 0.5;
-    grounder.dense_goal_weight = 1.0;
+    let grounder = tiny_grounder_config();
     let g = run_train(
         &data,
         &grounder,
@@ -228,15 +235,8 @@ fn segmenter_only_run_trains_the_segmenter_of_a_grounder() {
     let d = scratch("segmenter-only");
     let data = d.join("data");
     tiny_synth(&data, 12);
-    let mut grounder = tiny_train_config();
-    grounder.encoders.pixel_channels = 8;
-    grounder.encoders.semantic_classes = 64;
-    grounder.encoders.target_mask = true;
-    grounder.encoders.goal_grounder = 8;
+    let mut grounder = tiny_grounder_config();
     grounder.encoders.segmenter_channels = vec![4, 6, 8];
-    grounder.semantic_weight = 0.5;
-    grounder.target_weight = 0.5;
-    grounder.dense_goal_weight = 1.0;
     run_train(
         &data,
         &grounder,

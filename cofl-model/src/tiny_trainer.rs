@@ -10,8 +10,7 @@ use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
 use crate::cofl::pixel::{
-    class_balance_weights, semantic_cross_entropy, soft_cross_entropy,
-    weighted_semantic_cross_entropy,
+    class_balance_weights, semantic_cross_entropy, semantic_nll, soft_cross_entropy, weighted_mean,
 };
 use crate::cofl::{CoflConfig, TinyCofl, TinyEncoderConfig, seeded_var_builder};
 use crate::optim::{AdamW, AdamWConfig};
@@ -381,15 +380,15 @@ impl TinyTrainer {
         let (_, n, k) = logits.dims3()?;
         check_semantic(&b.semantic, b.batch, n, k)?;
         let labels = Tensor::from_slice(&b.semantic, b.batch * n, &self.device)?;
-        let plain = semantic_cross_entropy(logits, &labels)?;
-        let balanced = if b.semantic_balance > 0.0 {
-            let w = class_balance_weights(&b.semantic, b.semantic_balance);
-            let w = Tensor::from_vec(w, b.batch * n, &self.device)?;
-            Some(weighted_semantic_cross_entropy(logits, &labels, &w)?)
-        } else {
-            None
-        };
-        Ok((plain, balanced))
+        if b.semantic_balance <= 0.0 {
+            return Ok((semantic_cross_entropy(logits, &labels)?, None));
+        }
+        // One log-softmax for both: the plain mean and the class-balanced mean of the cells'
+        // negative log-likelihoods.
+        let nll = semantic_nll(logits, &labels)?;
+        let w = class_balance_weights(&b.semantic, b.semantic_balance);
+        let w = Tensor::from_vec(w, b.batch * n, &self.device)?;
+        Ok((nll.mean_all()?, Some(weighted_mean(&nll, &w)?)))
     }
 
     fn stats(l: &Losses, grad_norm: f64) -> Result<StepStats> {

@@ -291,12 +291,22 @@ pub fn weighted_semantic_cross_entropy(
     labels: &Tensor,
     weights: &Tensor,
 ) -> Result<Tensor> {
+    weighted_mean(&semantic_nll(logits, labels)?, weights)
+}
+
+/// The per-cell negative log-likelihoods `−log softmax(logits)[label]` (B·N) of `logits`
+/// (B, N, K) against `labels` (B·N, u32).
+pub fn semantic_nll(logits: &Tensor, labels: &Tensor) -> Result<Tensor> {
     let (b, n, k) = logits.dims3()?;
     let logp = candle_nn::ops::log_softmax(&logits.reshape((b * n, k))?, D::Minus1)?;
-    let picked = logp.gather(&labels.unsqueeze(1)?, 1)?.squeeze(1)?;
-    let w = weights.to_dtype(picked.dtype())?;
+    logp.gather(&labels.unsqueeze(1)?, 1)?.squeeze(1)?.neg()
+}
+
+/// `Σ w·x / Σ w` of per-cell values `x` with weights `weights` (both B·N).
+pub fn weighted_mean(x: &Tensor, weights: &Tensor) -> Result<Tensor> {
+    let w = weights.to_dtype(x.dtype())?;
     let total: f64 = w.sum_all()?.to_dtype(DType::F64)?.to_scalar()?;
-    (picked * w)?.sum_all()? * (-1.0 / total.max(f64::MIN_POSITIVE))
+    (x * w)?.sum_all()? * (1.0 / total.max(f64::MIN_POSITIVE))
 }
 
 #[cfg(test)]
