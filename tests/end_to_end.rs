@@ -107,6 +107,7 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
             threshold: 0.3,
             cells: GoalCells::All,
             mirror: true,
+            gate: false,
         };
         let a = predict_goal(&ck, &view, text, 8, rule).unwrap();
         let mirrored = cofl::annotate::instruction::mirror_text(text);
@@ -122,6 +123,7 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
             8,
             PaintRule {
                 mirror: false,
+                gate: false,
                 ..rule
             },
         )
@@ -213,6 +215,63 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
         assert_eq!(doc2["methods"]["cofl"][key], m[key], "{key}");
     }
     assert_eq!(doc2["methods"]["cofl"]["grounding"], m["grounding"]);
+    // An ensemble of the grounder with itself is the grounder (the mean of two equal
+    // distributions); with the gate, the method's options and a checkpoint's config agree.
+    let g_dir = d.join("grounder").display().to_string();
+    let with_opts = |extra: &[(&str, serde_json::Value)], out: &str| {
+        let mut o = serde_json::Map::new();
+        o.insert("grounder".into(), serde_json::Value::String(g_dir.clone()));
+        for (k, v) in extra {
+            o.insert((*k).into(), v.clone());
+        }
+        let mut j = job.clone();
+        j.method_options = [("cofl-grounded".to_string(), o)].into_iter().collect();
+        j.json = Some(d.join(out));
+        run_eval(&j, false).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join(out)).unwrap()).unwrap();
+        v["methods"]["cofl-grounded"].clone()
+    };
+    let twice = with_opts(&[("ensemble", g_dir.clone().into())], "twice.json");
+    for key in ["fge", "cr", "ae"] {
+        assert_eq!(twice[key], m[key], "{key}");
+    }
+    let gated = with_opts(
+        &[("ensemble", g_dir.clone().into()), ("gate", true.into())],
+        "gated.json",
+    );
+    let gated_ck = d.join("gated");
+    std::fs::create_dir_all(&gated_ck).unwrap();
+    std::fs::write(
+        gated_ck.join("config.json"),
+        format!(
+            "{{\"preset\": \"grounded\", \"grounder\": {g_dir:?}, \"ensemble\": [{g_dir:?}], \
+             \"gate\": true, \"hinted\": {:?}, \"threshold\": 0.3}}",
+            d.join("hinted").display().to_string()
+        ),
+    )
+    .unwrap();
+    let mut plain_gated = plain.clone();
+    plain_gated.checkpoint = Some(gated_ck.clone());
+    plain_gated.json = Some(d.join("gated2.json"));
+    run_eval(&plain_gated, false).unwrap();
+    let doc3: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("gated2.json")).unwrap()).unwrap();
+    for key in ["fge", "cr", "ae"] {
+        assert_eq!(doc3["methods"]["cofl"][key], gated[key], "{key}");
+    }
+    assert_eq!(doc3["methods"]["cofl"]["grounding"], gated["grounding"]);
+    // An ensemble past the limit is refused, naming the key.
+    let many = vec![serde_json::Value::String(g_dir.clone()); 8];
+    std::fs::write(
+        gated_ck.join("config.json"),
+        serde_json::json!({"preset": "grounded", "grounder": g_dir, "ensemble": many,
+            "hinted": d.join("hinted")})
+        .to_string(),
+    )
+    .unwrap();
+    let e = cofl::checkpoint::Checkpoint::open(&gated_ck).unwrap_err();
+    assert!(format!("{e:#}").contains("ensemble"), "{e:#}");
     // A grounded checkpoint whose second stage is not a cell-hinted model is refused.
     std::fs::write(
         both.join("config.json"),
@@ -281,9 +340,46 @@ fn segmenter_only_run_trains_the_segmenter_of_a_grounder() {
         threshold: 0.3,
         cells: GoalCells::All,
         mirror: false,
+        gate: false,
     };
     let g = predict_goal(&ck, &view, "go to the chair", 8, rule).unwrap();
     assert!((g.probs.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+    // An ensemble of the grounder before and after the segmenter run predicts the mean of the
+    // two distributions, and paints from the mean.
+    use cofl::checkpoint::grounded::{painted_cells, predict_goal_ensemble};
+    let before = cofl::checkpoint::Checkpoint::open(&d.join("grounder")).unwrap();
+    let f = predict_goal(&before, &view, "go to the chair", 8, rule).unwrap();
+    let both = predict_goal_ensemble(&[&before, &ck], &view, "go to the chair", 8, rule).unwrap();
+    assert_ne!(f.probs, g.probs, "the segmenter run changed the grounder");
+    for ((m, a), b) in both.probs.iter().zip(&f.probs).zip(&g.probs) {
+        assert!((m - (a + b) / 2.0).abs() < 1e-6, "{m} {a} {b}");
+    }
+    assert_eq!(both.painted, painted_cells(&both.probs, 8, rule));
+    // The gate, by hand from the grounder's own outputs: p · min(1, P(floor) + target), renormalised.
+    let tiny = ck.model::<cofl::checkpoint::tiny::TinyModel>().unwrap();
+    let out = tiny
+        .goal_outputs(&view, "go to the chair")
+        .unwrap()
+        .unwrap();
+    let (semantic, classes) = out.semantic.clone().unwrap();
+    let target = out.target.clone().unwrap();
+    let floor = cofl::checkpoint::grounded::FLOOR_CLASS;
+    let w: Vec<f32> = (0..64)
+        .map(|k| out.probs[k] * (semantic[k * classes + floor] + target[k]).min(1.0))
+        .collect();
+    let total: f32 = w.iter().sum();
+    let gated = predict_goal(
+        &ck,
+        &view,
+        "go to the chair",
+        8,
+        PaintRule { gate: true, ..rule },
+    )
+    .unwrap();
+    assert_ne!(gated.probs, g.probs, "the gate moves the distribution");
+    for (a, b) in gated.probs.iter().zip(&w) {
+        assert!((a - b / total).abs() < 1e-6, "{a} {}", b / total);
+    }
 }
 
 /// The shipped grounded pipeline (`models/cofl-grounded`) opens as one checkpoint and navigates

@@ -171,22 +171,26 @@ impl TinyPredictor {
             candle_core::bail!("{cells} goal cells are not a square grid");
         }
         let p = candle_nn::ops::softmax(&logits, candle_core::D::Minus1)?;
-        let (target, category) = match target {
+        let (target, category, semantic) = match target {
             Some(t) => {
                 let mask = t.mask.flatten_all()?.to_vec1::<f32>()?;
                 let words = candle_nn::ops::softmax(&t.category_logits, candle_core::D::Minus1)?;
+                let classes = t.cells.dim(candle_core::D::Minus1)?;
+                let semantic = t.cells.flatten_all()?.to_vec1::<f32>()?;
                 (
                     (mask.len() == cells).then_some(mask),
                     Some(words.flatten_all()?.to_vec1::<f32>()?),
+                    (semantic.len() == cells * classes).then_some((semantic, classes)),
                 )
             }
-            None => (None, None),
+            None => (None, None, None),
         };
         Ok(Some(GoalOutputs {
             probs: p.flatten_all()?.to_vec1::<f32>()?,
             side,
             target,
             category,
+            semantic,
         }))
     }
 }
@@ -203,6 +207,9 @@ pub struct GoalOutputs {
     /// The instruction's category distribution over the semantic classes (sums to 1), for a
     /// model with the target mask.
     pub category: Option<Vec<f32>>,
+    /// The semantic head's class distribution of every cell (row-major cells × classes, each
+    /// row sums to 1) and the number of classes, for a model with the target mask.
+    pub semantic: Option<(Vec<f32>, usize)>,
 }
 
 impl Predictor for TinyPredictor {

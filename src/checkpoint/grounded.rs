@@ -16,7 +16,9 @@
 //! that a grounder torn between two instances paints one. `"mirror": true` averages the
 //! grounder's distribution with the one it predicts on the view flipped left to right under the
 //! mirrored instruction ([`cofl_annotate::instruction::mirror_text`]), flipped back: one more
-//! grounder pass, and a prediction that is exactly mirror-equivariant. `"rollout"` names the
+//! grounder pass, and a prediction that is exactly mirror-equivariant. `"ensemble": ["g2", …]`
+//! names more grounders whose goal distributions are averaged with the grounder's (one more
+//! grounder pass each, mirrored too where `mirror` says so). `"rollout"` names the
 //! Euler time rule the pipeline was tuned with (`{"mode": "stabilized", "alpha": 1.0, "beta":
 //! 0.1}`); `cofl eval`, `navigate`, `bench` and `demo` use it unless `--mode`, `--alpha` or
 //! `--beta` say otherwise ([`super::rollout_for`]).
@@ -30,6 +32,7 @@ use serde::Deserialize;
 
 use cofl_geom::connected_components::{Connectivity, connected_components};
 use cofl_model::cofl::ContextField;
+use cofl_model::predictor::GoalOutputs;
 
 use super::tiny::TinyModel;
 use super::{Checkpoint, CheckpointKind, CheckpointModel};
@@ -52,6 +55,10 @@ struct GroundedConfig {
     grounder: PathBuf,
     /// The hinted model's directory, relative to the checkpoint (or absolute).
     hinted: PathBuf,
+    /// More grounders' directories (relative or absolute), whose goal distributions are
+    /// averaged with the grounder's ([`predict_goal_ensemble`]).
+    #[serde(default)]
+    ensemble: Vec<PathBuf>,
     /// Cells whose probability is at least this fraction of the largest are painted.
     #[serde(default = "default_threshold")]
     threshold: f64,
@@ -61,6 +68,10 @@ struct GroundedConfig {
     /// Average with the prediction on the mirrored view and instruction.
     #[serde(default)]
     mirror: bool,
+    /// Weigh each cell by the probability that it shows open floor or the instructed category
+    /// ([`gate_other_objects`]).
+    #[serde(default)]
+    gate: bool,
     /// The Euler time rule this pipeline was tuned with (read by
     /// [`super::configured_rule`]; the commands use it unless told another).
     #[serde(default)]
@@ -90,6 +101,10 @@ pub struct PaintRule {
     /// Average the distribution with the grounder's on the view flipped left to right under the
     /// mirrored instruction, flipped back (see the module docs).
     pub mirror: bool,
+    /// Weigh each cell's goal probability by the probability that it shows open floor or the
+    /// instructed category, so that a grounder paints no other object ([`gate_other_objects`];
+    /// needs a grounder with the target mask).
+    pub gate: bool,
 }
 
 /// The default painting threshold (a fraction of the most likely cell's probability).
@@ -101,7 +116,8 @@ fn default_threshold() -> f64 {
 
 /// The two stages, loaded.
 pub struct GroundedModel {
-    grounder: Checkpoint,
+    /// The grounder, then the ensemble's other members.
+    grounders: Vec<Checkpoint>,
     hinted: Checkpoint,
     cells: usize,
     rule: PaintRule,
@@ -177,13 +193,85 @@ pub fn predict_goal(
     cells: usize,
     rule: PaintRule,
 ) -> Result<PredictedGoal> {
+    predict_goal_ensemble(&[grounder], image, instruction, cells, rule)
+}
+
+/// The goal an ensemble of grounders predicts: the mean of their goal distributions (each
+/// mirror-averaged first where `rule.mirror` says so) and of their target masks, with the cells
+/// `rule` paints from the mean. The instruction's category is the first grounder's. One
+/// grounder is [`predict_goal`].
+pub fn predict_goal_ensemble(
+    grounders: &[&Checkpoint],
+    image: &RgbImage,
+    instruction: &str,
+    cells: usize,
+    rule: PaintRule,
+) -> Result<PredictedGoal> {
+    let Some((first, rest)) = grounders.split_first() else {
+        bail!("a grounded pipeline needs at least one grounder");
+    };
+    let mut goal = grounder_goal(first, image, instruction, cells, rule)?;
+    for g in rest {
+        let other = grounder_goal(g, image, instruction, cells, rule)?;
+        add_into(&mut goal.probs, &other.probs);
+        // A mean of masks only where every grounder has one.
+        goal.target = match (goal.target.take(), other.target) {
+            (Some(mut t), Some(u)) => {
+                add_into(&mut t, &u);
+                Some(t)
+            }
+            _ => None,
+        };
+    }
+    if !rest.is_empty() {
+        let n = grounders.len() as f32;
+        goal.probs.iter_mut().for_each(|v| *v /= n);
+        if let Some(t) = goal.target.as_mut() {
+            t.iter_mut().for_each(|v| *v /= n);
+        }
+    }
+    goal.painted = painted_cells(&goal.probs, cells, rule);
+    Ok(goal)
+}
+
+/// `a += b`, element by element.
+fn add_into(a: &mut [f32], b: &[f32]) {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += *y;
+    }
+}
+
+/// One grounder's goal distribution (gated if `rule.gate`, mirror-averaged if `rule.mirror`),
+/// target mask and category on a `cells × cells` grid; `painted` is left empty for the caller.
+fn grounder_goal(
+    grounder: &Checkpoint,
+    image: &RgbImage,
+    instruction: &str,
+    cells: usize,
+    rule: PaintRule,
+) -> Result<PredictedGoal> {
     let tiny = grounder.model::<TinyModel>().with_context(|| {
         format!(
             "{}: the grounder must be a tiny checkpoint",
             grounder.dir().display()
         )
     })?;
-    let Some(out) = tiny.goal_outputs(image, instruction)? else {
+    let pass = |image: &RgbImage, text: &str| -> Result<Option<GoalOutputs>> {
+        let Some(mut out) = tiny.goal_outputs(image, text)? else {
+            return Ok(None);
+        };
+        if rule.gate {
+            let (Some(target), Some((semantic, classes))) = (&out.target, &out.semantic) else {
+                bail!(
+                    "{}: the gate needs a grounder with the target mask",
+                    grounder.dir().display()
+                );
+            };
+            gate_other_objects(&mut out.probs, target, semantic, *classes, FLOOR_CLASS);
+        }
+        Ok(Some(out))
+    };
+    let Some(out) = pass(image, instruction)? else {
         bail!(
             "{}: the grounder has no pixel path (no dense goal logits)",
             grounder.dir().display()
@@ -193,7 +281,7 @@ pub fn predict_goal(
     if rule.mirror {
         let flipped = image::imageops::flip_horizontal(image);
         let text = cofl_annotate::instruction::mirror_text(instruction);
-        if let Some(q) = tiny.goal_outputs(&flipped, &text)? {
+        if let Some(q) = pass(&flipped, &text)? {
             average_mirrored(&mut p, &q.probs, side);
             if let (Some(t), Some(u)) = (target.as_mut(), q.target.as_ref()) {
                 average_mirrored(t, u, side);
@@ -207,14 +295,45 @@ pub fn predict_goal(
             grounder.dir().display()
         );
     }
-    let painted = painted_cells(&p, side, rule);
     Ok(PredictedGoal {
         side,
         probs: p,
-        painted,
+        painted: Vec::new(),
         target,
         category,
     })
+}
+
+/// The semantic class of open floor in the grounders' label set (mpcat40's `floor`).
+pub const FLOOR_CLASS: usize = cofl_data::render::LABEL_FLOOR as usize;
+
+/// The gate: every cell's goal probability `p` times the probability that it shows open floor
+/// (`semantic`'s column `floor`, cells × `classes` row-major) or the instructed category
+/// (`target`, the target mask), at most 1, then renormalised (left as it is where every cell
+/// weighs 0). A grounder whose distribution peaks on another object paints the floor or the
+/// instructed object next to it instead, never that object.
+pub fn gate_other_objects(
+    p: &mut [f32],
+    target: &[f32],
+    semantic: &[f32],
+    classes: usize,
+    floor: usize,
+) {
+    if classes == 0 || floor >= classes || semantic.len() != p.len() * classes {
+        return;
+    }
+    let gated: Vec<f32> = p
+        .iter()
+        .zip(target)
+        .zip(semantic.chunks_exact(classes))
+        .map(|((&v, &t), row)| v * (row[floor] + t).clamp(0.0, 1.0))
+        .collect();
+    let total: f32 = gated.iter().sum();
+    if total > 0.0 && gated.len() == p.len() {
+        for (v, g) in p.iter_mut().zip(gated) {
+            *v = g / total;
+        }
+    }
 }
 
 /// `p = (p + q mirrored left to right) / 2` for two row-major `side × side` grids.
@@ -237,6 +356,21 @@ pub fn check_threshold(what: &str, t: f64) -> Result<()> {
     crate::limits::check_real(what, t, 1e-6, 1.0)
 }
 
+/// The most grounders an ensemble adds to the first.
+pub const MAX_ENSEMBLE: usize = 7;
+
+/// Open a grounder's checkpoint: a tiny one, or an error naming it.
+pub fn open_grounder(dir: &Path) -> Result<Checkpoint> {
+    let grounder = Checkpoint::open(dir)?;
+    if grounder.model::<TinyModel>().is_none() {
+        bail!(
+            "{}: the grounder must be a tiny checkpoint",
+            grounder.dir().display()
+        );
+    }
+    Ok(grounder)
+}
+
 fn open_grounded(
     dir: &Path,
     cfg_path: &Path,
@@ -245,23 +379,28 @@ fn open_grounded(
     let cfg: GroundedConfig = serde_json::from_value(value)
         .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
     check_threshold(&format!("{}: threshold", cfg_path.display()), cfg.threshold)?;
-    let grounder = Checkpoint::open(&dir.join(&cfg.grounder))?;
-    let hinted = Checkpoint::open(&dir.join(&cfg.hinted))?;
-    let cells = hint_cells(&hinted)?;
-    if grounder.model::<TinyModel>().is_none() {
+    if cfg.ensemble.len() > MAX_ENSEMBLE {
         bail!(
-            "{}: the grounder must be a tiny checkpoint",
-            grounder.dir().display()
+            "{}: ensemble: at most {MAX_ENSEMBLE} more grounders, not {}",
+            cfg_path.display(),
+            cfg.ensemble.len()
         );
     }
+    let hinted = Checkpoint::open(&dir.join(&cfg.hinted))?;
+    let cells = hint_cells(&hinted)?;
+    let grounders = std::iter::once(&cfg.grounder)
+        .chain(&cfg.ensemble)
+        .map(|g| open_grounder(&dir.join(g)))
+        .collect::<Result<Vec<_>>>()?;
     Ok(Box::new(GroundedModel {
-        grounder,
+        grounders,
         hinted,
         cells,
         rule: PaintRule {
             threshold: cfg.threshold,
             cells: cfg.cells,
             mirror: cfg.mirror,
+            gate: cfg.gate,
         },
     }))
 }
@@ -273,7 +412,8 @@ impl GroundedModel {
         image: &RgbImage,
         instruction: &str,
     ) -> Result<(ContextField, PredictedGoal)> {
-        let goal = predict_goal(&self.grounder, image, instruction, self.cells, self.rule)?;
+        let grounders: Vec<&Checkpoint> = self.grounders.iter().collect();
+        let goal = predict_goal_ensemble(&grounders, image, instruction, self.cells, self.rule)?;
         let field = self.hinted.field(&paint_goal(image, &goal), instruction)?;
         Ok((field, goal))
     }
@@ -284,10 +424,18 @@ impl CheckpointModel for GroundedModel {
         KIND.name
     }
     fn param_count(&self) -> usize {
-        self.grounder.param_count() + self.hinted.param_count()
+        self.grounders
+            .iter()
+            .map(Checkpoint::param_count)
+            .sum::<usize>()
+            + self.hinted.param_count()
     }
     fn head_param_count(&self) -> usize {
-        self.grounder.head_param_count() + self.hinted.head_param_count()
+        self.grounders
+            .iter()
+            .map(Checkpoint::head_param_count)
+            .sum::<usize>()
+            + self.hinted.head_param_count()
     }
     fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
         Ok(self.field_and_goal(image, instruction)?.0)
@@ -299,14 +447,34 @@ impl CheckpointModel for GroundedModel {
 
 #[cfg(test)]
 mod tests {
-    use super::{GoalCells, PaintRule, average_mirrored, painted_cells};
+    use super::{GoalCells, PaintRule, average_mirrored, gate_other_objects, painted_cells};
 
     fn rule(threshold: f64, cells: GoalCells) -> PaintRule {
         PaintRule {
             threshold,
             cells,
             mirror: false,
+            gate: false,
         }
+    }
+
+    #[test]
+    fn the_gate_weighs_cells_by_floor_or_target_and_renormalises() {
+        // Three cells, two classes (0: an object, 1: floor): cell 0 is an object the target
+        // mask does not mark, cell 1 floor, cell 2 the instructed object.
+        let mut p = vec![0.5f32, 0.25, 0.25];
+        let semantic = [1.0f32, 0.0, 0.0, 1.0, 0.5, 0.5];
+        let target = [0.0f32, 0.0, 0.5];
+        gate_other_objects(&mut p, &target, &semantic, 2, 1);
+        // Weights 0, 1, min(0.5 + 0.5, 1) = 1.
+        assert_eq!(p, vec![0.0, 0.5, 0.5]);
+        // Every weight 0: left as it was.
+        let mut q = vec![0.6f32, 0.4];
+        gate_other_objects(&mut q, &[0.0, 0.0], &[1.0, 0.0, 1.0, 0.0], 2, 1);
+        assert_eq!(q, vec![0.6, 0.4]);
+        // A floor class outside the classes: nothing to gate by.
+        gate_other_objects(&mut q, &[0.0, 0.0], &[1.0, 0.0, 1.0, 0.0], 2, 5);
+        assert_eq!(q, vec![0.6, 0.4]);
     }
 
     #[test]

@@ -19,8 +19,8 @@ use super::cofl::roll_out_field;
 use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
 use crate::checkpoint::Checkpoint;
 use crate::checkpoint::grounded::{
-    DEFAULT_THRESHOLD, GoalCells, PaintRule, PredictedGoal, check_threshold, hint_cells,
-    paint_goal, predict_goal,
+    DEFAULT_THRESHOLD, GoalCells, MAX_ENSEMBLE, PaintRule, PredictedGoal, check_threshold,
+    hint_cells, open_grounder, paint_goal, predict_goal_ensemble,
 };
 
 /// The registry line.
@@ -32,7 +32,9 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
               (cells whose probability is at least this fraction of the largest are painted), cells=all \
               (all of those, or mass: only their 8-connected group of largest probability), mirror=false \
               (true: also ground the view flipped left to right under the mirrored instruction and \
-              average)",
+              average), gate=false (true: weigh each cell by the probability that it shows open \
+              floor or the instructed category, so that no other object is painted), ensemble= (more grounders' directories, separated by `;`, whose goal \
+              distributions are averaged with grounder's)",
     needs_checkpoint: true,
     default: false,
     build: |ctx| {
@@ -60,6 +62,14 @@ pub struct GroundedOptions {
     /// instruction (one more grounder pass).
     #[serde(default)]
     pub mirror: bool,
+    /// Weigh each cell's goal probability by the probability that it shows open floor or the
+    /// instructed category (needs a grounder with the target mask).
+    #[serde(default)]
+    pub gate: bool,
+    /// More grounders' directories, separated by `;`, whose goal distributions are averaged with
+    /// the grounder's (empty: none).
+    #[serde(default)]
+    pub ensemble: String,
 }
 
 fn default_threshold() -> f64 {
@@ -69,7 +79,8 @@ fn default_threshold() -> f64 {
 /// The pipeline: the grounder's checkpoint and the hinted model.
 pub struct Grounded<'a> {
     hinted: &'a Checkpoint,
-    grounder: Checkpoint,
+    /// The grounder, then the ensemble's other members.
+    grounders: Vec<Checkpoint>,
     cells: usize,
     rule: PaintRule,
     settings: MethodSettings,
@@ -85,20 +96,34 @@ impl<'a> Grounded<'a> {
     ) -> Result<Self> {
         check_threshold("--method-opt cofl-grounded.threshold", opts.threshold)?;
         let cells = hint_cells(hinted)?;
-        let grounder = Checkpoint::open(&opts.grounder).with_context(|| {
+        let mut grounders = vec![open_grounder(&opts.grounder).with_context(|| {
             format!(
                 "--method-opt cofl-grounded.grounder={}",
                 opts.grounder.display()
             )
-        })?;
+        })?];
+        let more: Vec<&str> = opts.ensemble.split(';').filter(|d| !d.is_empty()).collect();
+        if more.len() > MAX_ENSEMBLE {
+            anyhow::bail!(
+                "--method-opt cofl-grounded.ensemble: at most {MAX_ENSEMBLE} more grounders, not {}",
+                more.len()
+            );
+        }
+        for dir in more {
+            grounders.push(
+                open_grounder(std::path::Path::new(dir))
+                    .with_context(|| format!("--method-opt cofl-grounded.ensemble: {dir}"))?,
+            );
+        }
         Ok(Self {
             hinted,
-            grounder,
+            grounders,
             cells,
             rule: PaintRule {
                 threshold: opts.threshold,
                 cells: opts.cells,
                 mirror: opts.mirror,
+                gate: opts.gate,
             },
             settings,
             last_goal: None,
@@ -114,15 +139,21 @@ impl Method for Grounded<'_> {
         "CoFL, grounded (two stages)"
     }
     fn head_params(&self) -> Option<usize> {
-        Some(self.hinted.head_param_count() + self.grounder.head_param_count())
+        let grounders: usize = self
+            .grounders
+            .iter()
+            .map(Checkpoint::head_param_count)
+            .sum();
+        Some(self.hinted.head_param_count() + grounders)
     }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
         self.last_goal = None;
         // One hand-over to rayon's pool for the whole trajectory (see `on_pool`).
         let (goal, out) = on_pool(|| -> Result<_> {
-            let goal = predict_goal(
-                &self.grounder,
+            let grounders: Vec<&Checkpoint> = self.grounders.iter().collect();
+            let goal = predict_goal_ensemble(
+                &grounders,
                 &ep.image,
                 &ep.instruction,
                 self.cells,

@@ -35,6 +35,8 @@ pub struct TargetOutput {
     pub category_logits: Tensor,
     /// The mask over the stride-4 cells, row-major: (B, H4·W4), values in [0, 1].
     pub mask: Tensor,
+    /// The semantic head's class distribution of every stride-4 cell: (B, H4·W4, K).
+    pub cells: Tensor,
 }
 
 fn zero_dense(n_in: usize, n_out: usize, vb: VarBuilder) -> Result<Dense> {
@@ -79,6 +81,7 @@ impl TargetMask {
         Ok(TargetOutput {
             category_logits,
             mask,
+            cells,
         })
     }
 
