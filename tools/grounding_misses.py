@@ -9,6 +9,8 @@ Prints, for the episodes that carry a predicted goal (`"grounding"`):
   within 0.1 of the goal (FGE <= 0.1);
 - for the off-category misses, the semantic label under the top cell (`top_label`: `floor` means
   open floor, another name a confused category);
+- every episode by the label under its top cell (open floor, the instructed category, another
+  object): episodes, top cell on the goal, within 0.1 and the collision rate;
 - per instructed category (`category`): episodes and how often the top cell was on the goal;
 - where the episodes carry the grounder's target mask (`"target_mask"`, from grounders with the
   target mask): by where the top cell fell, how often the instruction's category head named the
@@ -60,6 +62,22 @@ def main():
         print("| label | misses |\n|---|---:|")
         for k, n in labels.most_common(a.top):
             print(f"| {k} | {n} |")
+    # Every episode by what lies under its top cell: the floor, the instructed category, or another
+    # object (the case the grounded pipeline's gate removes, round 18), with its collision rate.
+    kinds = collections.defaultdict(list)
+    for e in rows:
+        t = e.get("top_label")
+        if t is None:
+            continue
+        kinds["open floor" if t == "floor" else ("the instructed category" if t == e.get("category") else "another object")].append(e)
+    if kinds:
+        print("\nevery episode by the label under its top cell")
+        print("| label under the top cell | episodes | top cell on the goal | within 0.1 | CR |\n|---|---:|---:|---:|---:|")
+        for k, es in sorted(kinds.items(), key=lambda kv: -len(kv[1])):
+            hit = sum(e["grounding"]["top1_hit"] for e in es)
+            ok = sum(e["metrics"]["fge"] <= 0.1 for e in es)
+            cr = sum(e["metrics"]["cr"] for e in es) / len(es)
+            print(f"| {k} | {len(es)} | {pct(hit, len(es))} | {pct(ok, len(es))} | {cr:.3f} |")
     cats = collections.Counter(e.get("category") or "--" for e in rows)
     hits = collections.Counter(e.get("category") or "--" for e in rows if e["grounding"]["top1_hit"])
     print("\nper instructed category, fewest hits first")
