@@ -112,7 +112,7 @@ impl<'a> Grounded<'a> {
         for dir in more {
             grounders.push(
                 open_grounder(std::path::Path::new(dir))
-                    .with_context(|| format!("--method-opt cofl-grounded.ensemble: {dir}"))?,
+                    .context("--method-opt cofl-grounded.ensemble")?,
             );
         }
         Ok(Self {
