@@ -349,7 +349,8 @@ fn segmenter_only_run_trains_the_segmenter_of_a_grounder() {
     use cofl::checkpoint::grounded::{painted_cells, predict_goal_ensemble};
     let before = cofl::checkpoint::Checkpoint::open(&d.join("grounder")).unwrap();
     let f = predict_goal(&before, &view, "go to the chair", 8, rule).unwrap();
-    let both = predict_goal_ensemble(&[&before, &ck], &view, "go to the chair", 8, rule).unwrap();
+    let after = cofl::checkpoint::Checkpoint::open(&d.join("seg").join("best")).unwrap();
+    let both = predict_goal_ensemble(&[before, after], &view, "go to the chair", 8, rule).unwrap();
     assert_ne!(f.probs, g.probs, "the segmenter run changed the grounder");
     for ((m, a), b) in both.probs.iter().zip(&f.probs).zip(&g.probs) {
         assert!((m - (a + b) / 2.0).abs() < 1e-6, "{m} {a} {b}");

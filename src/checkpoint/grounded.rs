@@ -193,7 +193,13 @@ pub fn predict_goal(
     cells: usize,
     rule: PaintRule,
 ) -> Result<PredictedGoal> {
-    predict_goal_ensemble(&[grounder], image, instruction, cells, rule)
+    predict_goal_ensemble(
+        std::slice::from_ref(grounder),
+        image,
+        instruction,
+        cells,
+        rule,
+    )
 }
 
 /// The goal an ensemble of grounders predicts: the mean of their goal distributions (each
@@ -201,7 +207,7 @@ pub fn predict_goal(
 /// `rule` paints from the mean. The instruction's category is the first grounder's. One
 /// grounder is [`predict_goal`].
 pub fn predict_goal_ensemble(
-    grounders: &[&Checkpoint],
+    grounders: &[Checkpoint],
     image: &RgbImage,
     instruction: &str,
     cells: usize,
@@ -412,8 +418,8 @@ impl GroundedModel {
         image: &RgbImage,
         instruction: &str,
     ) -> Result<(ContextField, PredictedGoal)> {
-        let grounders: Vec<&Checkpoint> = self.grounders.iter().collect();
-        let goal = predict_goal_ensemble(&grounders, image, instruction, self.cells, self.rule)?;
+        let goal =
+            predict_goal_ensemble(&self.grounders, image, instruction, self.cells, self.rule)?;
         let field = self.hinted.field(&paint_goal(image, &goal), instruction)?;
         Ok((field, goal))
     }

@@ -151,9 +151,8 @@ impl Method for Grounded<'_> {
         self.last_goal = None;
         // One hand-over to rayon's pool for the whole trajectory (see `on_pool`).
         let (goal, out) = on_pool(|| -> Result<_> {
-            let grounders: Vec<&Checkpoint> = self.grounders.iter().collect();
             let goal = predict_goal_ensemble(
-                &grounders,
+                &self.grounders,
                 &ep.image,
                 &ep.instruction,
                 self.cells,
