@@ -27,6 +27,7 @@ pub mod eval_grounding;
 pub mod eval_job;
 pub mod eval_regions;
 pub mod gt_eval;
+pub mod hints_job;
 pub mod io;
 pub mod limits;
 pub mod methods;

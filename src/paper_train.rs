@@ -275,6 +275,7 @@ pub fn run_train_paper(
             shift: 0.0,
             shift_rule: cofl_data::shift::ShiftRule::Category,
             hint_jitter: 0.0,
+            ..LoaderConfig::default()
         },
     };
     let cache = FeatureCache::new(&out.join("features"), towers, Arc::clone(&ds))?;

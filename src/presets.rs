@@ -103,6 +103,18 @@ pub struct TrainConfig {
     /// cells differ from the goal's (`cofl_data::hint_jitter`; 0: never). Validation examples
     /// keep the exact cells.
     pub hint_jitter: f64,
+    /// A field trained on painted goal cells (`goal_hint_cells > 0`) can also be shown the cells
+    /// a goal grounder painted: a hint table (`cofl data hints`, `cofl_data::hint_table`, of the
+    /// `goal_hint_cells` grid) whose cells replace the true goal's for a seeded share
+    /// (`hint_file_share`) of the training examples it records; the others are jittered as
+    /// `hint_jitter` says. Validation examples keep the exact cells. Read when the run starts.
+    pub hint_file: Option<PathBuf>,
+    /// With `hint_file`: the probability that a recorded training example paints the grounder's
+    /// cells (default 0.5).
+    pub hint_file_share: f64,
+    /// With `hint_file`: paint only the grounder's hits, the recorded hints whose most probable
+    /// cell is a goal cell (the others keep the true goal's cells).
+    pub hint_file_hits_only: bool,
     /// Train the segmenter alone (`encoders.segmenter_channels`): every step runs only the
     /// segmenter on the batch's views and optimises its semantic cross-entropy, so the rest of
     /// the model keeps the weights it started with (`init_from`) and a step costs a fraction of a
@@ -150,6 +162,9 @@ impl Default for TrainConfig {
             shift: 0.0,
             shift_rule: cofl_data::shift::ShiftRule::Category,
             hint_jitter: 0.0,
+            hint_file: None,
+            hint_file_share: 0.5,
+            hint_file_hits_only: false,
             segmenter_only: false,
             semantic_balance: 0.0,
         }
@@ -282,6 +297,10 @@ impl TrainConfig {
                 key("hint_jitter"),
                 self.hint_jitter
             );
+        }
+        check_real(&key("hint_file_share"), self.hint_file_share, 0.0, 1.0)?;
+        if self.hint_file.is_some() && self.goal_hint_cells == 0 {
+            anyhow::bail!("{}: only with goal_hint_cells > 0", key("hint_file"));
         }
         if self.goal_hint_cells > 256 || (self.goal_hint_cells > 0 && !self.goal_hint) {
             anyhow::bail!(

@@ -609,6 +609,11 @@ fn train_in(
             file.display()
         );
     }
+    let hint_table = cfg
+        .hint_file
+        .as_deref()
+        .map(|p| read_hint_table(p, cfg.goal_hint_cells))
+        .transpose()?;
     let state = resumed.map(|r| r.state).unwrap_or_default();
     let settings = LoopSettings {
         epochs: cfg.epochs,
@@ -642,6 +647,9 @@ fn train_in(
             goal_hint: cfg.goal_hint,
             goal_hint_cells: cfg.goal_hint_cells,
             hint_jitter: cfg.hint_jitter,
+            hint_table,
+            hint_table_share: cfg.hint_file_share,
+            hint_table_hits_only: cfg.hint_file_hits_only,
             mirror: cfg.mirror,
             shift: cfg.shift,
             shift_rule: cfg.shift_rule,
@@ -654,4 +662,23 @@ fn train_in(
     };
     let mut preset = TinyPreset { cfg, tok, trainer };
     train_loop(ds, &settings, &mut preset, out, state, opts)
+}
+
+/// The hint table of `hint_file`, checked against the field's `goal_hint_cells` grid.
+fn read_hint_table(path: &Path, cells: usize) -> Result<Arc<cofl_data::hint_table::HintTable>> {
+    let table = cofl_data::hint_table::HintTable::read(path).context("hint_file")?;
+    if table.side() != cells {
+        bail!(
+            "hint_file: {}: a {side}×{side} grid, but goal_hint_cells = {cells}",
+            path.display(),
+            side = table.side()
+        );
+    }
+    eprintln!(
+        "hint_file {}: {} recorded hints ({})",
+        path.display(),
+        table.len(),
+        table.header().source
+    );
+    Ok(Arc::new(table))
 }

@@ -263,6 +263,7 @@ pub(crate) fn train_loop(
             mirror: false,
             shift: 0.0,
             hint_jitter: 0.0,
+            hint_table: None,
             ..s.loader.clone()
         };
         if let Some((sampler, queries)) = s.val_queries {

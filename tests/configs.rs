@@ -82,6 +82,22 @@ fn augmentation_settings_are_range_checked() {
         ),
         (
             TrainConfig {
+                hint_file: Some("hints.jsonl".into()),
+                goal_hint_cells: 0,
+                hint_jitter: 0.0,
+                ..cfg.clone()
+            },
+            "hint_file: only with goal_hint_cells",
+        ),
+        (
+            TrainConfig {
+                hint_file_share: 1.5,
+                ..cfg.clone()
+            },
+            "hint_file_share",
+        ),
+        (
+            TrainConfig {
                 shift: 0.7,
                 ..cfg.clone()
             },

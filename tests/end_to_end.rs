@@ -215,6 +215,80 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
         assert_eq!(doc2["methods"]["cofl"][key], m[key], "{key}");
     }
     assert_eq!(doc2["methods"]["cofl"]["grounding"], m["grounding"]);
+    // `cofl data hints`: the pipeline's painted cells recorded for every training sample are what
+    // the pipeline predicts for it; a field trains with them as its `hint_file`; a table of
+    // another grid and a checkpoint that is not a grounded pipeline are refused naming the key.
+    {
+        use cofl::checkpoint::grounded::GroundedModel;
+        use cofl::hints_job::{HintsJob, run_hints};
+        let table_path = d.join("hints.jsonl");
+        let hj = HintsJob {
+            data: data.clone(),
+            checkpoint: both.clone(),
+            split: Split::Train,
+            limit: None,
+            out: table_path.clone(),
+            score: true,
+            progress: false,
+        };
+        let r = run_hints(&hj).unwrap();
+        let ds = cofl::data::loader::Dataset::open(&data).unwrap();
+        let train = ds.split(Split::Train);
+        assert_eq!(r.samples, train.len());
+        let (hit, precision, recall) = r.scored.unwrap();
+        for v in [hit, precision, recall] {
+            assert!((0.0..=1.0).contains(&v), "{r:?}");
+        }
+        let table = cofl::data::hint_table::HintTable::read(&table_path).unwrap();
+        assert_eq!((table.len(), table.side()), (train.len(), 8));
+        let pipeline = ck.model::<GroundedModel>().unwrap();
+        for rec in &train {
+            let goal = pipeline
+                .predict(&ds.image(rec).unwrap(), &rec.instruction)
+                .unwrap();
+            let (top, painted) = table.get(&rec.id).unwrap();
+            assert_eq!(painted, goal.painted, "{}", rec.id);
+            let max = goal.probs.iter().copied().fold(0.0f32, f32::max);
+            assert_eq!(goal.probs[top], max, "{}", rec.id);
+        }
+        let mut from_table = hinted.clone();
+        from_table.hint_file = Some(table_path.clone());
+        from_table.hint_file_share = 1.0;
+        let run = run_train(
+            &data,
+            &from_table,
+            &d.join("hinted-table"),
+            &RunOptions::default(),
+        )
+        .unwrap();
+        assert!(run.state.step > 0);
+        let other_grid = TrainConfig {
+            goal_hint_cells: 16,
+            ..from_table.clone()
+        };
+        let e = run_train(
+            &data,
+            &other_grid,
+            &d.join("hinted-table-16"),
+            &RunOptions::default(),
+        )
+        .unwrap_err();
+        assert!(format!("{e:#}").contains("hint_file"), "{e:#}");
+        let e = run_hints(&HintsJob {
+            checkpoint: d.join("grounder"),
+            ..hj.clone()
+        })
+        .unwrap_err();
+        assert!(format!("{e:#}").starts_with("--checkpoint"), "{e:#}");
+        let leftovers = std::fs::read_dir(&d)
+            .unwrap()
+            .filter(|e| {
+                let e = e.as_ref().unwrap();
+                e.file_name().to_string_lossy().contains("partial")
+            })
+            .count();
+        assert_eq!(leftovers, 0, "nothing half-written");
+    }
     // An ensemble of the grounder with itself is the grounder (the mean of two equal
     // distributions); with the gate, the method's options and a checkpoint's config agree.
     let g_dir = d.join("grounder").display().to_string();

@@ -121,6 +121,28 @@ pub(super) fn data(cmd: DataCommand) -> Result<()> {
             }
             println!("{}", import_summary_line(&out, &r));
         }
+        DataCommand::Hints {
+            data,
+            checkpoint,
+            split,
+            limit,
+            out,
+            score,
+            quiet,
+        } => {
+            let split = split.parse().map_err(|e| anyhow::anyhow!("--split: {e}"))?;
+            let job = cofl::hints_job::HintsJob {
+                data,
+                checkpoint,
+                split,
+                limit,
+                out,
+                score,
+                progress: !quiet,
+            };
+            let r = cofl::hints_job::run_hints(&job)?;
+            println!("{}", r.summary_line(&job.out));
+        }
         DataCommand::Preview { dir, out, count } => {
             println!("wrote {}", run_preview(&dir, &out, count)?.display());
         }

@@ -369,6 +369,31 @@ enum DataCommand {
         #[arg(long)]
         strict: bool,
     },
+    /// Record the cells a grounded pipeline's grounder paints for every sample of a split (a
+    /// hint table: a field's `hint_file`, so it trains on the hints it will be given).
+    Hints {
+        /// Dataset directory.
+        #[arg(long, value_name = "DIR")]
+        data: PathBuf,
+        /// The grounded pipeline whose grounder and painting rule make the hints.
+        #[arg(long, value_name = "DIR", default_value = "models/cofl-grounded")]
+        checkpoint: PathBuf,
+        /// Which samples: train, val or all.
+        #[arg(long, default_value = "train")]
+        split: String,
+        /// At most this many samples, evenly spread over the split.
+        #[arg(long, value_name = "N")]
+        limit: Option<usize>,
+        /// The hint table to write (JSON lines).
+        #[arg(long, value_name = "FILE.jsonl")]
+        out: PathBuf,
+        /// Also annotate every sample and score the hints against the true goal.
+        #[arg(long)]
+        score: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Write a contact sheet (image | semantic | field | trajectory) of a few samples.
     Preview {
         /// Dataset directory.

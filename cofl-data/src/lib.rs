@@ -10,6 +10,7 @@ mod error;
 pub mod f16npy;
 pub mod hint;
 pub mod hint_jitter;
+pub mod hint_table;
 pub mod import;
 pub mod loader;
 pub mod mirror;

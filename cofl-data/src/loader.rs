@@ -88,6 +88,19 @@ pub struct LoaderConfig {
     pub shift: f64,
     /// What a shift must keep inside ([`crate::shift::ShiftRule`]).
     pub shift_rule: crate::shift::ShiftRule,
+    /// Recorded grounder hints ([`crate::hint_table`], of the `goal_hint_cells` grid): with
+    /// [`Self::goal_hint_cells`] `> 0`, a seeded share ([`Self::hint_table_share`]) of the
+    /// examples the table records paint its cells instead of the true goal's (not jittered).
+    /// Not serialised (a training configuration names the file).
+    #[serde(skip)]
+    pub hint_table: Option<Arc<crate::hint_table::HintTable>>,
+    /// With [`Self::hint_table`]: the probability that a recorded example paints the table's
+    /// cells.
+    pub hint_table_share: f64,
+    /// With [`Self::hint_table`]: only recorded hints whose most probable cell is one of the
+    /// true goal's cells are painted (a grounder's hits: how much of the goal, and what else,
+    /// it paints), the others keep the true goal's cells.
+    pub hint_table_hits_only: bool,
 }
 
 impl Default for LoaderConfig {
@@ -108,6 +121,9 @@ impl Default for LoaderConfig {
             mirror: false,
             shift: 0.0,
             shift_rule: crate::shift::ShiftRule::Category,
+            hint_table: None,
+            hint_table_share: 0.0,
+            hint_table_hits_only: false,
         }
     }
 }
@@ -299,7 +315,9 @@ impl Dataset {
         if let Some((sources, free)) = &hint {
             if cfg.goal_hint_cells > 0 {
                 let mut cells = crate::hint::goal_cells(sources, cfg.goal_hint_cells);
-                if cfg.hint_jitter > 0.0 {
+                if let Some(recorded) = self.recorded_hint(rec, cfg, &cells, rng_seed)? {
+                    cells = recorded;
+                } else if cfg.hint_jitter > 0.0 {
                     let mut rng =
                         rand_chacha::ChaCha8Rng::seed_from_u64(rng_seed ^ 0x6A09_E667_F3BC_C908);
                     if rand::RngExt::random_bool(&mut rng, cfg.hint_jitter.min(1.0)) {
@@ -348,6 +366,36 @@ impl Dataset {
                 .filter_map(|i| u16::try_from(i).ok())
                 .collect(),
         })
+    }
+
+    /// The recorded hint ([`LoaderConfig::hint_table`]) that `rec`'s example paints instead of
+    /// the true goal's `cells`, if the table records it, the example's seed draws it and (with
+    /// [`LoaderConfig::hint_table_hits_only`]) its top cell is a goal cell.
+    fn recorded_hint(
+        &self,
+        rec: &SampleRecord,
+        cfg: &LoaderConfig,
+        cells: &[bool],
+        rng_seed: u64,
+    ) -> Result<Option<Vec<bool>>> {
+        let Some(table) = &cfg.hint_table else {
+            return Ok(None);
+        };
+        if table.side() != cfg.goal_hint_cells {
+            return Err(DataError::Config(format!(
+                "a hint table of a {0}×{0} grid cannot hint a model of goal_hint_cells = {1}",
+                table.side(),
+                cfg.goal_hint_cells
+            )));
+        }
+        let Some((top, painted)) = table.get(&rec.id) else {
+            return Ok(None);
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(rng_seed ^ 0xBB67_AE85_84CA_A73B);
+        let drawn = rand::RngExt::random_bool(&mut rng, cfg.hint_table_share.clamp(0.0, 1.0));
+        let usable =
+            painted.contains(&true) && (!cfg.hint_table_hits_only || cells.get(top) == Some(&true));
+        Ok((drawn && usable).then_some(painted))
     }
 
     /// An example without queries, goal grid, hint or semantic grid (the trajectory generators'

@@ -467,3 +467,119 @@ fn hint_jitter_moves_only_the_painted_cells_and_keeps_the_queries() {
     }
     assert!(moved > e.len() / 2, "{moved} of {} hints jittered", e.len());
 }
+
+#[test]
+fn a_hint_table_replaces_the_true_cells_of_the_examples_it_records_and_draws() {
+    use cofl_data::hint_table::HintTable;
+    let dir = scratch("hint_table");
+    synth(&dir, &small(), Shard::ALL, &|_, _| {}).unwrap();
+    let ds = Arc::new(Dataset::open(&dir).unwrap());
+    let exact = LoaderConfig {
+        image_size: 96,
+        queries: 50,
+        sampler: QuerySampler::Stratified { grid: 8 },
+        seed: 5,
+        goal_hint: true,
+        goal_hint_cells: 16,
+        ..LoaderConfig::default()
+    };
+    let load = |c: &LoaderConfig| -> Vec<cofl_data::loader::Example> {
+        ds.loader(Split::All, c, 0).map(|e| e.unwrap()).collect()
+    };
+    let magenta = cofl_data::hint::HINT_COLOR;
+    let painted = |x: &cofl_data::loader::Example| -> Vec<usize> {
+        (0..256)
+            .filter(|k| {
+                x.image
+                    .get_pixel((k % 16 * 6) as u32, (k / 16 * 6) as u32)
+                    .0
+                    == magenta
+            })
+            .collect()
+    };
+    let e = load(&exact);
+    // Every other example is recorded, with a hint of two corner cells far from most goals; its
+    // top cell is one of the true goal's cells for the first half of the recorded ones.
+    let corner = [0usize, 17];
+    let mut table = HintTable::new(16, "test").unwrap();
+    let mut recorded = std::collections::HashMap::new();
+    for (i, x) in e.iter().enumerate().filter(|(i, _)| i % 2 == 0) {
+        let flags: Vec<bool> = (0..256).map(|k| corner.contains(&k)).collect();
+        let hit = i < e.len() / 2;
+        let goal = painted(x);
+        let top = if hit {
+            goal[0]
+        } else {
+            (0..256).find(|k| !goal.contains(k)).unwrap()
+        };
+        table.insert(&x.id, top, &flags).unwrap();
+        recorded.insert(x.id.clone(), hit);
+    }
+    let table = Arc::new(table);
+    let with = |share: f64, hits_only: bool| LoaderConfig {
+        hint_table: Some(Arc::clone(&table)),
+        hint_table_share: share,
+        hint_table_hits_only: hits_only,
+        ..exact.clone()
+    };
+    let (all, none, half, hits) = (
+        load(&with(1.0, false)),
+        load(&with(0.0, false)),
+        load(&with(0.5, false)),
+        load(&with(1.0, true)),
+    );
+    let mut drawn = 0;
+    for (k, x) in e.iter().enumerate() {
+        // The queries and their targets never change; only the painted cells do.
+        for other in [&all[k], &none[k], &half[k], &hits[k]] {
+            assert_eq!(other.id, x.id);
+            assert_eq!((&other.queries, &other.targets), (&x.queries, &x.targets));
+        }
+        assert_eq!(
+            none[k].image, x.image,
+            "{}: share 0 is the exact hint",
+            x.id
+        );
+        match recorded.get(&x.id) {
+            None => {
+                assert_eq!(all[k].image, x.image, "{}: not recorded", x.id);
+                assert_eq!(hits[k].image, x.image, "{}: not recorded", x.id);
+            }
+            Some(&hit) => {
+                assert_eq!(
+                    painted(&all[k]),
+                    corner,
+                    "{}: share 1 paints the table",
+                    x.id
+                );
+                let want = if hit { corner.to_vec() } else { painted(x) };
+                assert_eq!(painted(&hits[k]), want, "{}: hits only", x.id);
+                let h = painted(&half[k]);
+                assert!(h == corner || half[k].image == x.image, "{}", x.id);
+                drawn += usize::from(h == corner);
+            }
+        }
+    }
+    assert!(
+        drawn > 0 && drawn < recorded.len(),
+        "share 0.5 drew {drawn} of {} recorded hints",
+        recorded.len()
+    );
+    // A table of another grid is refused, naming both sizes.
+    let other = Arc::new(HintTable::new(8, "").unwrap());
+    let err = ds
+        .loader(
+            Split::All,
+            &LoaderConfig {
+                hint_table: Some(other),
+                hint_table_share: 1.0,
+                ..exact.clone()
+            },
+            0,
+        )
+        .next()
+        .unwrap()
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("8×8") && err.contains("16"), "{err}");
+}

@@ -412,14 +412,24 @@ fn open_grounded(
 }
 
 impl GroundedModel {
+    /// The goal the pipeline's grounder (or ensemble) predicts and paints for `instruction` on
+    /// `image`, on the hinted model's cell grid, by the pipeline's painting rule.
+    pub fn predict(&self, image: &RgbImage, instruction: &str) -> Result<PredictedGoal> {
+        predict_goal_ensemble(&self.grounders, image, instruction, self.cells, self.rule)
+    }
+
+    /// The painting rule.
+    pub fn rule(&self) -> PaintRule {
+        self.rule
+    }
+
     /// The field, and the goal the grounder predicted and painted for it.
     pub fn field_and_goal(
         &self,
         image: &RgbImage,
         instruction: &str,
     ) -> Result<(ContextField, PredictedGoal)> {
-        let goal =
-            predict_goal_ensemble(&self.grounders, image, instruction, self.cells, self.rule)?;
+        let goal = self.predict(image, instruction)?;
         let field = self.hinted.field(&paint_goal(image, &goal), instruction)?;
         Ok((field, goal))
     }
