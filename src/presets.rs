@@ -233,6 +233,12 @@ impl TrainConfig {
         }
     }
 
+    /// Cells per side of the stride-4 grid of the pixel path, the segmenter, the semantic labels
+    /// and the dense goal: `image_size / 4`, of the view pooled by `encoders.segmenter_scale`.
+    pub fn cell_grid(&self) -> usize {
+        self.image_size / 4 / self.encoders.segmenter_scale.max(1)
+    }
+
     /// Checks every value of the configuration on its own and against the others, with the size
     /// limits of [`crate::limits`]: run when a TOML file or a checkpoint's `config.json` is read
     /// and again before a run starts. Errors name the key (`prefix` names the file).
@@ -245,18 +251,20 @@ impl TrainConfig {
         if let Some(q) = self.val_queries {
             check_range(&key("val_queries"), q, 1, MAX_QUERIES)?;
         }
-        let stride = 4usize << self.encoders.cnn_channels.len().min(8);
+        let scale = self.encoders.segmenter_scale.clamp(1, 64);
+        let stride = scale * (4usize << self.encoders.cnn_channels.len().min(8));
         check_range(
             &key("image_size"),
             self.image_size,
             stride.min(MAX_IMAGE_SIZE),
             MAX_IMAGE_SIZE,
         )?;
-        if self.image_size % 4 != 0 {
+        if self.image_size % (4 * scale) != 0 {
             anyhow::bail!(
-                "{}: {} is not a multiple of 4",
+                "{}: {} is not a multiple of {} (4 × encoders.segmenter_scale)",
                 key("image_size"),
-                self.image_size
+                self.image_size,
+                4 * scale
             );
         }
         let seg = self.encoders.segmenter_channels.len();
@@ -326,7 +334,7 @@ impl TrainConfig {
         if self.goal_weight > 0.0 && !enc.goal_head {
             anyhow::bail!("{}goal_weight > 0 needs encoders.goal_head = true", key(""));
         }
-        let g4 = self.image_size / 4;
+        let g4 = self.cell_grid();
         if self.dense_goal_weight > 0.0 {
             if enc.pixel_channels == 0 {
                 anyhow::bail!(

@@ -176,7 +176,7 @@ fn to_batch(
         queries: flat(&|e| &e.queries),
         targets: flat(&|e| &e.targets),
         goal_grid: if cfg.dense_goal_weight > 0.0 && goal_weight > 0.0 {
-            let g4 = cfg.image_size / 4;
+            let g4 = cfg.cell_grid();
             examples
                 .iter()
                 .flat_map(|e| pool_grid(&e.goal_grid, g4, cfg.encoders.grid_size))
@@ -638,7 +638,7 @@ fn train_in(
             prefetch: cfg.batch_size * 2,
             workers: 1,
             goal_grid: if cfg.dense_goal_weight > 0.0 {
-                cfg.image_size / 4
+                cfg.cell_grid()
             } else if cfg.goal_weight > 0.0 {
                 cfg.encoders.grid_size
             } else {
@@ -654,7 +654,7 @@ fn train_in(
             shift: cfg.shift,
             shift_rule: cfg.shift_rule,
             semantic_grid: if cfg.semantic_weight > 0.0 {
-                cfg.image_size / 4
+                cfg.cell_grid()
             } else {
                 0
             },

@@ -455,6 +455,49 @@ fn segmenter_only_run_trains_the_segmenter_of_a_grounder() {
     for (a, b) in gated.probs.iter().zip(&w) {
         assert!((a - b / total).abs() < 1e-6, "{a} {}", b / total);
     }
+    // A segmenter at twice the resolution (`segmenter_scale = 2`, a 64² view, the other paths
+    // at 32²), warm-started from the grounder: every tensor carries over, the semantic labels
+    // and the goal stay on the 8 × 8 grid, the segmenter trains alone and then the whole
+    // grounder, and the result grounds on the same 8 × 8 cells.
+    let scaled = TrainConfig {
+        image_size: 64,
+        init_from: Some(d.join("grounder")),
+        ..grounder.clone()
+    };
+    let mut scaled = scaled;
+    scaled.encoders.segmenter_scale = 2;
+    assert_eq!(scaled.cell_grid(), 8);
+    let seg2 = TrainConfig {
+        init_from: Some(d.join("seg").join("best")),
+        ..seg.clone()
+    };
+    let mut seg2 = seg2;
+    seg2.image_size = 64;
+    seg2.encoders.segmenter_scale = 2;
+    let r = run_train(&data, &seg2, &d.join("seg2"), &RunOptions::default()).unwrap();
+    let val2 = r.state.best_val_loss.unwrap();
+    assert!(val2.is_finite() && val2 > 0.0, "{val2}");
+    let whole = TrainConfig {
+        init_from: Some(d.join("seg2").join("best")),
+        ..scaled.clone()
+    };
+    run_train(&data, &whole, &d.join("scaled"), &RunOptions::default()).unwrap();
+    let ck2 = cofl::checkpoint::Checkpoint::open(&d.join("scaled")).unwrap();
+    let g2 = predict_goal(
+        &ck2,
+        &view,
+        "go to the chair",
+        8,
+        PaintRule { gate: true, ..rule },
+    )
+    .unwrap();
+    assert_eq!((g2.side, g2.probs.len()), (8, 64));
+    assert!((g2.probs.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+    // A view the scale cannot split is refused where the configuration is read.
+    let mut odd = scaled.clone();
+    odd.image_size = 36;
+    let e = odd.validate("").unwrap_err();
+    assert!(format!("{e:#}").contains("image_size"), "{e:#}");
 }
 
 /// The shipped grounded pipeline (`models/cofl-grounded`) opens as one checkpoint and navigates

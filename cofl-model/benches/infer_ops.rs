@@ -82,7 +82,7 @@ fn bench(c: &mut Criterion) {
     }
     let vm = VarMap::new();
     let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
-    let seg = Segmenter::new(&[24, 48, 64, 96, 128], 42, Activation::Relu, vb).unwrap();
+    let seg = Segmenter::new(&[24, 48, 64, 96, 128], 42, Activation::Relu, 1, vb).unwrap();
     let img = Tensor::randn(0f32, 1.0, (1, 3, 128, 128), &dev).unwrap();
     group.bench_function("segmenter/24-48-64-96-128/b1", |bch| {
         bch.iter(|| black_box(seg.forward(&img).unwrap()))

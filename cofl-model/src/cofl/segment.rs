@@ -31,6 +31,13 @@ use crate::nn::layers::{Dense, linear};
 /// The initial scale of the residual convolutions against a He-initialised one.
 const RESIDUAL_SCALE: f64 = 0.3;
 
+/// Largest pooling of the stride-4 features ([`Segmenter::new`]).
+pub const MAX_POOL: usize = 4;
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
 /// The segmenter. Keys `down.{i}`, `block.{i}`, `lateral.{i}` (i ≥ 1), `head`, `classes`.
 #[derive(Debug, Clone)]
 pub struct Segmenter {
@@ -40,6 +47,7 @@ pub struct Segmenter {
     head: Conv,
     classes: Dense,
     act: Activation,
+    pool: usize,
 }
 
 /// A 3 × 3 convolution with He-uniform weights scaled by `scale` (variance `2·scale²/fan_in`, which
@@ -60,13 +68,19 @@ fn he_conv(c_in: usize, c_out: usize, stride: usize, scale: f64, vb: VarBuilder)
 
 impl Segmenter {
     /// A segmenter with stages of `channels` (at least two: the second is the stride-4 stage)
-    /// and `classes` output classes.
+    /// and `classes` output classes, whose stride-4 features are average-pooled by `pool` (1: not
+    /// at all) before the classifier: a segmenter that reads the view at `pool` times the
+    /// resolution of the rest of the model gives its cells on the same grid.
     pub fn new(
         channels: &[usize],
         classes: usize,
         act: Activation,
+        pool: usize,
         vb: VarBuilder,
     ) -> Result<Self> {
+        if pool == 0 || pool > MAX_POOL {
+            candle_core::bail!("the segmenter's pooling must be 1 to {MAX_POOL}, not {pool}");
+        }
         if channels.len() < 2 || channels.contains(&0) || classes == 0 {
             candle_core::bail!(
                 "the segmenter needs at least two stages of channels and classes, not {channels:?} and {classes}"
@@ -100,12 +114,16 @@ impl Segmenter {
             head: he_conv(width, width, 1, 1.0, vb.pp("head"))?,
             classes: linear(width, classes, vb.pp("classes"))?,
             act,
+            pool,
         })
     }
 
-    /// The factor by which the input must be divisible (`2^stages`).
+    /// The factor by which the input must be divisible (`2^stages`, and `4 × pool`).
     pub fn divisor(&self) -> usize {
-        1 << self.down.len()
+        let d = 1usize << self.down.len();
+        let p = 4 * self.pool;
+        // Both are powers of two times `pool`'s odd part at most: the larger multiple of both.
+        d / gcd(d, p) * p
     }
 
     /// Trainable scalars.
@@ -124,8 +142,8 @@ impl Segmenter {
                 .sum::<usize>()
     }
 
-    /// images: (B, 3, S, S) with S divisible by [`Self::divisor`] → class logits (B, (S/4)², K),
-    /// row-major over the stride-4 cells.
+    /// images: (B, 3, S, S) with S divisible by [`Self::divisor`] → class logits
+    /// (B, (S/(4·pool))², K), row-major over the cells.
     pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
         let (b, _, h, w) = images.dims4()?;
         let d = self.divisor();
@@ -147,7 +165,10 @@ impl Segmenter {
             top = (resize_bilinear(&top, hi, wi)? + self.laterals[i - 1].forward(&last(i)?)?)?;
         }
         let top = top.permute((0, 3, 1, 2))?.contiguous()?;
-        let h4 = self.act.apply(&self.head.forward(&top)?)?;
+        let mut h4 = self.act.apply(&self.head.forward(&top)?)?;
+        if self.pool > 1 {
+            h4 = h4.avg_pool2d(self.pool)?;
+        }
         let (_, _, hh, ww) = h4.dims4()?;
         let logits = self
             .classes
@@ -164,7 +185,7 @@ mod tests {
 
     fn segmenter(vm: &VarMap, channels: &[usize]) -> Result<Segmenter> {
         let vb = crate::testing::var_builder(vm, 12, DType::F32);
-        Segmenter::new(channels, 5, Activation::Relu, vb)
+        Segmenter::new(channels, 5, Activation::Relu, 1, vb)
     }
 
     #[test]
@@ -185,6 +206,36 @@ mod tests {
             .map(|v| v.as_tensor().elem_count())
             .sum();
         assert_eq!(s.param_count(), total);
+        Ok(())
+    }
+
+    /// A segmenter pooled by 2 gives, on a view of twice the side, the mean over each 2 × 2 block
+    /// of what the same weights give unpooled (the classifier is linear), so its cells lie on the
+    /// grid of a model that reads the view at half the resolution.
+    #[test]
+    fn pooling_averages_the_unpooled_logits_over_each_block() -> Result<()> {
+        let vm = VarMap::new();
+        let plain = segmenter(&vm, &[4, 6, 8])?;
+        let vb = crate::testing::var_builder(&vm, 12, DType::F32);
+        let pooled = Segmenter::new(&[4, 6, 8], 5, Activation::Relu, 2, vb)?;
+        assert_eq!((plain.divisor(), pooled.divisor()), (8, 8));
+        let x = crate::testing::randn(104, 0.0, 1.0, (2, 3, 64, 64), DType::F32)?;
+        let a = plain.forward(&x)?; // (2, 16², 5)
+        let b = pooled.forward(&x)?; // (2, 8², 5)
+        assert_eq!(b.dims(), &[2, 64, 5]);
+        let a = a
+            .reshape((2, 16, 16, 5))?
+            .permute((0, 3, 1, 2))?
+            .avg_pool2d(2)?
+            .permute((0, 2, 3, 1))?
+            .reshape((2, 64, 5))?;
+        let diff: f32 = (a - &b)?.abs()?.max_all()?.to_scalar()?;
+        assert!(diff < 1e-5, "{diff}");
+        // A view the pooling cannot split into whole blocks is refused; so is a pooling of 0.
+        let odd = crate::testing::randn(105, 0.0, 1.0, (1, 3, 36, 36), DType::F32)?;
+        assert!(pooled.forward(&odd).is_err());
+        let vb = crate::testing::var_builder(&VarMap::new(), 12, DType::F32);
+        assert!(Segmenter::new(&[4, 6], 5, Activation::Relu, 0, vb).is_err());
         Ok(())
     }
 

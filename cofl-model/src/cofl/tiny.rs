@@ -76,6 +76,12 @@ pub struct TinyEncoderConfig {
     /// semantic map the target mask reads comes from a receptive field spanning the view. Empty
     /// (the default) = off; otherwise 2 to 8 stages, the second at stride 4.
     pub segmenter_channels: Vec<usize>,
+    /// With a segmenter: the model's view is this many times the resolution of the rest of the
+    /// model, which reads it average-pooled by this factor, while the segmenter reads it whole
+    /// and pools its stride-4 features by the same factor, so its cells lie on the same grid
+    /// (1, the default: one resolution for all). A grounder with `segmenter_scale = 2` and
+    /// `image_size = 256` recognises objects at twice the 128² of its other paths.
+    pub segmenter_scale: usize,
 }
 
 impl Default for TinyEncoderConfig {
@@ -139,6 +145,18 @@ impl TinyEncoderConfig {
                 );
             }
         }
+        within(
+            "segmenter_scale",
+            self.segmenter_scale,
+            1,
+            super::segment::MAX_POOL,
+        )?;
+        if self.segmenter_scale > 1 && self.segmenter_channels.is_empty() {
+            candle_core::bail!(
+                "segmenter_scale = {} needs a segmenter (segmenter_channels)",
+                self.segmenter_scale
+            );
+        }
         if !(self.layer_norm_eps.is_finite() && self.layer_norm_eps > 0.0) {
             candle_core::bail!("layer_norm_eps = {} must be positive", self.layer_norm_eps);
         }
@@ -166,6 +184,7 @@ impl TinyEncoderConfig {
             target_mask: false,
             goal_grounder: 0,
             segmenter_channels: Vec::new(),
+            segmenter_scale: 1,
         }
     }
 }
@@ -566,6 +585,7 @@ impl TinyCofl {
                     &encoders.segmenter_channels,
                     encoders.semantic_classes,
                     Activation::Relu,
+                    encoders.segmenter_scale,
                     vb.pp("segment"),
                 )?)
             },
@@ -626,7 +646,9 @@ impl TinyCofl {
         mask: Option<&Tensor>,
     ) -> Result<TinyEncoded> {
         let (zc, pooled) = self.text_encoder.forward(ids, mask)?;
-        let (zv, stem) = self.image_encoder.forward_stages(images, Some(&pooled))?;
+        let (zv, stem) = self
+            .image_encoder
+            .forward_stages(&self.base_view(images)?, Some(&pooled))?;
         let context = self.model.context(&zv, &zc, &pooled, mask)?;
         let mut pixel = self
             .pixel
@@ -687,7 +709,9 @@ impl TinyCofl {
             return Ok(None);
         };
         let (zc, pooled) = self.text_encoder.forward(ids, mask)?;
-        let (zv, stem) = self.image_encoder.forward_stages(images, Some(&pooled))?;
+        let (zv, stem) = self
+            .image_encoder
+            .forward_stages(&self.base_view(images)?, Some(&pooled))?;
         let context = self.model.context(&zv, &zc, &pooled, mask)?;
         let mut px = pixel.maps(&stem, &context)?;
         self.segment_into(images, &mut px)?;
@@ -713,6 +737,15 @@ impl TinyCofl {
     /// model (`None`: the model has no segmenter). What a segmenter-only training step reads.
     pub fn segment_logits(&self, images: &Tensor) -> Result<Option<Tensor>> {
         self.segment.as_ref().map(|s| s.forward(images)).transpose()
+    }
+
+    /// The view the image encoder and the pixel path read: `images` average-pooled by
+    /// `segmenter_scale` (the view itself at scale 1).
+    fn base_view(&self, images: &Tensor) -> Result<Tensor> {
+        match self.encoder_config.segmenter_scale {
+            0 | 1 => Ok(images.clone()),
+            k => images.avg_pool2d(k),
+        }
     }
 
     /// With a segmenter, its logits replace the pixel path's semantic logits.
@@ -849,28 +882,36 @@ mod tests {
             segmenter_channels: vec![4, 6, 8],
             ..plain.clone()
         };
-        let images = crate::testing::randn(113, 0.0, 1.0, (2, 3, 32, 32), DType::F32)?;
+        // A segmenter that reads the view at twice the resolution of the other paths.
+        let scaled = TinyEncoderConfig {
+            segmenter_scale: 2,
+            ..grounded.clone()
+        };
+        let small = crate::testing::randn(113, 0.0, 1.0, (2, 3, 32, 32), DType::F32)?;
+        let large = crate::testing::randn(114, 0.0, 1.0, (2, 3, 64, 64), DType::F32)?;
         let ids = Tensor::new(&[[1u32, 2, 3], [4, 5, 0]], &dev)?;
         let mask = Tensor::new(&[[1f32, 1., 1.], [1., 1., 0.]], &dev)?;
-        for enc in [&plain, &grounded] {
+        for (enc, images) in [(&plain, &small), (&grounded, &small), (&scaled, &large)] {
             let vm = VarMap::new();
             let model = TinyCofl::new(&cfg, enc, crate::testing::var_builder(&vm, 14, DType::F32))?;
             let want = model
-                .encode(&images, &ids, Some(&mask))?
+                .encode(images, &ids, Some(&mask))?
                 .pixel
                 .expect("pixel path");
             let got = model
-                .dense_goal_logits(&images, &ids, Some(&mask))?
+                .dense_goal_logits(images, &ids, Some(&mask))?
                 .expect("goal logits");
+            // Every configuration gives the 8 × 8 cells of its 32² pixel path.
+            assert_eq!(got.dims(), &[2, 64]);
             let diff = (got - &want.goal_logits)?
                 .abs()?
                 .max_all()?
                 .to_scalar::<f32>()?;
             assert!(diff <= 1e-6, "{diff}");
             // The target mask comes out with the logits where the model has one.
-            let full = model.encode(&images, &ids, Some(&mask))?;
+            let full = model.encode(images, &ids, Some(&mask))?;
             let (_, target) = model
-                .dense_goal_outputs(&images, &ids, Some(&mask))?
+                .dense_goal_outputs(images, &ids, Some(&mask))?
                 .expect("goal outputs");
             match (target, full.target) {
                 (Some(got), Some(want)) => {
@@ -889,13 +930,18 @@ mod tests {
                 (got, want) => panic!("mask {:?} vs {:?}", got.is_some(), want.is_some()),
             }
         }
+        let lone = TinyEncoderConfig {
+            segmenter_scale: 2,
+            ..plain.clone()
+        };
+        assert!(lone.validate().is_err(), "a scale needs a segmenter");
         let vm = VarMap::new();
         let model = TinyCofl::new(
             &cfg,
             &TinyEncoderConfig::tiny(),
             crate::testing::var_builder(&vm, 14, DType::F32),
         )?;
-        assert!(model.dense_goal_logits(&images, &ids, None)?.is_none());
+        assert!(model.dense_goal_logits(&small, &ids, None)?.is_none());
         Ok(())
     }
 
