@@ -400,23 +400,44 @@ fn generator_configs_reject_unknown_keys_at_every_level() {
     assert!(serde_json::from_str::<SynthConfig>(r#"{"scenes": 2}"#).is_ok());
 }
 
-#[test]
-fn hint_jitter_moves_only_the_painted_cells_and_keeps_the_queries() {
-    let dir = scratch("hint_jitter");
+/// A small synthesised dataset and the loader settings of the cell-hint tests: 96-pixel views at
+/// their own size (no resampling), 16 × 16 hint cells of 6 × 6 pixels, the true goal's cells.
+fn cell_hint_setup(name: &str) -> (Arc<Dataset>, LoaderConfig) {
+    let dir = scratch(name);
     synth(&dir, &small(), Shard::ALL, &|_, _| {}).unwrap();
     let ds = Arc::new(Dataset::open(&dir).unwrap());
-    // 96-pixel views at their own size (no resampling): 16 cells of 6 × 6 pixels.
-    let plain = LoaderConfig {
+    let exact = LoaderConfig {
         image_size: 96,
         queries: 50,
         sampler: QuerySampler::Stratified { grid: 8 },
         seed: 5,
-        ..LoaderConfig::default()
-    };
-    let exact = LoaderConfig {
         goal_hint: true,
         goal_hint_cells: 16,
-        ..plain.clone()
+        ..LoaderConfig::default()
+    };
+    (ds, exact)
+}
+
+/// The hint cells (row-major, 16 × 16) painted into an example of [`cell_hint_setup`].
+fn painted_cells(x: &cofl_data::loader::Example) -> Vec<usize> {
+    let magenta = cofl_data::hint::HINT_COLOR;
+    (0..256)
+        .filter(|k| {
+            x.image
+                .get_pixel((k % 16 * 6) as u32, (k / 16 * 6) as u32)
+                .0
+                == magenta
+        })
+        .collect()
+}
+
+#[test]
+fn hint_jitter_moves_only_the_painted_cells_and_keeps_the_queries() {
+    let (ds, exact) = cell_hint_setup("hint_jitter");
+    let plain = LoaderConfig {
+        goal_hint: false,
+        goal_hint_cells: 0,
+        ..exact.clone()
     };
     let load = |c: &LoaderConfig| -> Vec<cofl_data::loader::Example> {
         ds.loader(Split::All, c, 0).map(|e| e.unwrap()).collect()
@@ -431,16 +452,7 @@ fn hint_jitter_moves_only_the_painted_cells_and_keeps_the_queries() {
         ..exact.clone()
     });
     let magenta = cofl_data::hint::HINT_COLOR;
-    let painted = |x: &cofl_data::loader::Example| -> Vec<usize> {
-        (0..256)
-            .filter(|k| {
-                x.image
-                    .get_pixel((k % 16 * 6) as u32, (k / 16 * 6) as u32)
-                    .0
-                    == magenta
-            })
-            .collect()
-    };
+    let painted = painted_cells;
     let mut moved = 0;
     for (((p, e), z), j) in p.iter().zip(&e).zip(&zero).zip(&j) {
         assert_eq!(z.image, e.image, "{}: jitter 0 is the exact hint", e.id);
@@ -471,32 +483,11 @@ fn hint_jitter_moves_only_the_painted_cells_and_keeps_the_queries() {
 #[test]
 fn a_hint_table_replaces_the_true_cells_of_the_examples_it_records_and_draws() {
     use cofl_data::hint_table::HintTable;
-    let dir = scratch("hint_table");
-    synth(&dir, &small(), Shard::ALL, &|_, _| {}).unwrap();
-    let ds = Arc::new(Dataset::open(&dir).unwrap());
-    let exact = LoaderConfig {
-        image_size: 96,
-        queries: 50,
-        sampler: QuerySampler::Stratified { grid: 8 },
-        seed: 5,
-        goal_hint: true,
-        goal_hint_cells: 16,
-        ..LoaderConfig::default()
-    };
+    let (ds, exact) = cell_hint_setup("hint_table");
     let load = |c: &LoaderConfig| -> Vec<cofl_data::loader::Example> {
         ds.loader(Split::All, c, 0).map(|e| e.unwrap()).collect()
     };
-    let magenta = cofl_data::hint::HINT_COLOR;
-    let painted = |x: &cofl_data::loader::Example| -> Vec<usize> {
-        (0..256)
-            .filter(|k| {
-                x.image
-                    .get_pixel((k % 16 * 6) as u32, (k / 16 * 6) as u32)
-                    .0
-                    == magenta
-            })
-            .collect()
-    };
+    let painted = painted_cells;
     let e = load(&exact);
     // Every other example is recorded, with a hint of two corner cells far from most goals; its
     // top cell is one of the true goal's cells for the first half of the recorded ones.
