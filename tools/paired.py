@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
 """Paired comparison of two `cofl eval --episodes` files over the episodes they share.
 
-    python3 tools/paired.py A.jsonl B.jsonl [--method NAME]
+    python3 tools/paired.py A.jsonl B.jsonl [A2.jsonl B2.jsonl ...] [--method NAME]
 
 For each metric, the mean per-episode difference B - A and its standard error (sample standard
 deviation of the differences / sqrt(n)): FGE, success (FGE <= 0.1, in points), CR, Curv, PLR, AE
 and, when both files carry a predicted goal, whether the top cell lies on the goal. Episodes are
-matched by id (and method, when a file holds several methods, chosen with --method). Standard
-library only.
+matched by id (and method, when a file holds several methods, chosen with --method). With more
+than one pair of files (e.g. one pair per evaluation set, whose ids may collide), episodes are
+matched within each pair and the differences pooled over all pairs. Standard library only.
 """
 import argparse
 import math
@@ -41,15 +42,23 @@ METRICS = [
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("a")
-    p.add_argument("b")
+    p.add_argument("files", nargs="+", metavar="A B", help="pairs of episode files: A then B")
     p.add_argument("--method", default=None)
     args = p.parse_args()
-    a, b = load(args.a, args.method), load(args.b, args.method)
+    if len(args.files) % 2:
+        sys.exit(f"{len(args.files)} files: give them in pairs (A B [A2 B2 ...])")
+    a, b = {}, {}
+    for k in range(0, len(args.files), 2):
+        for key, e in load(args.files[k], args.method).items():
+            a[(k, key)] = e
+        for key, e in load(args.files[k + 1], args.method).items():
+            b[(k, key)] = e
     ids = sorted(set(a) & set(b))
     if len(ids) < 2:
         sys.exit(f"{len(ids)} shared episodes: nothing to compare")
-    print(f"{len(ids)} shared episodes ({len(a)} in A, {len(b)} in B); B - A:")
+    pairs = len(args.files) // 2
+    where = "" if pairs == 1 else f" over {pairs} pairs of files"
+    print(f"{len(ids)} shared episodes{where} ({len(a)} in A, {len(b)} in B); B - A:")
     for name, f, scale, fmt in METRICS:
         d = []
         for i in ids:
