@@ -493,6 +493,17 @@ fn segmenter_only_run_trains_the_segmenter_of_a_grounder() {
     .unwrap();
     assert_eq!((g2.side, g2.probs.len()), (8, 64));
     assert!((g2.probs.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+    // The same segmenter reading the 64² view by pixel-unshuffling it
+    // (`segmenter_unshuffle`): warm-started from the scale-1 grounder (its first convolution
+    // expanded), it trains alone and grounds on the same 8 × 8 cells.
+    let mut un = seg2.clone();
+    un.init_from = Some(d.join("grounder"));
+    un.encoders.segmenter_unshuffle = true;
+    let r = run_train(&data, &un, &d.join("unshuffled"), &RunOptions::default()).unwrap();
+    assert!(r.state.best_val_loss.unwrap().is_finite());
+    let ck3 = cofl::checkpoint::Checkpoint::open(&d.join("unshuffled")).unwrap();
+    let g3 = predict_goal(&ck3, &view, "go to the chair", 8, rule).unwrap();
+    assert_eq!((g3.side, g3.probs.len()), (8, 64));
     // A view the scale cannot split is refused where the configuration is read.
     let mut odd = scaled.clone();
     odd.image_size = 36;

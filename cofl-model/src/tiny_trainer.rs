@@ -150,10 +150,16 @@ pub fn copy_matching(varmap: &VarMap, weights: &Path, device: &Device) -> Result
         .map_err(|_| candle_core::Error::Msg("var map lock poisoned".into()))?;
     let mut copied = 0;
     for (name, var) in data.iter() {
-        if let Some(t) = tensors.get(name)
-            && t.shape() == var.shape()
-        {
+        let Some(t) = tensors.get(name) else {
+            continue;
+        };
+        if t.shape() == var.shape() {
             var.set(&t.to_dtype(var.dtype())?)?;
+            copied += 1;
+        } else if let Some(k) = unshuffled_stem(name, t.dims(), var.dims()) {
+            // A scale-1 segmenter's first convolution into an unshuffled one: exact.
+            let w = crate::cofl::segment::expand_stem_weight(t, k)?;
+            var.set(&w.to_dtype(var.dtype())?)?;
             copied += 1;
         }
     }
@@ -164,6 +170,21 @@ pub fn copy_matching(varmap: &VarMap, weights: &Path, device: &Device) -> Result
         );
     }
     Ok((copied, data.len()))
+}
+
+/// `Some(k)` when `name` is a segmenter's first convolution and `to` is `from` with k² times its
+/// input channels (a scale-1 segmenter's stem into one that unshuffles by k).
+fn unshuffled_stem(name: &str, from: &[usize], to: &[usize]) -> Option<usize> {
+    if !name.ends_with("segment.down.0.weight") || from.len() != 4 || to.len() != 4 {
+        return None;
+    }
+    let (o, c, h, w) = (from[0], from[1], from[2], from[3]);
+    if c == 0 || (to[0], to[2], to[3]) != (o, h, w) || to[1] % c != 0 {
+        return None;
+    }
+    let kk = to[1] / c;
+    let k = (kk as f64).sqrt().round() as usize;
+    (k >= 2 && k * k == kk).then_some(k)
 }
 
 /// Write `model.safetensors` (and, with an optimiser, `optimizer.safetensors`) into `dir`, each
@@ -557,6 +578,28 @@ impl TinyTrainer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Only a segmenter's first convolution with k² (k ≥ 2) times the input channels is expanded.
+    #[test]
+    fn the_unshuffled_stem_is_recognised_by_name_and_shape() {
+        let name = "segment.down.0.weight";
+        assert_eq!(
+            unshuffled_stem(name, &[16, 3, 3, 3], &[16, 12, 3, 3]),
+            Some(2)
+        );
+        assert_eq!(
+            unshuffled_stem(name, &[16, 3, 3, 3], &[16, 27, 3, 3]),
+            Some(3)
+        );
+        assert_eq!(unshuffled_stem(name, &[16, 3, 3, 3], &[16, 6, 3, 3]), None);
+        assert_eq!(unshuffled_stem(name, &[16, 3, 3, 3], &[8, 12, 3, 3]), None);
+        assert_eq!(unshuffled_stem(name, &[16, 3, 3, 3], &[16, 3, 3, 3]), None);
+        assert_eq!(
+            unshuffled_stem("segment.down.1.weight", &[16, 3, 3, 3], &[16, 12, 3, 3]),
+            None
+        );
+        assert_eq!(unshuffled_stem(name, &[16, 3, 3], &[16, 12, 3]), None);
+    }
 
     /// A batch of `b` random samples for a model with the pixel path, the semantic head (5
     /// classes), the target mask and the dense goal loss, at 32² input.

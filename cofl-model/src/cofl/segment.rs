@@ -48,6 +48,7 @@ pub struct Segmenter {
     classes: Dense,
     act: Activation,
     pool: usize,
+    unshuffle: usize,
 }
 
 /// A 3 × 3 convolution with He-uniform weights scaled by `scale` (variance `2·scale²/fan_in`, which
@@ -66,6 +67,20 @@ fn he_conv(c_in: usize, c_out: usize, stride: usize, scale: f64, vb: VarBuilder)
     Ok(Conv::new(w, Some(b), stride, 1))
 }
 
+/// The first convolution's weight `(O, 3, kh, kw)` of a plain segmenter, repeated over the k²
+/// sub-pixels of an unshuffled one and divided by k²: `(O, 3k², kh, kw)`
+/// ([`Segmenter::unshuffled`]).
+pub fn expand_stem_weight(weight: &Tensor, k: usize) -> Result<Tensor> {
+    let (o, c, kh, kw) = weight.dims4()?;
+    let kk = k * k;
+    weight
+        .unsqueeze(2)?
+        .broadcast_as((o, c, kk, kh, kw))?
+        .contiguous()?
+        .reshape((o, c * kk, kh, kw))?
+        .affine(1.0 / kk as f64, 0.0)
+}
+
 impl Segmenter {
     /// A segmenter with stages of `channels` (at least two: the second is the stride-4 stage)
     /// and `classes` output classes, whose stride-4 features are average-pooled by `pool` (1: not
@@ -78,8 +93,42 @@ impl Segmenter {
         pool: usize,
         vb: VarBuilder,
     ) -> Result<Self> {
+        Self::build(channels, classes, act, pool, 1, vb)
+    }
+
+    /// A segmenter that reads a view of `k` times the resolution of the rest of the model by
+    /// *pixel-unshuffling* it: each k × k block of pixels becomes 3k² channels of one pixel at
+    /// the base resolution (channel `c·k² + i·k + j` holds colour `c` of the block's pixel
+    /// `(i, j)`), so only the first convolution (`down.0`, 3k² input channels) sees more than
+    /// the base resolution's cost, and its cells lie on the base grid without pooling. With
+    /// `down.0`'s weights those of a plain segmenter repeated over the k² sub-pixels and divided
+    /// by k² ([`expand_stem_weight`]) it computes exactly that segmenter on the view average-pooled
+    /// by k (unit test).
+    pub fn unshuffled(
+        channels: &[usize],
+        classes: usize,
+        act: Activation,
+        k: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        Self::build(channels, classes, act, 1, k, vb)
+    }
+
+    fn build(
+        channels: &[usize],
+        classes: usize,
+        act: Activation,
+        pool: usize,
+        unshuffle: usize,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         if pool == 0 || pool > MAX_POOL {
             candle_core::bail!("the segmenter's pooling must be 1 to {MAX_POOL}, not {pool}");
+        }
+        if unshuffle == 0 || unshuffle > MAX_POOL {
+            candle_core::bail!(
+                "the segmenter's unshuffle must be 1 to {MAX_POOL}, not {unshuffle}"
+            );
         }
         if channels.len() < 2 || channels.contains(&0) || classes == 0 {
             candle_core::bail!(
@@ -89,7 +138,7 @@ impl Segmenter {
         let width = channels[1];
         let mut down = Vec::with_capacity(channels.len());
         let mut blocks = Vec::with_capacity(channels.len());
-        let mut c_in = 3;
+        let mut c_in = 3 * unshuffle * unshuffle;
         for (i, &c) in channels.iter().enumerate() {
             down.push(he_conv(c_in, c, 2, 1.0, vb.pp(format!("down.{i}")))?);
             blocks.push(he_conv(
@@ -115,6 +164,7 @@ impl Segmenter {
             classes: linear(width, classes, vb.pp("classes"))?,
             act,
             pool,
+            unshuffle,
         })
     }
 
@@ -123,7 +173,7 @@ impl Segmenter {
         let d = 1usize << self.down.len();
         let p = 4 * self.pool;
         // Both are powers of two times `pool`'s odd part at most: the larger multiple of both.
-        d / gcd(d, p) * p
+        (d / gcd(d, p) * p) * self.unshuffle
     }
 
     /// Trainable scalars.
@@ -150,7 +200,16 @@ impl Segmenter {
         if h % d != 0 || w % d != 0 {
             candle_core::bail!("the segmenter needs a view divisible by {d}, not {h}×{w}");
         }
-        let mut x = images.clone();
+        let mut x = if self.unshuffle > 1 {
+            let k = self.unshuffle;
+            let c = images.dim(1)?;
+            images
+                .reshape((b, c, h / k, k, w / k, k))?
+                .permute((0, 1, 3, 5, 2, 4))?
+                .reshape((b, c * k * k, h / k, w / k))?
+        } else {
+            images.clone()
+        };
         let mut levels = Vec::with_capacity(self.down.len());
         for (conv, block) in self.down.iter().zip(&self.blocks) {
             x = self.act.apply(&conv.forward(&x)?)?;
@@ -182,6 +241,19 @@ mod tests {
     use super::*;
     use candle_core::{DType, Device, Var};
     use candle_nn::VarMap;
+
+    /// `a` and `b` agree to `tol` everywhere.
+    fn assert_close(a: &Tensor, b: &Tensor, tol: f32) -> Result<()> {
+        let diff: f32 = (a - b)?.abs()?.max_all()?.to_scalar()?;
+        assert!(diff < tol, "{diff}");
+        Ok(())
+    }
+
+    /// Whether `s` refuses a random `side × side` view.
+    fn refuses_view(s: &Segmenter, side: usize) -> Result<bool> {
+        let x = crate::testing::randn(side as u64, 0.0, 1.0, (1, 3, side, side), DType::F32)?;
+        Ok(s.forward(&x).is_err())
+    }
 
     fn segmenter(vm: &VarMap, channels: &[usize]) -> Result<Segmenter> {
         let vb = crate::testing::var_builder(vm, 12, DType::F32);
@@ -229,13 +301,48 @@ mod tests {
             .avg_pool2d(2)?
             .permute((0, 2, 3, 1))?
             .reshape((2, 64, 5))?;
-        let diff: f32 = (a - &b)?.abs()?.max_all()?.to_scalar()?;
-        assert!(diff < 1e-5, "{diff}");
+        assert_close(&a, &b, 1e-5)?;
         // A view the pooling cannot split into whole blocks is refused; so is a pooling of 0.
-        let odd = crate::testing::randn(105, 0.0, 1.0, (1, 3, 36, 36), DType::F32)?;
-        assert!(pooled.forward(&odd).is_err());
+        assert!(refuses_view(&pooled, 36)?);
         let vb = crate::testing::var_builder(&VarMap::new(), 12, DType::F32);
         assert!(Segmenter::new(&[4, 6], 5, Activation::Relu, 0, vb).is_err());
+        Ok(())
+    }
+
+    /// An unshuffled segmenter whose first convolution is a plain one's repeated over the 2 × 2
+    /// sub-pixels and divided by 4 computes the plain segmenter on the view average-pooled by 2:
+    /// the warm start from a scale-1 grounder is exact.
+    #[test]
+    fn unshuffling_with_the_expanded_stem_is_the_plain_segmenter_on_the_pooled_view() -> Result<()>
+    {
+        let plain_vm = VarMap::new();
+        let plain = segmenter(&plain_vm, &[4, 6, 8])?;
+        let vm = VarMap::new();
+        let vb = crate::testing::var_builder(&vm, 13, DType::F32);
+        let un = Segmenter::unshuffled(&[4, 6, 8], 5, Activation::Relu, 2, vb)?;
+        assert_eq!((plain.divisor(), un.divisor()), (8, 16));
+        let src = plain_vm.data().lock().unwrap();
+        for (name, var) in vm.data().lock().unwrap().iter() {
+            let w = src[name].as_tensor();
+            if name == "down.0.weight" {
+                assert_eq!(
+                    (w.dims(), var.dims()),
+                    (&[4, 3, 3, 3][..], &[4, 12, 3, 3][..])
+                );
+                var.set(&expand_stem_weight(w, 2)?)?;
+            } else {
+                var.set(w)?;
+            }
+        }
+        let x = crate::testing::randn(106, 0.0, 1.0, (2, 3, 64, 64), DType::F32)?;
+        let a = plain.forward(&x.avg_pool2d(2)?)?;
+        let b = un.forward(&x)?;
+        assert_eq!(b.dims(), &[2, 64, 5]);
+        assert_close(&a, &b, 1e-4)?;
+        // A view the unshuffle cannot split, and an unshuffle of 0, are refused.
+        assert!(refuses_view(&un, 40)?);
+        let vb = crate::testing::var_builder(&VarMap::new(), 12, DType::F32);
+        assert!(Segmenter::unshuffled(&[4, 6], 5, Activation::Relu, 0, vb).is_err());
         Ok(())
     }
 

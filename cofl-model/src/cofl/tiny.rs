@@ -82,6 +82,11 @@ pub struct TinyEncoderConfig {
     /// (1, the default: one resolution for all). A grounder with `segmenter_scale = 2` and
     /// `image_size = 256` recognises objects at twice the 128² of its other paths.
     pub segmenter_scale: usize,
+    /// With `segmenter_scale = k > 1`: the segmenter pixel-unshuffles the view into 3k² channels
+    /// at the base resolution instead of reading it whole and pooling ([`Segmenter::unshuffled`]):
+    /// the full-resolution detail for the cost of a wider first convolution. A scale-1 grounder
+    /// warm-starts it exactly (`segment.down.0.weight` expanded, [`super::segment::expand_stem_weight`]).
+    pub segmenter_unshuffle: bool,
 }
 
 impl Default for TinyEncoderConfig {
@@ -151,6 +156,9 @@ impl TinyEncoderConfig {
             1,
             super::segment::MAX_POOL,
         )?;
+        if self.segmenter_unshuffle && self.segmenter_scale < 2 {
+            candle_core::bail!("segmenter_unshuffle needs segmenter_scale of 2 or more");
+        }
         if self.segmenter_scale > 1 && self.segmenter_channels.is_empty() {
             candle_core::bail!(
                 "segmenter_scale = {} needs a segmenter (segmenter_channels)",
@@ -185,6 +193,7 @@ impl TinyEncoderConfig {
             goal_grounder: 0,
             segmenter_channels: Vec::new(),
             segmenter_scale: 1,
+            segmenter_unshuffle: false,
         }
     }
 }
@@ -581,13 +590,16 @@ impl TinyCofl {
             segment: if encoders.segmenter_channels.is_empty() {
                 None
             } else {
-                Some(Segmenter::new(
+                let (ch, k, vb) = (
                     &encoders.segmenter_channels,
-                    encoders.semantic_classes,
-                    Activation::Relu,
                     encoders.segmenter_scale,
                     vb.pp("segment"),
-                )?)
+                );
+                Some(if encoders.segmenter_unshuffle {
+                    Segmenter::unshuffled(ch, encoders.semantic_classes, Activation::Relu, k, vb)?
+                } else {
+                    Segmenter::new(ch, encoders.semantic_classes, Activation::Relu, k, vb)?
+                })
             },
             model: CoflModel::new(cfg, vb)?,
             encoder_config: encoders.clone(),
@@ -887,11 +899,21 @@ mod tests {
             segmenter_scale: 2,
             ..grounded.clone()
         };
+        // The same, the segmenter unshuffling the view instead of pooling its features.
+        let unshuffled = TinyEncoderConfig {
+            segmenter_unshuffle: true,
+            ..scaled.clone()
+        };
         let small = crate::testing::randn(113, 0.0, 1.0, (2, 3, 32, 32), DType::F32)?;
         let large = crate::testing::randn(114, 0.0, 1.0, (2, 3, 64, 64), DType::F32)?;
         let ids = Tensor::new(&[[1u32, 2, 3], [4, 5, 0]], &dev)?;
         let mask = Tensor::new(&[[1f32, 1., 1.], [1., 1., 0.]], &dev)?;
-        for (enc, images) in [(&plain, &small), (&grounded, &small), (&scaled, &large)] {
+        for (enc, images) in [
+            (&plain, &small),
+            (&grounded, &small),
+            (&scaled, &large),
+            (&unshuffled, &large),
+        ] {
             let vm = VarMap::new();
             let model = TinyCofl::new(&cfg, enc, crate::testing::var_builder(&vm, 14, DType::F32))?;
             let want = model
@@ -935,6 +957,11 @@ mod tests {
             ..plain.clone()
         };
         assert!(lone.validate().is_err(), "a scale needs a segmenter");
+        let flat = TinyEncoderConfig {
+            segmenter_unshuffle: true,
+            ..grounded.clone()
+        };
+        assert!(flat.validate().is_err(), "unshuffling needs a scale");
         let vm = VarMap::new();
         let model = TinyCofl::new(
             &cfg,
