@@ -7,7 +7,8 @@
 //! [`HostBatch`] of 16 samples (128² input, 32 text tokens, 128 queries, goal grids): forward,
 //! losses, backward, gradient clipping at 1.0 and AdamW at lr 4e-4, with the batch cut into 1 or
 //! 2 slices whose graphs run in parallel on rayon's pool (`grad_workers`). Samples/s = 16 / step
-//! time.
+//! time. `step_composed_adamw/…` is the same step with AdamW composed of Candle operations
+//! ([`cofl_model::optim::AdamW::step_reference`]) instead of its fused CPU pass.
 //!
 //! ```text
 //! RAYON_NUM_THREADS=1 cargo bench -p cofl-model --bench tiny_train -- tiny_train/step/slices1
@@ -229,15 +230,25 @@ fn bench(c: &mut Criterion) {
         .sample_size(10)
         .warm_up_time(Duration::from_secs(3))
         .measurement_time(Duration::from_secs(15));
+    // The fused AdamW pass against the composed one ("composed_adamw"), the rest of the step alike.
     for slices in [1usize, 2] {
-        group.bench_function(format!("step/slices{slices}"), |b| {
-            b.iter(|| {
-                trainer
-                    .train_step_parts(black_box(&batch), LR, CLIP, slices)
-                    .unwrap()
-            })
-        });
+        for composed in [false, true] {
+            let name = if composed {
+                "step_composed_adamw"
+            } else {
+                "step"
+            };
+            group.bench_function(format!("{name}/slices{slices}"), |b| {
+                trainer.set_composed_optimizer(composed);
+                b.iter(|| {
+                    trainer
+                        .train_step_parts(black_box(&batch), LR, CLIP, slices)
+                        .unwrap()
+                })
+            });
+        }
     }
+    trainer.set_composed_optimizer(false);
     group.finish();
 }
 

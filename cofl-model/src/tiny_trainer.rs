@@ -286,6 +286,12 @@ impl TinyTrainer {
         self.model.param_count()
     }
 
+    /// With `on`, AdamW takes its composed path instead of the fused CPU pass
+    /// ([`AdamW::set_composed`]): the same update, for benchmarks that compare the two.
+    pub fn set_composed_optimizer(&mut self, on: bool) {
+        self.opt.set_composed(on);
+    }
+
     /// The model.
     pub fn model(&self) -> &TinyCofl {
         &self.model
@@ -477,12 +483,44 @@ impl TinyTrainer {
     /// and summed with the slices' shares as weights. Every loss is a mean over the samples, so
     /// the sum is the whole batch's gradient up to rounding.
     pub fn gradients(&self, b: &HostBatch, parts: usize) -> Result<(GradStore, StepStats)> {
+        let (mut stores, stats) = self.part_gradients(b, parts)?;
+        if stores.len() == 1 {
+            let (grads, _) = stores.remove(0);
+            return Ok((grads, stats));
+        }
+        let mut grads = GradStore::default();
+        for var in self.varmap.all_vars() {
+            let t = var.as_tensor();
+            let mut sum: Option<Tensor> = None;
+            for (g, w) in &stores {
+                if let Some(gi) = g.get(t) {
+                    let gi = (gi * *w)?;
+                    sum = Some(match sum {
+                        Some(s) => (s + gi)?,
+                        None => gi,
+                    });
+                }
+            }
+            if let Some(s) = sum {
+                grads.insert(t, s);
+            }
+        }
+        Ok((grads, stats))
+    }
+
+    /// The gradients of `parts` consecutive slices of the batch ([`Self::gradients`]), each with
+    /// its share of the batch as its weight, unsummed, and the batch's statistics.
+    fn part_gradients(
+        &self,
+        b: &HostBatch,
+        parts: usize,
+    ) -> Result<(Vec<(GradStore, f64)>, StepStats)> {
         use rayon::prelude::*;
         let parts = parts.clamp(1, b.batch.max(1));
         if parts == 1 {
             let l = self.losses(b)?;
             let grads = Self::total(&l, b)?.backward()?;
-            return Ok((grads, Self::stats(&l, 0.0)?));
+            return Ok((vec![(grads, 1.0)], Self::stats(&l, 0.0)?));
         }
         let pieces: Vec<HostBatch> = (0..parts)
             .map(|i| b.slice(i * b.batch / parts, (i + 1) * b.batch / parts))
@@ -499,11 +537,8 @@ impl TinyTrainer {
                 ))
             })
             .collect::<Result<Vec<_>>>()?;
-        let mut iter = results.into_iter();
-        let (mut grads, first, w0) = iter.next().expect("two parts or more");
-        let rest: Vec<_> = iter.collect();
         let mut stats = StepStats::default();
-        for (st, w) in std::iter::once((&first, w0)).chain(rest.iter().map(|(_, st, w)| (st, *w))) {
+        for (_, st, w) in &results {
             stats.loss += w * st.loss;
             stats.loss_dir += w * st.loss_dir;
             stats.loss_mag += w * st.loss_mag;
@@ -512,26 +547,8 @@ impl TinyTrainer {
             stats.loss_semantic += w * st.loss_semantic;
             stats.loss_target += w * st.loss_target;
         }
-        for var in self.varmap.all_vars() {
-            let t = var.as_tensor();
-            let mut sum = match grads.remove(t) {
-                Some(g) => Some((g * w0)?),
-                None => None,
-            };
-            for (g, _, w) in &rest {
-                if let Some(gi) = g.get(t) {
-                    let gi = (gi * *w)?;
-                    sum = Some(match sum {
-                        Some(s) => (s + gi)?,
-                        None => gi,
-                    });
-                }
-            }
-            if let Some(s) = sum {
-                grads.insert(t, s);
-            }
-        }
-        Ok((grads, stats))
+        let stores = results.into_iter().map(|(g, _, w)| (g, w)).collect();
+        Ok((stores, stats))
     }
 
     /// [`Self::train_step`] with the gradients computed on `parts` slices of the batch in
@@ -546,8 +563,9 @@ impl TinyTrainer {
         if parts <= 1 {
             return self.train_step(b, lr, clip);
         }
-        let (grads, mut stats) = self.gradients(b, parts)?;
-        stats.grad_norm = self.opt.step(&grads, lr, Some(clip))?;
+        let (stores, mut stats) = self.part_gradients(b, parts)?;
+        let weighted: Vec<(&GradStore, f64)> = stores.iter().map(|(g, w)| (g, *w)).collect();
+        stats.grad_norm = self.opt.step_parts(&weighted, lr, Some(clip))?;
         Ok(stats)
     }
 
