@@ -165,12 +165,21 @@ impl AdamW {
         let parallel = rayon::current_num_threads() > 1 && self.vars.len() > 1;
         let squares =
             |(_, var): &(String, Var)| fused::sum_of_squares(&fused::parts_of(grads, var));
-        let norm = if parallel {
-            self.vars.par_iter().map(squares).sum::<Result<f64>>()?
+        // Per variable in parallel, then summed in the variables' order: a reduction on the pool
+        // would add in an order that depends on its scheduling, and a resumed run would not repeat
+        // the uninterrupted one bit for bit.
+        let per_var = if parallel {
+            self.vars
+                .par_iter()
+                .map(squares)
+                .collect::<Result<Vec<f64>>>()?
         } else {
-            self.vars.iter().map(squares).sum::<Result<f64>>()?
-        }
-        .sqrt();
+            self.vars
+                .iter()
+                .map(squares)
+                .collect::<Result<Vec<f64>>>()?
+        };
+        let norm = per_var.iter().sum::<f64>().sqrt();
         let (scale, t) = self.advance(norm, clip);
         let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
         let u = fused::Update {
