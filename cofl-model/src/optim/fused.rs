@@ -10,9 +10,11 @@
 //! in place: the slices' gradients are summed with their weights inside the same loop (no summed
 //! gradient is stored), and the variables are spread over rayon's pool.
 //!
-//! The arithmetic is the reference's, in `f32` per element: the same formula, the same order of
-//! the slice sum; only the rounding of the fused multiply-adds differs (tests: within 1e-6 of the
-//! reference over several steps with clipping and weight decay).
+//! The arithmetic is the reference's, in `f32` per element: the same formula, the same scalars
+//! (formed in `f64`, as Candle's scalar operations take them), the same order of the slice sum;
+//! the gradient norm is summed in another order (tests: within 1e-6 of the reference over several
+//! steps with clipping and weight decay). Measured on the shipped field's step: 1–2 % of it
+//! (BENCHMARKS.md, issue 22).
 
 use std::cell::RefCell;
 
