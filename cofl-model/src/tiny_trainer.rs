@@ -13,7 +13,7 @@ use crate::cofl::pixel::{
     class_balance_weights, semantic_cross_entropy, semantic_nll, soft_cross_entropy, weighted_mean,
 };
 use crate::cofl::{CoflConfig, TinyCofl, TinyEncoderConfig, seeded_var_builder};
-use crate::optim::{AdamW, AdamWConfig};
+use crate::optim::{AdamW, AdamWConfig, weighted_sum};
 
 /// One batch in host memory.
 #[derive(Debug, Clone)]
@@ -488,23 +488,9 @@ impl TinyTrainer {
             let (grads, _) = stores.remove(0);
             return Ok((grads, stats));
         }
-        let mut grads = GradStore::default();
-        for var in self.varmap.all_vars() {
-            let t = var.as_tensor();
-            let mut sum: Option<Tensor> = None;
-            for (g, w) in &stores {
-                if let Some(gi) = g.get(t) {
-                    let gi = (gi * *w)?;
-                    sum = Some(match sum {
-                        Some(s) => (s + gi)?,
-                        None => gi,
-                    });
-                }
-            }
-            if let Some(s) = sum {
-                grads.insert(t, s);
-            }
-        }
+        let vars = self.varmap.all_vars();
+        let weighted: Vec<(&GradStore, f64)> = stores.iter().map(|(g, w)| (g, *w)).collect();
+        let grads = weighted_sum(vars.iter().map(|v| v.as_tensor()), &weighted)?;
         Ok((grads, stats))
     }
 

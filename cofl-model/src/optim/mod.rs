@@ -159,7 +159,8 @@ impl AdamW {
                         .all(|(g, _)| g.get(var).is_none_or(fused::is_cpu_f32))
             });
         if !fusable {
-            return self.step_reference(&Self::summed(&self.vars, grads)?, lr, clip);
+            let summed = weighted_sum(self.vars.iter().map(|(_, v)| v.as_tensor()), grads)?;
+            return self.step_reference(&summed, lr, clip);
         }
         use rayon::prelude::*;
         let parallel = rayon::current_num_threads() > 1 && self.vars.len() > 1;
@@ -214,28 +215,6 @@ impl AdamW {
         };
         self.step += 1;
         (scale, self.step as i32)
-    }
-
-    /// `Σₖ wₖ·gₖ` of the stores `grads`, variable by variable (a single store of weight 1 as it is).
-    fn summed(vars: &[(String, Var)], grads: &[(&GradStore, f64)]) -> Result<GradStore> {
-        let mut out = GradStore::default();
-        for (_, var) in vars {
-            let t = var.as_tensor();
-            let mut sum: Option<Tensor> = None;
-            for (store, w) in grads {
-                if let Some(g) = store.get(t) {
-                    let g = if *w == 1.0 { g.clone() } else { (g * *w)? };
-                    sum = Some(match sum {
-                        Some(s) => (s + g)?,
-                        None => g,
-                    });
-                }
-            }
-            if let Some(s) = sum {
-                out.insert(t, s);
-            }
-        }
-        Ok(out)
     }
 
     /// The update composed of Candle operations (any device and dtype): the definition the fused
@@ -306,6 +285,32 @@ impl AdamW {
         self.step = step.to_vec1::<u32>()?.first().copied().unwrap_or(0) as usize;
         Ok(())
     }
+}
+
+/// `Σₖ wₖ·gₖ` of the gradient stores `grads` (the slices of a data-parallel step and their
+/// weights), for each of `vars` that has a gradient in any of them; a weight of 1 keeps the
+/// gradient as it is.
+pub fn weighted_sum<'a>(
+    vars: impl IntoIterator<Item = &'a Tensor>,
+    grads: &[(&GradStore, f64)],
+) -> Result<GradStore> {
+    let mut out = GradStore::default();
+    for t in vars {
+        let mut sum: Option<Tensor> = None;
+        for (store, w) in grads {
+            if let Some(g) = store.get(t) {
+                let g = if *w == 1.0 { g.clone() } else { (g * *w)? };
+                sum = Some(match sum {
+                    Some(s) => (s + g)?,
+                    None => g,
+                });
+            }
+        }
+        if let Some(s) = sum {
+            out.insert(t, s);
+        }
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -434,6 +439,18 @@ mod tests {
         Ok(total)
     }
 
+    /// The gradients of `n` slices: slice k's loss is the model's scaled by 1 + k, so each
+    /// slice's gradient differs.
+    fn slice_gradients(
+        vars: &[Var],
+        coeffs: &[(Tensor, Tensor)],
+        n: usize,
+    ) -> Result<Vec<GradStore>> {
+        (0..n)
+            .map(|k| loss(vars, coeffs, 1.0 + k as f64)?.backward())
+            .collect()
+    }
+
     fn max_rel_diff(a: &[Var], b: &[Var]) -> Result<f32> {
         let mut worst = 0f32;
         for (x, y) in a.iter().zip(b) {
@@ -515,12 +532,7 @@ mod tests {
             let (vm_b, vars_b, _) = model(8)?;
             let (mut fused, mut reference) = (AdamW::new(&vm_a, cfg)?, AdamW::new(&vm_b, cfg)?);
             for _ in 0..3 {
-                // Each slice's loss is the model's loss scaled differently: distinct gradients.
-                let stores = weights
-                    .iter()
-                    .enumerate()
-                    .map(|(k, _)| loss(&vars_a, &coeffs, 1.0 + k as f64)?.backward())
-                    .collect::<Result<Vec<_>>>()?;
+                let stores = slice_gradients(&vars_a, &coeffs, weights.len())?;
                 let parts: Vec<(&GradStore, f64)> =
                     stores.iter().zip(weights).map(|(g, w)| (g, *w)).collect();
                 let na = if threads == 1 {
@@ -528,14 +540,10 @@ mod tests {
                 } else {
                     pool.install(|| fused.step_parts(&parts, 0.02, Some(1.0)))?
                 };
-                let stores_b = weights
-                    .iter()
-                    .enumerate()
-                    .map(|(k, _)| loss(&vars_b, &coeffs, 1.0 + k as f64)?.backward())
-                    .collect::<Result<Vec<_>>>()?;
+                let stores_b = slice_gradients(&vars_b, &coeffs, weights.len())?;
                 let parts_b: Vec<(&GradStore, f64)> =
                     stores_b.iter().zip(weights).map(|(g, w)| (g, *w)).collect();
-                let summed = AdamW::summed(&reference.vars, &parts_b)?;
+                let summed = weighted_sum(vars_b.iter().map(Var::as_tensor), &parts_b)?;
                 let nb = reference.step_reference(&summed, 0.02, Some(1.0))?;
                 assert!(
                     (na - nb).abs() <= 1e-5 * nb,
