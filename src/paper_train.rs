@@ -240,6 +240,7 @@ pub fn run_train_paper(
         |a, b| {
             *a == PaperTrainConfig {
                 epochs: a.epochs,
+                budget_s: a.budget_s,
                 ..b.clone()
             }
         },
@@ -256,8 +257,8 @@ pub fn run_train_paper(
         warmup_steps: cfg.warmup_steps,
         min_lr_ratio: cfg.min_lr_ratio,
         clip: cfg.clip,
-        budget_s: None,
-        val_queries: None,
+        budget_s: cfg.budget_s,
+        val_queries: cfg.val_sampler.map(|v| (v, cfg.queries)),
         loader: LoaderConfig {
             // The loader's copy of the image is not used: features come from the original view.
             image_size: 8,

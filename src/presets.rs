@@ -199,6 +199,32 @@ pub struct PaperTrainConfig {
     pub clip: f64,
     /// Seed.
     pub seed: u64,
+    /// Wall-clock budget in seconds (as [`TrainConfig::budget_s`]): the cosine schedule runs
+    /// over it and the run ends when it is spent.
+    pub budget_s: Option<f64>,
+    /// Query sampler of the end-of-epoch validation loss, when it differs from `sampler` (as
+    /// [`TrainConfig::val_sampler`]: the coverage study measures every variant on stratified
+    /// queries).
+    pub val_sampler: Option<QuerySampler>,
+}
+
+impl PaperTrainConfig {
+    /// Checks the values a TOML file can get wrong, naming the key (`prefix` names the file).
+    pub fn validate(&self, prefix: &str) -> anyhow::Result<()> {
+        use crate::limits::*;
+        let key = |k: &str| format!("{prefix}{k}");
+        check_range(&key("epochs"), self.epochs, 1, MAX_EPOCHS)?;
+        check_range(&key("batch_size"), self.batch_size, 1, MAX_BATCH)?;
+        check_range(&key("queries"), self.queries, 1, MAX_QUERIES)?;
+        validate_sampler(&key("sampler"), &self.sampler)?;
+        if let Some(v) = &self.val_sampler {
+            validate_sampler(&key("val_sampler"), v)?;
+        }
+        if let Some(b) = self.budget_s {
+            check_real(&key("budget_s"), b, 1e-3, 1e7)?;
+        }
+        Ok(())
+    }
 }
 
 impl Default for PaperTrainConfig {
@@ -220,6 +246,8 @@ impl Default for PaperTrainConfig {
             min_lr_ratio: 0.01,
             clip: 1.0,
             seed: 0,
+            budget_s: None,
+            val_sampler: None,
         }
     }
 }

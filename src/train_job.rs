@@ -348,7 +348,7 @@ pub struct TrainOverrides {
     pub batch_size: Option<usize>,
     /// Seed.
     pub seed: Option<u64>,
-    /// Wall-clock budget in seconds (tiny preset only).
+    /// Wall-clock budget in seconds (every preset).
     pub budget: Option<f64>,
     /// SigLIP checkpoint directory (paper preset only).
     pub siglip: Option<PathBuf>,
@@ -446,17 +446,16 @@ impl TrainJob {
             "--size applies only to the DP presets (dp-c-ddpm, dp-t-ddpm, dp-c-flow)"
         );
         if preset == TrainPreset::Paper {
-            anyhow::ensure!(
-                overrides.budget.is_none(),
-                "--budget applies only to --preset tiny"
-            );
             let mut cfg: PaperTrainConfig = read_toml_or_default(config)?;
             if let Some(d) = overrides.siglip.clone() {
                 cfg.siglip = d;
             }
             overrides.apply_loop(&mut cfg.epochs, &mut cfg.batch_size, &mut cfg.seed);
+            if overrides.budget.is_some() {
+                cfg.budget_s = overrides.budget;
+            }
             let prefix = config.map_or_else(String::new, |p| format!("{}: ", p.display()));
-            crate::presets::validate_sampler(&format!("{prefix}sampler"), &cfg.sampler)?;
+            cfg.validate(&prefix)?;
             return Ok(PresetConfig::Paper(cfg));
         }
         anyhow::ensure!(

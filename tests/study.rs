@@ -10,7 +10,7 @@ use cofl::checkpoint::tiny_checkpoint_dir;
 use cofl::data::dataset::{Shard, SynthConfig};
 use cofl::data_job::run_synth;
 use cofl::methods::MethodSettings;
-use cofl::study::{StudyJob, run_study};
+use cofl::study::{StudyJob, StudyPreset, run_study};
 use cofl::train_job::TrainState;
 
 fn scratch(name: &str) -> PathBuf {
@@ -44,6 +44,8 @@ fn job(study: &str, data: &Path, out: &Path) -> StudyJob {
         checkpoint: None,
         config: None,
         jobs: 1,
+        preset: StudyPreset::Tiny,
+        siglip: None,
         settings: MethodSettings {
             grid: 24,
             ..MethodSettings::default()
@@ -290,4 +292,64 @@ fn bad_study_arguments_are_one_clear_error() {
     // A training study on a directory that is no dataset names it.
     let e = err(&job("coverage", &data, &d.join("g")));
     assert!(e.contains("no-data"), "{e}");
+    // The paper preset needs its towers; the tiny one and the inference studies take none.
+    let mut j = job("width", &data, &d.join("h"));
+    j.preset = StudyPreset::Paper;
+    assert!(err(&j).contains("needs --siglip"));
+    let mut j = job("width", &data, &d.join("i"));
+    j.siglip = Some(d.join("siglip"));
+    assert!(err(&j).contains("--siglip applies only to --preset paper"));
+    let mut j = job("grid-size", &data, &d.join("j"));
+    j.checkpoint = Some(tiny_checkpoint_dir());
+    j.preset = StudyPreset::Paper;
+    assert!(err(&j).contains("--preset applies only"));
+}
+
+/// `--preset paper`: the coverage study trains the paper preset's head (on stand-in SigLIP 2
+/// towers with random weights, as a downloaded checkpoint is laid out) per variant at the budget,
+/// each validated on the stratified queries, and evaluates each run.
+#[test]
+fn a_training_study_of_the_paper_preset_trains_and_evaluates_each_variant() {
+    use cofl::model::paper_trainer::write_random_siglip;
+    use cofl::model::siglip::SiglipConfig;
+    let d = scratch("paper");
+    let data = d.join("data");
+    tiny_synth(&data, 22);
+    let ds = cofl::data::loader::Dataset::open(&data).unwrap();
+    let vocab = cofl::annotate::vocabulary_for(ds.labels()).unwrap();
+    let words = cofl::model::tokenizer::instruction_words(&vocab, 20);
+    let siglip = d.join("siglip");
+    write_random_siglip(&siglip, &SiglipConfig::tiny(), &words, 4).unwrap();
+    let config = d.join("paper.toml");
+    std::fs::write(
+        &config,
+        "epochs = 50\nbatch_size = 4\nqueries = 32\nwarmup_steps = 2\nseed = 5\n[model]\nhidden_size = 32\nnum_fusion_layers = 1\nnum_decoder_layers = 1\nnum_attention_heads = 2\nintermediate_size = 64\nnum_fourier_features = 8\nmagnitude_hidden_sizes = [16]\ndirection_hidden_sizes = [16]\n",
+    )
+    .unwrap();
+    let out = d.join("coverage");
+    let mut j = job("coverage", &data, &out);
+    j.preset = StudyPreset::Paper;
+    j.siglip = Some(siglip);
+    j.config = Some(config);
+    j.budget_s = 2.0;
+    let report = run_study(&j).unwrap();
+    let keys = ["fge", "cr", "ae", "val_loss", "samples", "params_m"];
+    let doc = check_outputs(&out, 3, &keys);
+    assert_eq!(doc["table"]["rows"][0]["series"], "CoFL (paper)");
+    assert!(report.markdown.contains("the paper preset") || report.markdown.contains("paper.toml"));
+    for (r, sampler) in [
+        ("coverage-full", "stratified"),
+        ("coverage-tube", "tube"),
+        ("coverage-on-trajectory", "on_trajectory"),
+    ] {
+        let run = out.join("runs").join(r);
+        let s = state(&run);
+        assert!(s.elapsed_s >= 2.0 && s.step > 0, "{r}: {s:?}");
+        let cfg: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap())
+                .unwrap();
+        assert_eq!(cfg["preset"], "paper", "{r}");
+        assert_eq!(cfg["sampler"]["kind"], sampler, "{r}");
+        assert_eq!(cfg["val_sampler"]["kind"], "stratified", "{r}");
+    }
 }

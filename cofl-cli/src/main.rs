@@ -317,7 +317,7 @@ struct TrainArgs {
     /// Stop this invocation after K epochs (rerun the same command to continue exactly).
     #[arg(long, value_name = "K")]
     stop_after: Option<usize>,
-    /// Wall-clock training budget (e.g. 90s, 30m, 2h; tiny and dp-* presets): the cosine schedule runs over
+    /// Wall-clock training budget (e.g. 90s, 30m, 2h; every preset): the cosine schedule runs over
     /// this time and the run ends when it is spent (summed over resumed invocations).
     #[arg(long, value_name = "TIME", value_parser = cofl::io::parse_duration)]
     budget: Option<f64>,

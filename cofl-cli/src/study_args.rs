@@ -8,7 +8,7 @@ use clap::Args;
 use cofl::limits::{MAX_GRID, MAX_STEPS, check_range};
 use cofl::methods::MethodSettings;
 use cofl::rollout::RolloutParams;
-use cofl::study::{DEFAULT_LIMIT, StudyJob, run_study};
+use cofl::study::{DEFAULT_LIMIT, StudyJob, StudyPreset, run_study};
 
 #[derive(Debug, Args)]
 pub(crate) struct StudyArgs {
@@ -38,6 +38,15 @@ pub(crate) struct StudyArgs {
     /// Variants trained at once (each at the same budget; 2 on a 2-core machine).
     #[arg(long, default_value_t = 1, value_name = "N")]
     jobs: usize,
+    /// The preset a training study varies: tiny (the CPU recipe) or paper (the d = 768 head on
+    /// frozen SigLIP 2 towers, --siglip; a GPU). --config is then a TOML of PaperTrainConfig.
+    #[arg(long, value_enum, default_value_t = Preset::Tiny)]
+    preset: Preset,
+    /// SigLIP (2) checkpoint of --preset paper: a directory (config.json, model.safetensors,
+    /// tokenizer.json) or a hub id such as google/siglip2-base-patch16-224 (HF cache, else
+    /// download).
+    #[arg(long, value_name = "DIR|ORG/NAME")]
+    siglip: Option<PathBuf>,
     /// Query grid side g̃ of the evaluation (grid-size sweeps its own).
     #[arg(long, default_value_t = 100, value_name = "G")]
     grid: usize,
@@ -47,6 +56,13 @@ pub(crate) struct StudyArgs {
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
+}
+
+/// `--preset`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Preset {
+    Tiny,
+    Paper,
 }
 
 impl StudyArgs {
@@ -63,6 +79,11 @@ impl StudyArgs {
             checkpoint: self.checkpoint,
             config: self.config,
             jobs: self.jobs,
+            preset: match self.preset {
+                Preset::Tiny => StudyPreset::Tiny,
+                Preset::Paper => StudyPreset::Paper,
+            },
+            siglip: self.siglip,
             settings: MethodSettings {
                 grid: self.grid,
                 rollout: RolloutParams {

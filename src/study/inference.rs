@@ -150,6 +150,8 @@ mod tests {
             checkpoint: None,
             config: None,
             jobs: 1,
+            preset: super::super::StudyPreset::Tiny,
+            siglip: None,
             settings: crate::methods::MethodSettings::default(),
             progress: false,
         };

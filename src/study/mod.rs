@@ -57,10 +57,25 @@ pub struct StudyJob {
     pub config: Option<PathBuf>,
     /// Variants trained at once.
     pub jobs: usize,
+    /// The preset the training studies vary: the tiny CoFL (default) or the paper's head on
+    /// frozen SigLIP 2 towers (`siglip`, a GPU).
+    pub preset: StudyPreset,
+    /// The SigLIP (2) checkpoint of `StudyPreset::Paper`: a directory or a hub id.
+    pub siglip: Option<PathBuf>,
     /// Query grid and rollout of the evaluation (the paper's ablations: g̃ = 100, 100 steps).
     pub settings: MethodSettings,
     /// Draw progress bars.
     pub progress: bool,
+}
+
+/// The preset a training study trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub enum StudyPreset {
+    /// The tiny CoFL (`models/cofl-tiny/train.toml`, a CPU).
+    #[default]
+    Tiny,
+    /// The paper's head on frozen SigLIP 2 towers (`PaperTrainConfig`, a GPU).
+    Paper,
 }
 
 /// One column of a study's table.
@@ -200,7 +215,12 @@ pub fn run_study(job: &StudyJob) -> Result<StudyReport> {
         bail!("study {} needs --checkpoint RUN", entry.name);
     }
     if !entry.trains {
-        for (flag, given) in [("--config", job.config.is_some()), ("--jobs", job.jobs > 1)] {
+        for (flag, given) in [
+            ("--config", job.config.is_some()),
+            ("--jobs", job.jobs > 1),
+            ("--preset", job.preset != StudyPreset::Tiny),
+            ("--siglip", job.siglip.is_some()),
+        ] {
             anyhow::ensure!(
                 !given,
                 "{flag} applies only to the training studies, not {}",
@@ -208,6 +228,16 @@ pub fn run_study(job: &StudyJob) -> Result<StudyReport> {
             );
         }
     } else {
+        match job.preset {
+            StudyPreset::Tiny => anyhow::ensure!(
+                job.siglip.is_none(),
+                "--siglip applies only to --preset paper"
+            ),
+            StudyPreset::Paper => anyhow::ensure!(
+                job.siglip.is_some(),
+                "--preset paper needs --siglip DIR|ORG/NAME (a Hugging Face SigLIP 2 checkpoint directory or hub id)"
+            ),
+        }
         anyhow::ensure!(
             job.checkpoint.is_none(),
             "--checkpoint applies only to the studies that evaluate one (rollout-rule, grid-size, dp-steps, rh-segments), not {} (it trains its own)",

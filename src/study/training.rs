@@ -11,6 +11,9 @@
 //! | `width` | d ∈ {d₀/2, d₀, 3d₀/2} (FFN 4d, head MLPs scaled alike; encoder tokens kept) |
 //! | `query-self-attention` | the decoder without / with query self-attention |
 //! | `coverage` | training queries stratified over the workspace / in the tube of half-width 0.15 around τ* / on τ* only (validation loss on the stratified queries for all three) |
+//!
+//! `--preset paper` varies the paper preset instead (`PaperTrainConfig`: the head on frozen
+//! SigLIP 2 towers, `--siglip`), each variant trained by `run_train_paper` at the same budget.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -22,11 +25,13 @@ use cofl_data::sampler::QuerySampler;
 use cofl_rollout::RolloutParams;
 
 use super::inference::{summary_values, val_eval_job};
-use super::{Column, Panel, StudyEntry, StudyJob, StudyRow, StudyTable};
+use super::{Column, Panel, StudyEntry, StudyJob, StudyPreset, StudyRow, StudyTable};
 use crate::checkpoint::Checkpoint;
 use crate::eval_job::{EvalJob, run_eval};
 use crate::io::write_atomic;
+use crate::paper_train::{PaperTrainConfig, run_train_paper};
 use crate::train_job::{RunOptions, TrainConfig, TrainState, run_train};
+use cofl_model::cofl::CoflConfig;
 
 /// The default base configuration: the tiny recipe (`models/cofl-tiny/train.toml`).
 const TINY_RECIPE: &str = include_str!("../../models/cofl-tiny/train.toml");
@@ -84,12 +89,66 @@ pub(super) const COVERAGE: StudyEntry = entry!(
     Family::Coverage
 );
 
+/// The configuration a study varies: the tiny recipe's or the paper preset's.
+#[derive(Debug, Clone)]
+enum RunConfig {
+    Tiny(Box<TrainConfig>),
+    Paper(Box<PaperTrainConfig>),
+}
+
+impl RunConfig {
+    fn model(&self) -> &CoflConfig {
+        match self {
+            Self::Tiny(c) => &c.model,
+            Self::Paper(c) => &c.model,
+        }
+    }
+    fn model_mut(&mut self) -> &mut CoflConfig {
+        match self {
+            Self::Tiny(c) => &mut c.model,
+            Self::Paper(c) => &mut c.model,
+        }
+    }
+    fn sampler(&self) -> QuerySampler {
+        match self {
+            Self::Tiny(c) => c.sampler,
+            Self::Paper(c) => c.sampler,
+        }
+    }
+    /// Train on `sampler`, validate on `val`.
+    fn set_samplers(&mut self, sampler: QuerySampler, val: QuerySampler) {
+        match self {
+            Self::Tiny(c) => {
+                c.sampler = sampler;
+                c.val_sampler = Some(val);
+            }
+            Self::Paper(c) => {
+                c.sampler = sampler;
+                c.val_sampler = Some(val);
+            }
+        }
+    }
+    fn validate(&self, prefix: &str) -> Result<()> {
+        match self {
+            Self::Tiny(c) => c.validate(prefix),
+            Self::Paper(c) => c.validate(prefix),
+        }
+    }
+    /// Whether the field takes the goal-hint channel (evaluated with the true goal's hint).
+    fn goal_hint(&self) -> bool {
+        match self {
+            Self::Tiny(c) => c.goal_hint,
+            Self::Paper(_) => false,
+        }
+    }
+}
+
 /// One variant: its row name, run directory name, plot x and configuration.
 struct Variant {
     name: String,
     dir: String,
     x: f64,
-    cfg: TrainConfig,
+    cfg: RunConfig,
 }
 
 /// `x` rounded to a positive multiple of `m`.
@@ -97,8 +156,8 @@ fn round_to(x: f64, m: usize) -> usize {
     ((x / m as f64).round() as usize).max(1) * m
 }
 
-fn variants(family: Family, base: &TrainConfig) -> Result<Vec<Variant>> {
-    let with = |name: String, dir: String, x: f64, f: &dyn Fn(&mut TrainConfig)| {
+fn variants(family: Family, base: &RunConfig) -> Result<Vec<Variant>> {
+    let with = |name: String, dir: String, x: f64, f: &dyn Fn(&mut RunConfig)| {
         let mut cfg = base.clone();
         f(&mut cfg);
         Variant { name, dir, x, cfg }
@@ -107,7 +166,7 @@ fn variants(family: Family, base: &TrainConfig) -> Result<Vec<Variant>> {
         Family::FusionDepth => [2usize, 4, 6]
             .map(|l| {
                 with(format!("L = {l}"), format!("fusion-{l}"), l as f64, &|c| {
-                    c.model.num_fusion_layers = l
+                    c.model_mut().num_fusion_layers = l
                 })
             })
             .into(),
@@ -117,12 +176,12 @@ fn variants(family: Family, base: &TrainConfig) -> Result<Vec<Variant>> {
                     format!("L̃ = {l}"),
                     format!("decoder-{l}"),
                     l as f64,
-                    &|c| c.model.num_decoder_layers = l,
+                    &|c| c.model_mut().num_decoder_layers = l,
                 )
             })
             .into(),
         Family::Width => {
-            let (d0, h) = (base.model.hidden_size, base.model.num_attention_heads);
+            let (d0, h) = (base.model().hidden_size, base.model().num_attention_heads);
             let widths = [
                 round_to(d0 as f64 / 2.0, h),
                 d0,
@@ -142,12 +201,11 @@ fn variants(family: Family, base: &TrainConfig) -> Result<Vec<Variant>> {
             widths
                 .map(|d| {
                     with(format!("d = {d}"), format!("width-{d}"), d as f64, &|c| {
-                        c.model.hidden_size = d;
-                        c.model.intermediate_size = 4 * d;
-                        c.model.magnitude_hidden_sizes =
-                            scale(&base.model.magnitude_hidden_sizes, d);
-                        c.model.direction_hidden_sizes =
-                            scale(&base.model.direction_hidden_sizes, d);
+                        let m = c.model_mut();
+                        m.hidden_size = d;
+                        m.intermediate_size = 4 * d;
+                        m.magnitude_hidden_sizes = scale(&base.model().magnitude_hidden_sizes, d);
+                        m.direction_hidden_sizes = scale(&base.model().direction_hidden_sizes, d);
                     })
                 })
                 .into()
@@ -158,12 +216,12 @@ fn variants(family: Family, base: &TrainConfig) -> Result<Vec<Variant>> {
                     format!("{name} query self-attention"),
                     format!("query-self-attention-{}", if on { "on" } else { "off" }),
                     f64::from(u8::from(on)),
-                    &|c| c.model.query_self_attention = on,
+                    &|c| c.model_mut().query_self_attention = on,
                 )
             })
             .into(),
         Family::Coverage => {
-            let full = match base.sampler {
+            let full = match base.sampler() {
                 s @ QuerySampler::Stratified { .. } => s,
                 _ => QuerySampler::Stratified { grid: 11 },
             };
@@ -184,8 +242,7 @@ fn variants(family: Family, base: &TrainConfig) -> Result<Vec<Variant>> {
             .enumerate()
             .map(|(i, (name, dir, sampler))| {
                 with(name.into(), dir.into(), i as f64, &|c| {
-                    c.sampler = sampler;
-                    c.val_sampler = Some(full);
+                    c.set_samplers(sampler, full)
                 })
             })
             .collect()
@@ -244,8 +301,21 @@ fn x_label(family: Family) -> &'static str {
     }
 }
 
-/// The base configuration: `--config` or the tiny recipe.
-fn base_config(job: &StudyJob) -> Result<TrainConfig> {
+/// The base configuration: `--config` or, with the tiny preset, the tiny recipe (with the paper
+/// preset, `PaperTrainConfig`'s defaults: the paper's head and schedule).
+fn base_config(job: &StudyJob) -> Result<RunConfig> {
+    if job.preset == StudyPreset::Paper {
+        let mut cfg: PaperTrainConfig = crate::io::read_toml_or_default(job.config.as_deref())?;
+        if let Some(s) = &job.siglip {
+            cfg.siglip = s.clone();
+        }
+        let prefix = job
+            .config
+            .as_ref()
+            .map_or_else(String::new, |p| format!("{}: ", p.display()));
+        cfg.validate(&prefix)?;
+        return Ok(RunConfig::Paper(Box::new(cfg)));
+    }
     let (cfg, prefix): (TrainConfig, String) = match &job.config {
         Some(p) => (
             crate::io::read_toml_or_default(Some(p))?,
@@ -258,7 +328,7 @@ fn base_config(job: &StudyJob) -> Result<TrainConfig> {
         ),
     };
     cfg.validate(&prefix)?;
-    Ok(cfg)
+    Ok(RunConfig::Tiny(Box::new(cfg)))
 }
 
 fn read_state(run: &Path) -> Option<TrainState> {
@@ -272,8 +342,6 @@ fn finished(run: &Path, budget_s: f64) -> bool {
 }
 
 fn train_variant(job: &StudyJob, v: &Variant, run: &Path) -> Result<()> {
-    let mut cfg = v.cfg.clone();
-    cfg.budget_s = Some(job.budget_s);
     if job.progress && !finished(run, job.budget_s) {
         eprintln!(
             "study: training {} for {:.0} s into {}",
@@ -282,9 +350,20 @@ fn train_variant(job: &StudyJob, v: &Variant, run: &Path) -> Result<()> {
             run.display()
         );
     }
-    let progress = job.progress && job.jobs == 1;
-    run_train(&job.data, &cfg, run, &RunOptions::new(progress, None))
-        .with_context(|| format!("variant {} ({})", v.name, run.display()))?;
+    let opts = RunOptions::new(job.progress && job.jobs == 1, None);
+    match &v.cfg {
+        RunConfig::Tiny(c) => {
+            let mut cfg = TrainConfig::clone(c);
+            cfg.budget_s = Some(job.budget_s);
+            run_train(&job.data, &cfg, run, &opts)
+        }
+        RunConfig::Paper(c) => {
+            let mut cfg = PaperTrainConfig::clone(c);
+            cfg.budget_s = Some(job.budget_s);
+            run_train_paper(&job.data, &cfg, run, &opts)
+        }
+    }
+    .with_context(|| format!("variant {} ({})", v.name, run.display()))?;
     Ok(())
 }
 
@@ -332,7 +411,7 @@ fn evaluate_variant(
     };
     let report = run_eval(
         &EvalJob {
-            goal_hint: v.cfg.goal_hint,
+            goal_hint: v.cfg.goal_hint(),
             ..val_eval_job(job, checkpoint.clone(), vec!["cofl".into()])?
         },
         job.progress,
@@ -390,7 +469,11 @@ fn run_family(job: &StudyJob, family: Family) -> Result<StudyTable> {
         .map(|v| {
             Ok(StudyRow {
                 variant: v.name.clone(),
-                series: "CoFL (tiny)".into(),
+                series: match job.preset {
+                    StudyPreset::Tiny => "CoFL (tiny)",
+                    StudyPreset::Paper => "CoFL (paper)",
+                }
+                .into(),
                 x: v.x,
                 values: evaluate_variant(job, v, &runs.join(&v.dir))?,
             })
@@ -401,13 +484,16 @@ fn run_family(job: &StudyJob, family: Family) -> Result<StudyTable> {
         header,
         digits,
     };
-    let base_name = job.config.as_ref().map_or(
-        "the tiny recipe (models/cofl-tiny/train.toml)".to_string(),
+    let base_name = job.config.as_ref().map_or_else(
+        || match job.preset {
+            StudyPreset::Tiny => "the tiny recipe (models/cofl-tiny/train.toml)".to_string(),
+            StudyPreset::Paper => "the paper preset (its default head and schedule)".to_string(),
+        },
         |p| p.display().to_string(),
     );
     Ok(StudyTable {
         title: format!(
-            "Every variant of {base_name} trained for {:.0} s of CPU wall-clock on {} and evaluated on {} validation episodes (g̃ = {}, {} Euler steps).",
+            "Every variant of {base_name} trained for {:.0} s of wall-clock on {} and evaluated on {} validation episodes (g̃ = {}, {} Euler steps).",
             job.budget_s,
             job.data.display(),
             rows.first()
