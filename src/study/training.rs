@@ -8,7 +8,7 @@
 //! |---|---|
 //! | `fusion-depth` | L ∈ {2, 4, 6} fusion layers |
 //! | `decoder-depth` | L̃ ∈ {1, 2, 3} query-decoder layers (at the base width) |
-//! | `width` | d ∈ {d₀/2, d₀, 3d₀/2} (FFN 4d, head MLPs scaled alike; encoder tokens kept) |
+//! | `width` | d ∈ {d₀/2, d₀, 3d₀/2} (with `--preset paper`: {2d₀/3, d₀, 4d₀/3}, the paper's 512 / 768 / 1024; FFN 4d, head MLPs scaled alike; encoder tokens kept) |
 //! | `query-self-attention` | the decoder without / with query self-attention |
 //! | `coverage` | training queries stratified over the workspace / in the tube of half-width 0.15 around τ* / on τ* only (validation loss on the stratified queries for all three) |
 //!
@@ -73,7 +73,7 @@ pub(super) const DECODER_DEPTH: StudyEntry = entry!(
 /// `width`.
 pub(super) const WIDTH: StudyEntry = entry!(
     "width",
-    "hidden width d in {d0/2, d0, 3d0/2} around the base configuration's d0",
+    "hidden width d in {d0/2, d0, 3d0/2} around the base configuration's d0 ({2d0/3, d0, 4d0/3} with --preset paper: 512, 768, 1024)",
     Family::Width
 );
 /// `query-self-attention`.
@@ -182,10 +182,19 @@ fn variants(family: Family, base: &RunConfig) -> Result<Vec<Variant>> {
             .into(),
         Family::Width => {
             let (d0, h) = (base.model().hidden_size, base.model().num_attention_heads);
+            // The tiny preset halves and adds half at a fixed head count; the paper preset takes
+            // the paper's own rows, 512 / 768 / 1024 around its d = 768, at a fixed head width
+            // (64: 8, 12 and 16 heads).
+            let paper = matches!(base, RunConfig::Paper(_));
+            let (lo, hi, unit) = if paper {
+                (2.0 / 3.0, 4.0 / 3.0, (d0 / h.max(1)).max(1))
+            } else {
+                (0.5, 1.5, h)
+            };
             let widths = [
-                round_to(d0 as f64 / 2.0, h),
+                round_to(d0 as f64 * lo, unit),
                 d0,
-                round_to(d0 as f64 * 1.5, h),
+                round_to(d0 as f64 * hi, unit),
             ];
             if !(widths[0] < widths[1] && widths[1] < widths[2]) {
                 bail!(
@@ -202,6 +211,9 @@ fn variants(family: Family, base: &RunConfig) -> Result<Vec<Variant>> {
                 .map(|d| {
                     with(format!("d = {d}"), format!("width-{d}"), d as f64, &|c| {
                         let m = c.model_mut();
+                        if paper {
+                            m.num_attention_heads = (d / unit).max(1);
+                        }
                         m.hidden_size = d;
                         m.intermediate_size = 4 * d;
                         m.magnitude_hidden_sizes = scale(&base.model().magnitude_hidden_sizes, d);
@@ -538,4 +550,40 @@ fn run_family(job: &StudyJob, family: Family) -> Result<StudyTable> {
             },
         ],
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn widths(base: &RunConfig) -> Vec<usize> {
+        variants(Family::Width, base)
+            .unwrap()
+            .iter()
+            .map(|v| v.cfg.model().hidden_size)
+            .collect()
+    }
+
+    /// The width study's rows: the tiny recipe's halves and halves again, the paper preset's own
+    /// table (512 / 768 / 1024).
+    #[test]
+    fn the_width_rows_are_the_tiny_recipes_and_the_papers() {
+        let tiny: TrainConfig = toml::from_str(TINY_RECIPE).unwrap();
+        assert_eq!(widths(&RunConfig::Tiny(Box::new(tiny))), [64, 128, 192]);
+        let paper = RunConfig::Paper(Box::default());
+        assert_eq!(widths(&paper), [512, 768, 1024]);
+        let heads: Vec<usize> = variants(Family::Width, &paper)
+            .unwrap()
+            .iter()
+            .map(|v| v.cfg.model().num_attention_heads)
+            .collect();
+        assert_eq!(heads, [8, 12, 16]);
+        // Every variant of the paper preset keeps its sampler but the coverage study's.
+        let cov = variants(Family::Coverage, &paper).unwrap();
+        assert_eq!(
+            cov[1].cfg.sampler(),
+            QuerySampler::Tube { half_width: 0.15 }
+        );
+        assert_eq!(cov[2].cfg.sampler(), QuerySampler::OnTrajectory);
+    }
 }
