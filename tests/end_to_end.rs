@@ -335,6 +335,49 @@ fn grounded_pipeline_trains_both_stages_and_evaluates() {
         assert_eq!(doc3["methods"]["cofl"][key], gated[key], "{key}");
     }
     assert_eq!(doc3["methods"]["cofl"]["grounding"], gated["grounding"]);
+    // A mean of the hinted model's field with itself is its field; the mirror-averaged field
+    // (method option and checkpoint key) agree, and a second stage that is not a hinted model is
+    // refused naming the key.
+    let h_dir = d.join("hinted").display().to_string();
+    let same = with_opts(&[("fields", h_dir.clone().into())], "fields.json");
+    for key in ["fge", "cr", "ae"] {
+        assert_eq!(same[key], m[key], "{key}");
+    }
+    let mirrored = with_opts(
+        &[
+            ("fields", h_dir.clone().into()),
+            ("field_mirror", true.into()),
+        ],
+        "field-mirror.json",
+    );
+    std::fs::write(
+        gated_ck.join("config.json"),
+        serde_json::json!({"preset": "grounded", "grounder": g_dir, "hinted": h_dir,
+            "fields": [h_dir], "field_mirror": true})
+        .to_string(),
+    )
+    .unwrap();
+    let mut plain_mirror = plain.clone();
+    plain_mirror.checkpoint = Some(gated_ck.clone());
+    plain_mirror.json = Some(d.join("field-mirror2.json"));
+    run_eval(&plain_mirror, false).unwrap();
+    let doc4: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("field-mirror2.json")).unwrap())
+            .unwrap();
+    for key in ["fge", "cr", "ae"] {
+        assert!(mirrored[key].as_f64().unwrap().is_finite(), "{key}");
+        assert_eq!(doc4["methods"]["cofl"][key], mirrored[key], "{key}");
+    }
+    for bad in [
+        serde_json::json!({"preset": "grounded", "grounder": g_dir, "hinted": h_dir,
+            "fields": [g_dir]}),
+        serde_json::json!({"preset": "grounded", "grounder": g_dir, "hinted": h_dir,
+            "fields": vec![h_dir.clone(); 8]}),
+    ] {
+        std::fs::write(gated_ck.join("config.json"), bad.to_string()).unwrap();
+        let e = cofl::checkpoint::Checkpoint::open(&gated_ck).unwrap_err();
+        assert!(format!("{e:#}").contains("fields"), "{e:#}");
+    }
     // An ensemble past the limit is refused, naming the key.
     let many = vec![serde_json::Value::String(g_dir.clone()); 8];
     std::fs::write(

@@ -510,6 +510,84 @@ fn context_field_matches_decoder_and_feeds_grids() {
 }
 
 #[test]
+fn mean_and_mirrored_fields() {
+    let cfg = CoflConfig::tiny();
+    let (_vm, model) = build(&cfg, 12, DType::F32);
+    let x = inputs(&cfg, 1, 16, 5, DType::F32);
+    let c = model
+        .context(&x.vision, &x.text, &x.pooled, Some(&x.mask))
+        .unwrap();
+    // Another instruction length: another context.
+    let x2 = inputs(&cfg, 1, 16, 3, DType::F32);
+    let c2 = model
+        .context(&x2.vision, &x2.text, &x2.pooled, Some(&x2.mask))
+        .unwrap();
+    let pts: Vec<[f64; 2]> = (0..11)
+        .map(|i| [(i as f64 * 0.37).fract(), (i as f64 * 0.61).fract()])
+        .collect();
+    let at = |f: &mut ContextField, p: &[[f64; 2]]| {
+        let mut out = vec![[0.0; 2]; p.len()];
+        f.query(p, &mut out).unwrap();
+        out
+    };
+    let mirror =
+        |p: &[[f64; 2]]| -> Vec<[f64; 2]> { p.iter().map(|q| [1.0 - q[0], q[1]]).collect() };
+    let close = |a: &[[f64; 2]], b: &[[f64; 2]], what: &str| {
+        for (u, v) in a.iter().zip(b) {
+            assert!(
+                (u[0] - v[0]).abs() < 1e-6 && (u[1] - v[1]).abs() < 1e-6,
+                "{what}: {u:?} {v:?}"
+            );
+        }
+    };
+    let mut f = model.context_field(&c).unwrap();
+    let mut g = model.context_field(&c2).unwrap();
+    let (vf, vg) = (at(&mut f, &pts), at(&mut g, &pts));
+    // A mirrored field reads the field at (1 − u, v) with x negated; twice is the field.
+    let mut fm = f.clone().mirrored().with_chunk_size(4);
+    let flipped: Vec<[f64; 2]> = at(&mut f, &mirror(&pts))
+        .iter()
+        .map(|v| [-v[0], v[1]])
+        .collect();
+    close(&at(&mut fm, &pts), &flipped, "mirrored");
+    close(
+        &at(&mut f.clone().mirrored().mirrored(), &pts),
+        &vf,
+        "twice",
+    );
+    // A mean averages its members point by point (chunks of 4 across 11 points); a mean with
+    // itself is the field exactly; means of means count every member once.
+    let mut fg = ContextField::mean(vec![f.clone().with_chunk_size(4), g.clone()]).unwrap();
+    assert_eq!((fg.members(), fg.chunk_size()), (2, 4));
+    let want: Vec<[f64; 2]> = vf
+        .iter()
+        .zip(&vg)
+        .map(|(a, b)| [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0])
+        .collect();
+    close(&at(&mut fg, &pts), &want, "mean");
+    let mut ff = ContextField::mean(vec![f.clone(), f.clone()]).unwrap();
+    assert_eq!(at(&mut ff, &pts), vf);
+    let mut nested = ContextField::mean(vec![fg.clone(), f.clone()]).unwrap();
+    assert_eq!(nested.members(), 3);
+    let want3: Vec<[f64; 2]> = vf
+        .iter()
+        .zip(&vg)
+        .map(|(a, b)| [(2.0 * a[0] + b[0]) / 3.0, (2.0 * a[1] + b[1]) / 3.0])
+        .collect();
+    close(&at(&mut nested, &pts), &want3, "nested");
+    // A field averaged with its mirror is exactly mirror-equivariant.
+    let mut sym = ContextField::mean(vec![f.clone(), f.clone().mirrored()]).unwrap();
+    let back: Vec<[f64; 2]> = at(&mut sym, &mirror(&pts))
+        .iter()
+        .map(|v| [-v[0], v[1]])
+        .collect();
+    close(&at(&mut sym, &pts), &back, "equivariant");
+    // No member, or too many, is an error.
+    assert!(ContextField::mean(Vec::new()).is_err());
+    assert!(ContextField::mean(vec![f.clone(); cofl_model::cofl::MAX_FIELD_MEMBERS + 1]).is_err());
+}
+
+#[test]
 fn fixed_seed_is_deterministic_and_checkpoints_round_trip() {
     let cfg = CoflConfig::tiny();
     let x = inputs(&cfg, 2, 16, 5, DType::F32);

@@ -18,7 +18,11 @@
 //! mirrored instruction ([`cofl_annotate::instruction::mirror_text`]), flipped back: one more
 //! grounder pass, and a prediction that is exactly mirror-equivariant. `"ensemble": ["g2", …]`
 //! names more grounders whose goal distributions are averaged with the grounder's (one more
-//! grounder pass each, mirrored too where `mirror` says so). `"rollout"` names the
+//! grounder pass each, mirrored too where `mirror` says so). `"fields": ["h2", …]` names more
+//! hinted models whose fields are averaged with the hinted model's on the same painted view, and
+//! `"field_mirror": true` averages every field with its field of the painted view flipped left to
+//! right under the mirrored instruction, read back mirrored ([`ContextField::mirrored`]): one more
+//! encoder pass and decoder call per field each ([`hinted_field`]). `"rollout"` names the
 //! Euler time rule the pipeline was tuned with (`{"mode": "stabilized", "alpha": 1.0, "beta":
 //! 0.1}`); `cofl eval`, `navigate`, `bench` and `demo` use it unless `--mode`, `--alpha` or
 //! `--beta` say otherwise ([`super::rollout_for`]).
@@ -59,6 +63,13 @@ struct GroundedConfig {
     /// averaged with the grounder's ([`predict_goal_ensemble`]).
     #[serde(default)]
     ensemble: Vec<PathBuf>,
+    /// More hinted models' directories (relative or absolute), whose fields are averaged with
+    /// the hinted model's ([`hinted_field`]).
+    #[serde(default)]
+    fields: Vec<PathBuf>,
+    /// Average every field with its field of the mirrored painted view and instruction.
+    #[serde(default)]
+    field_mirror: bool,
     /// Cells whose probability is at least this fraction of the largest are painted.
     #[serde(default = "default_threshold")]
     threshold: f64,
@@ -118,7 +129,10 @@ fn default_threshold() -> f64 {
 pub struct GroundedModel {
     /// The grounder, then the ensemble's other members.
     grounders: Vec<Checkpoint>,
-    hinted: Checkpoint,
+    /// The hinted model, then the other hinted models whose fields are averaged with its.
+    hinted: Vec<Checkpoint>,
+    /// Average every field with its mirror ([`hinted_field`]).
+    field_mirror: bool,
     cells: usize,
     rule: PaintRule,
 }
@@ -310,6 +324,66 @@ fn grounder_goal(
     })
 }
 
+/// The most hinted models a pipeline adds to the first (`fields`).
+pub const MAX_FIELDS: usize = 7;
+
+/// Open the other hinted models of a pipeline (`fields`): each a hinted tiny model on the same
+/// `cells × cells` hint grid as the first, at most [`MAX_FIELDS`], or an error naming it.
+pub fn open_fields<P: AsRef<Path>>(
+    dirs: &[P],
+    cells: usize,
+    what: &str,
+) -> Result<Vec<Checkpoint>> {
+    if dirs.len() > MAX_FIELDS {
+        bail!(
+            "{what}: at most {MAX_FIELDS} more hinted models, not {}",
+            dirs.len()
+        );
+    }
+    dirs.iter()
+        .map(|d| {
+            let c = Checkpoint::open(d.as_ref()).with_context(|| what.to_string())?;
+            let other = hint_cells(&c).with_context(|| what.to_string())?;
+            if other != cells {
+                bail!(
+                    "{what}: {} paints a {other}×{other} hint grid, the first hinted model a \
+                     {cells}×{cells} one",
+                    c.dir().display()
+                );
+            }
+            Ok(c)
+        })
+        .collect()
+}
+
+/// The field of the hinted models `hinted` on the `painted` view: the first's, or the mean of
+/// all of theirs ([`ContextField::mean`]); with `mirror`, each also on the painted view flipped
+/// left to right under the mirrored instruction, read back mirrored ([`ContextField::mirrored`]).
+pub fn hinted_field<'c>(
+    hinted: impl IntoIterator<Item = &'c Checkpoint>,
+    painted: &RgbImage,
+    instruction: &str,
+    mirror: bool,
+) -> Result<ContextField> {
+    let flipped = mirror.then(|| {
+        (
+            image::imageops::flip_horizontal(painted),
+            cofl_annotate::instruction::mirror_text(instruction),
+        )
+    });
+    let mut fields = Vec::new();
+    for h in hinted {
+        fields.push(h.field(painted, instruction)?);
+        if let Some((view, text)) = &flipped {
+            fields.push(h.field(view, text)?.mirrored());
+        }
+    }
+    if fields.len() == 1 {
+        return Ok(fields.remove(0));
+    }
+    Ok(ContextField::mean(fields)?)
+}
+
 /// The semantic class of open floor in the grounders' label set (mpcat40's `floor`).
 pub const FLOOR_CLASS: usize = cofl_data::render::LABEL_FLOOR as usize;
 
@@ -392,8 +466,15 @@ fn open_grounded(
             cfg.ensemble.len()
         );
     }
-    let hinted = Checkpoint::open(&dir.join(&cfg.hinted))?;
-    let cells = hint_cells(&hinted)?;
+    let first = Checkpoint::open(&dir.join(&cfg.hinted))?;
+    let cells = hint_cells(&first)?;
+    let more: Vec<PathBuf> = cfg.fields.iter().map(|f| dir.join(f)).collect();
+    let mut hinted = vec![first];
+    hinted.extend(open_fields(
+        &more,
+        cells,
+        &format!("{}: fields", cfg_path.display()),
+    )?);
     let grounders = std::iter::once(&cfg.grounder)
         .chain(&cfg.ensemble)
         .map(|g| open_grounder(&dir.join(g)))
@@ -401,6 +482,7 @@ fn open_grounded(
     Ok(Box::new(GroundedModel {
         grounders,
         hinted,
+        field_mirror: cfg.field_mirror,
         cells,
         rule: PaintRule {
             threshold: cfg.threshold,
@@ -430,7 +512,12 @@ impl GroundedModel {
         instruction: &str,
     ) -> Result<(ContextField, PredictedGoal)> {
         let goal = self.predict(image, instruction)?;
-        let field = self.hinted.field(&paint_goal(image, &goal), instruction)?;
+        let field = hinted_field(
+            &self.hinted,
+            &paint_goal(image, &goal),
+            instruction,
+            self.field_mirror,
+        )?;
         Ok((field, goal))
     }
 }
@@ -444,14 +531,22 @@ impl CheckpointModel for GroundedModel {
             .iter()
             .map(Checkpoint::param_count)
             .sum::<usize>()
-            + self.hinted.param_count()
+            + self
+                .hinted
+                .iter()
+                .map(Checkpoint::param_count)
+                .sum::<usize>()
     }
     fn head_param_count(&self) -> usize {
         self.grounders
             .iter()
             .map(Checkpoint::head_param_count)
             .sum::<usize>()
-            + self.hinted.head_param_count()
+            + self
+                .hinted
+                .iter()
+                .map(Checkpoint::head_param_count)
+                .sum::<usize>()
     }
     fn field(&self, image: &RgbImage, instruction: &str) -> Result<ContextField> {
         Ok(self.field_and_goal(image, instruction)?.0)

@@ -20,7 +20,7 @@ use super::{Episode, Method, MethodEntry, MethodOutput, MethodSettings};
 use crate::checkpoint::Checkpoint;
 use crate::checkpoint::grounded::{
     DEFAULT_THRESHOLD, GoalCells, MAX_ENSEMBLE, PaintRule, PredictedGoal, check_threshold,
-    hint_cells, open_grounder, paint_goal, predict_goal_ensemble,
+    hint_cells, hinted_field, open_fields, open_grounder, paint_goal, predict_goal_ensemble,
 };
 
 /// The registry line.
@@ -34,7 +34,10 @@ pub(super) const ENTRY: MethodEntry = MethodEntry {
               (true: also ground the view flipped left to right under the mirrored instruction and \
               average), gate=false (true: weigh each cell by the probability that it shows open \
               floor or the instructed category, so that no other object is painted), ensemble= (more grounders' directories, separated by `;`, whose goal \
-              distributions are averaged with grounder's)",
+              distributions are averaged with grounder's), fields= (more hinted models' directories, separated \
+              by `;`, whose fields on the same painted view are averaged with --checkpoint's), \
+              field_mirror=false (true: average every field with its field of the mirrored painted \
+              view and instruction)",
     needs_checkpoint: true,
     default: false,
     build: |ctx| {
@@ -70,6 +73,13 @@ pub struct GroundedOptions {
     /// the grounder's (empty: none).
     #[serde(default)]
     pub ensemble: String,
+    /// More hinted models' directories, separated by `;`, whose fields are averaged with the
+    /// hinted model's (empty: none).
+    #[serde(default)]
+    pub fields: String,
+    /// Average every field with its field of the mirrored painted view and instruction.
+    #[serde(default)]
+    pub field_mirror: bool,
 }
 
 fn default_threshold() -> f64 {
@@ -79,6 +89,9 @@ fn default_threshold() -> f64 {
 /// The pipeline: the grounder's checkpoint and the hinted model.
 pub struct Grounded<'a> {
     hinted: &'a Checkpoint,
+    /// The other hinted models whose fields are averaged with `hinted`'s.
+    more_fields: Vec<Checkpoint>,
+    field_mirror: bool,
     /// The grounder, then the ensemble's other members.
     grounders: Vec<Checkpoint>,
     cells: usize,
@@ -115,8 +128,12 @@ impl<'a> Grounded<'a> {
                     .context("--method-opt cofl-grounded.ensemble")?,
             );
         }
+        let dirs: Vec<&str> = opts.fields.split(';').filter(|d| !d.is_empty()).collect();
+        let more_fields = open_fields(&dirs, cells, "--method-opt cofl-grounded.fields")?;
         Ok(Self {
             hinted,
+            more_fields,
+            field_mirror: opts.field_mirror,
             grounders,
             cells,
             rule: PaintRule {
@@ -144,7 +161,12 @@ impl Method for Grounded<'_> {
             .iter()
             .map(Checkpoint::head_param_count)
             .sum();
-        Some(self.hinted.head_param_count() + grounders)
+        let fields: usize = self
+            .more_fields
+            .iter()
+            .map(Checkpoint::head_param_count)
+            .sum();
+        Some(self.hinted.head_param_count() + fields + grounders)
     }
     fn run(&mut self, ep: &Episode) -> Result<MethodOutput> {
         let t = Instant::now();
@@ -158,9 +180,12 @@ impl Method for Grounded<'_> {
                 self.cells,
                 self.rule,
             )?;
-            let field = self
-                .hinted
-                .field(&paint_goal(&ep.image, &goal), &ep.instruction)?;
+            let field = hinted_field(
+                std::iter::once(self.hinted).chain(&self.more_fields),
+                &paint_goal(&ep.image, &goal),
+                &ep.instruction,
+                self.field_mirror,
+            )?;
             let out = roll_out_field(field, ep, &self.settings, t)?;
             Ok((goal, out))
         })?;

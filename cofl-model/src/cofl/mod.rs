@@ -1,6 +1,6 @@
 //! The CoFL network after the encoders (paper §III-B, §III-C): the vision–language fusion stack,
 //! the coordinate-query decoder with its magnitude and direction heads, the training loss, and a
-//! [`FlowField`] over a precomputed context.
+//! [`cofl_rollout::FlowField`] over a precomputed context ([`ContextField`]).
 //!
 //! ```text
 //! Z_v (B, Nv, Dv) ──Linear+LN──▶ H⁰ (B, Nv, d) ─┐
@@ -27,18 +27,19 @@
 //! d = 512 / 1024 rows agree as well) and a fusion stack of 38,991,360 (the paper's encoder column,
 //! 414.18 M, minus SigLIP 2 B/16's 375.19 M).
 
+mod context_field;
 pub mod ground;
 pub mod pixel;
 pub mod segment;
 pub mod target;
 mod tiny;
 
-use candle_core::{D, DType, Device, Module, Result, Tensor};
+use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
-use cofl_rollout::{FlowField, RolloutError};
 use serde::{Deserialize, Serialize};
 
 pub use crate::nn::{Activation, frozen_var_builder, seeded_var_builder};
+pub use context_field::{ContextField, MAX_FIELD_MEMBERS};
 pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoded, TinyEncoderConfig, TinyTextEncoder};
 
 use crate::nn::fused;
@@ -881,103 +882,8 @@ impl CoflModel {
         )
     }
 
-    /// A [`FlowField`] over one sample's context C: (1, Nv, d) or (Nv, d).
+    /// A [`cofl_rollout::FlowField`] over one sample's context C: (1, Nv, d) or (Nv, d).
     pub fn context_field(&self, context: &Tensor) -> Result<ContextField> {
         ContextField::new(self.decoder.clone(), context)
-    }
-}
-
-/// A [`FlowField`] answering point queries through the decoder against a context computed once
-/// for one (image, instruction); points are sent in chunks of [`ContextField::chunk_size`].
-#[derive(Debug, Clone)]
-pub struct ContextField {
-    decoder: QueryDecoder,
-    prepared: PreparedContext,
-    chunk_size: usize,
-}
-
-impl ContextField {
-    /// Default number of points per decoder call.
-    pub const DEFAULT_CHUNK_SIZE: usize = 4096;
-
-    /// context: (1, Nv, d) or (Nv, d).
-    pub fn new(decoder: QueryDecoder, context: &Tensor) -> Result<Self> {
-        Self::with_pixels(decoder, context, None)
-    }
-
-    /// [`Self::new`] with a pixel-aligned feature map (1, H, W, d) (see
-    /// [`QueryDecoder::prepare_with_pixels`]).
-    pub fn with_pixels(
-        decoder: QueryDecoder,
-        context: &Tensor,
-        pixels: Option<&Tensor>,
-    ) -> Result<Self> {
-        let context = match context.rank() {
-            2 => context.unsqueeze(0)?,
-            3 if context.dim(0)? == 1 => context.clone(),
-            _ => candle_core::bail!(
-                "a context field needs one sample's context, got {:?}",
-                context.shape()
-            ),
-        };
-        let prepared = decoder.prepare_with_pixels(&context, pixels)?;
-        Ok(Self {
-            decoder,
-            prepared,
-            chunk_size: Self::DEFAULT_CHUNK_SIZE,
-        })
-    }
-
-    /// Sets the number of points per decoder call (at least 1).
-    pub fn with_chunk_size(mut self, chunk_size: usize) -> Self {
-        self.chunk_size = chunk_size.max(1);
-        self
-    }
-
-    /// Points per decoder call.
-    pub fn chunk_size(&self) -> usize {
-        self.chunk_size
-    }
-
-    /// The context C: (1, Nv, d).
-    pub fn context(&self) -> &Tensor {
-        &self.prepared.context
-    }
-
-    /// Velocities at `points` (normalized coordinates), one row per point.
-    fn velocities(&self, points: &[[f64; 2]], device: &Device) -> Result<Vec<[f64; 2]>> {
-        let mut out = Vec::with_capacity(points.len());
-        for chunk in points.chunks(self.chunk_size) {
-            let flat: Vec<f64> = chunk.iter().flat_map(|p| [p[0], p[1]]).collect();
-            let pts = Tensor::from_vec(flat, (1, chunk.len(), 2), device)?
-                .to_dtype(self.prepared.context.dtype())?;
-            let v = self
-                .decoder
-                .forward_prepared(&pts, &self.prepared)?
-                .velocity;
-            let v = v.to_dtype(DType::F64)?.squeeze(0)?.to_vec2::<f64>()?;
-            out.extend(v.into_iter().map(|r| [r[0], r[1]]));
-        }
-        Ok(out)
-    }
-}
-
-impl FlowField for ContextField {
-    fn query(&mut self, points: &[[f64; 2]], out: &mut [[f64; 2]]) -> cofl_rollout::Result<()> {
-        if points.len() != out.len() {
-            return Err(RolloutError::InvalidParameter(format!(
-                "{} query points but an output buffer of {}",
-                points.len(),
-                out.len()
-            )));
-        }
-        if points.is_empty() {
-            return Ok(());
-        }
-        let device = self.prepared.context.device().clone();
-        let v = fused::on_pool(|| self.velocities(points, &device))
-            .map_err(|e| RolloutError::Field(Box::new(e)))?;
-        out.copy_from_slice(&v);
-        Ok(())
     }
 }
