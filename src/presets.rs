@@ -612,9 +612,15 @@ impl DpTrainConfig {
             .validate()
             .map_err(|e| anyhow::anyhow!("{prefix}encoders: {e}"))?;
         let e = &self.encoders;
-        if e.film || e.pixel_channels > 0 || e.goal_head || e.target_mask || e.goal_grounder > 0 {
+        if e.film
+            || e.batch_norm
+            || e.pixel_channels > 0
+            || e.goal_head
+            || e.target_mask
+            || e.goal_grounder > 0
+        {
             anyhow::bail!(
-                "{}encoders: the DP baselines take the plain tiny encoders (no film, pixel path, goal head, target mask or grounder)",
+                "{}encoders: the DP baselines take the plain tiny encoders (no film, BatchNorm, pixel path, goal head, target mask or grounder)",
                 key("")
             );
         }

@@ -311,7 +311,9 @@ impl TinyTrainer {
     /// The flow loss and the auxiliary goal cross-entropies `−Σ p·log softmax(logits)` averaged
     /// over the batch: of the context tokens (when the batch has goal grids and the model a goal
     /// head) and of the pixel path's dense goal head (when the batch has dense goal grids).
-    fn losses(&self, b: &HostBatch) -> Result<Losses> {
+    /// `train`: the image encoder's BatchNorm layers (if any) use the batch's statistics.
+    fn losses(&self, b: &HostBatch, train: bool) -> Result<Losses> {
+        self.model.set_batch_stats(train);
         if self.segmenter_only {
             return self.segmenter_losses(b);
         }
@@ -471,7 +473,7 @@ impl TinyTrainer {
 
     /// Forward, backward and one AdamW step at learning rate `lr`, clipping the gradient norm.
     pub fn train_step(&mut self, b: &HostBatch, lr: f64, clip: f64) -> Result<StepStats> {
-        let l = self.losses(b)?;
+        let l = self.losses(b, true)?;
         let grads = Self::total(&l, b)?.backward()?;
         let grad_norm = self.opt.step(&grads, lr, Some(clip))?;
         Self::stats(&l, grad_norm)
@@ -504,7 +506,7 @@ impl TinyTrainer {
         use rayon::prelude::*;
         let parts = parts.clamp(1, b.batch.max(1));
         if parts == 1 {
-            let l = self.losses(b)?;
+            let l = self.losses(b, true)?;
             let grads = Self::total(&l, b)?.backward()?;
             return Ok((vec![(grads, 1.0)], Self::stats(&l, 0.0)?));
         }
@@ -514,7 +516,7 @@ impl TinyTrainer {
         let results = pieces
             .par_iter()
             .map(|p| -> Result<(GradStore, StepStats, f64)> {
-                let l = self.losses(p)?;
+                let l = self.losses(p, true)?;
                 let grads = Self::total(&l, p)?.backward()?;
                 Ok((
                     grads,
@@ -557,7 +559,7 @@ impl TinyTrainer {
 
     /// Losses without an update.
     pub fn eval(&self, b: &HostBatch) -> Result<StepStats> {
-        Self::stats(&self.losses(b)?, 0.0)
+        Self::stats(&self.losses(b, false)?, 0.0)
     }
 
     /// Write `model.safetensors` (and, with `with_optimizer`, `optimizer.safetensors`) into
@@ -768,5 +770,47 @@ mod tests {
         assert_eq!(s.target_class, b.target_class[5..15]);
         assert!(s.goal_grid.is_empty());
         assert_eq!((s.semantic_weight, s.num_queries, s.text_len), (0.7, 6, 4));
+    }
+
+    /// With BatchNorm in the CNN, a training step folds the batch's statistics into the running
+    /// ones and the validation pass leaves them alone and does not depend on the batch it sees.
+    #[test]
+    fn batch_norm_statistics_follow_training_not_validation() -> Result<()> {
+        let enc = TinyEncoderConfig {
+            batch_norm: true,
+            vocab_size: 16,
+            ..TinyEncoderConfig::tiny()
+        };
+        let mut t = TinyTrainer::new(&CoflConfig::tiny(), &enc, AdamWConfig::default(), 5)?;
+        let mut b = batch(4);
+        b.dense_goal = Vec::new();
+        b.dense_goal_weight = 0.0;
+        b.semantic = Vec::new();
+        b.semantic_weight = 0.0;
+        b.target_class = Vec::new();
+        b.target_weight = 0.0;
+        let mean = |t: &TinyTrainer| -> Result<Vec<f32>> {
+            let data = t.varmap.data().lock().expect("var map");
+            data["image_encoder.bn.0.running_mean"]
+                .as_tensor()
+                .to_vec1::<f32>()
+        };
+        assert!(mean(&t)?.iter().all(|&m| m == 0.0));
+        let before = t.eval(&b)?.loss;
+        assert!(
+            mean(&t)?.iter().all(|&m| m == 0.0),
+            "validation moved the statistics"
+        );
+        t.train_step(&b, 1e-3, 1.0)?;
+        let after_step = mean(&t)?;
+        assert!(
+            after_step.iter().any(|&m| m != 0.0),
+            "training left the statistics"
+        );
+        let first = t.eval(&b)?.loss;
+        assert_eq!(mean(&t)?, after_step, "validation moved the statistics");
+        assert_eq!(t.eval(&b)?.loss, first, "validation is not repeatable");
+        assert!(before.is_finite() && first.is_finite());
+        Ok(())
     }
 }

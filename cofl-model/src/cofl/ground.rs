@@ -26,7 +26,7 @@ use candle_nn::VarBuilder;
 
 use super::Activation;
 use super::pixel::{Film, resize_bilinear};
-use super::tiny::conv;
+use super::tiny_cnn::conv;
 use crate::nn::conv::Conv;
 
 /// Factor by which the coarse stage pools the grid.

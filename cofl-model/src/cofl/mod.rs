@@ -33,6 +33,7 @@ pub mod pixel;
 pub mod segment;
 pub mod target;
 mod tiny;
+mod tiny_cnn;
 
 use candle_core::{D, DType, Module, Result, Tensor};
 use candle_nn::{Init, VarBuilder};
@@ -40,7 +41,8 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::nn::{Activation, frozen_var_builder, seeded_var_builder};
 pub use context_field::{ContextField, MAX_FIELD_MEMBERS};
-pub use tiny::{TinyCnnEncoder, TinyCofl, TinyEncoded, TinyEncoderConfig, TinyTextEncoder};
+pub use tiny::{TinyCofl, TinyEncoded, TinyEncoderConfig, TinyTextEncoder};
+pub use tiny_cnn::TinyCnnEncoder;
 
 use crate::nn::fused;
 use crate::nn::layers::{self, Attention, FeedForward, KeysValues, LayerNorm, LinearNorm, Mlp};

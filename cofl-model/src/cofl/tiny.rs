@@ -1,18 +1,18 @@
-//! Small trainable encoders for the tiny preset, so the whole network trains end to end on a CPU:
-//! a strided CNN that turns an image into 8×8 = 64 context tokens (in a probe, a small CNN with 64
-//! tokens learned more per CPU-second than a small ViT), and a one- or two-layer transformer over
-//! token ids with a masked-mean pooled embedding.
+//! The tiny preset, trainable end to end on a CPU: its encoder configuration, a one- or two-layer
+//! transformer over token ids with a masked-mean pooled embedding, and [`TinyCofl`], which joins
+//! them, the CNN image encoder (`tiny_cnn.rs`) and the optional pixel path, target mask,
+//! goal grounder and segmenter to the CoFL head.
 
-use candle_core::{DType, Device, Module, Result, Tensor};
+use candle_core::{Module, Result, Tensor};
 use candle_nn::{Embedding, Init, VarBuilder};
 use serde::{Deserialize, Serialize};
 
 use super::ground::GoalGrounder;
-use super::pixel::{Film, PixelHead, PixelOutput};
+use super::pixel::{PixelHead, PixelOutput};
 use super::segment::Segmenter;
 use super::target::{TargetMask, TargetOutput};
+use super::tiny_cnn::TinyCnnEncoder;
 use super::{Activation, CoflConfig, CoflModel, ContextField, FlowOutput};
-use crate::nn::conv::Conv;
 use crate::nn::layers::{EncoderLayer, LayerNorm, key_padding_bias};
 
 /// Hyper-parameters of the tiny image and text encoders. Their token widths are the
@@ -52,6 +52,11 @@ pub struct TinyEncoderConfig {
     /// (keys `film.{i}`, zero-initialised), so the instruction modulates what the encoder looks
     /// for. Off by default (the shipped checkpoint has none).
     pub film: bool,
+    /// BatchNorm after every activated convolution of the CNN (keys `image_encoder.bn.{i}`, the
+    /// affine weight and bias trained, the running statistics folded in during training and used
+    /// at inference; [`TinyCnnEncoder::set_batch_stats`]), as in the normalised encoder of the
+    /// navigation study's reference recipe. Off by default (the shipped checkpoints have none).
+    pub batch_norm: bool,
     /// Channels of the stride-4 pixel path (keys `pixel.*`, see [`super::pixel`]): a dense map
     /// from the stem features and the fused context with a dense goal head, sampled bilinearly at
     /// every query. 0 (the default) = off.
@@ -187,6 +192,7 @@ impl TinyEncoderConfig {
             layer_norm_eps: 1e-5,
             goal_head: false,
             film: false,
+            batch_norm: false,
             pixel_channels: 0,
             semantic_classes: 0,
             target_mask: false,
@@ -195,212 +201,6 @@ impl TinyEncoderConfig {
             segmenter_scale: 1,
             segmenter_unshuffle: false,
         }
-    }
-}
-
-pub(super) fn conv(
-    c_in: usize,
-    c_out: usize,
-    k: usize,
-    stride: usize,
-    padding: usize,
-    vb: VarBuilder,
-) -> Result<Conv> {
-    conv_scaled(c_in, c_out, k, stride, padding, 1.0, vb)
-}
-
-/// The initial scale of the residual blocks' weights against a plain convolution's.
-const BLOCK_INIT_SCALE: f64 = 0.1;
-
-/// [`conv`] with its initial weights and bias scaled by `scale`.
-fn conv_scaled(
-    c_in: usize,
-    c_out: usize,
-    k: usize,
-    stride: usize,
-    padding: usize,
-    scale: f64,
-    vb: VarBuilder,
-) -> Result<Conv> {
-    let bound = scale / ((c_in * k * k) as f64).sqrt();
-    let init = Init::Uniform {
-        lo: -bound,
-        up: bound,
-    };
-    let w = vb.get_with_hints((c_out, c_in, k, k), "weight", init)?;
-    let b = vb.get_with_hints(c_out, "bias", init)?;
-    Ok(Conv::new(w, Some(b), stride, padding))
-}
-
-/// (n_out, n_in) averaging matrix of adaptive average pooling (PyTorch's windows
-/// `[⌊i·n_in/n_out⌋, ⌈(i+1)·n_in/n_out⌉)`).
-fn adaptive_pool_matrix(n_in: usize, n_out: usize, dtype: DType, dev: &Device) -> Result<Tensor> {
-    let mut m = vec![0f64; n_out * n_in];
-    for i in 0..n_out {
-        let lo = i * n_in / n_out;
-        let hi = ((i + 1) * n_in).div_ceil(n_out).max(lo + 1);
-        for j in lo..hi {
-            m[i * n_in + j] = 1.0 / (hi - lo) as f64;
-        }
-    }
-    Tensor::from_vec(m, (n_out, n_in), dev)?.to_dtype(dtype)
-}
-
-/// A small strided CNN image encoder producing `grid_size²` tokens (not a ViT). Keys
-/// `convs.{i}`, `pos_embed` (grid², D_v), `norm`.
-#[derive(Debug, Clone)]
-pub struct TinyCnnEncoder {
-    convs: Vec<Conv>,
-    blocks: Vec<Vec<Conv>>,
-    films: Vec<Film>,
-    pos_embed: Tensor,
-    norm: LayerNorm,
-    grid_size: usize,
-    act: Activation,
-}
-
-impl TinyCnnEncoder {
-    /// Builds the encoder with `out_dim`-wide tokens (FiLM from `text_dim`-wide pooled text when
-    /// `cfg.film`; keys `film.{i}` outside the encoder's prefix, in `film_vb`).
-    pub fn new(
-        cfg: &TinyEncoderConfig,
-        out_dim: usize,
-        text_dim: usize,
-        vb: VarBuilder,
-        film_vb: VarBuilder,
-    ) -> Result<Self> {
-        if cfg.cnn_channels.is_empty() || cfg.grid_size == 0 || out_dim == 0 {
-            candle_core::bail!("TinyEncoderConfig needs cnn_channels, a grid size and a width");
-        }
-        let mut convs = Vec::new();
-        let mut blocks = Vec::new();
-        let mut c_in = 3;
-        for (i, &c) in cfg
-            .cnn_channels
-            .iter()
-            .chain(std::iter::once(&out_dim))
-            .enumerate()
-        {
-            let vbi = vb.pp(format!("convs.{i}"));
-            convs.push(if i == 0 {
-                conv(c_in, c, 4, 4, 0, vbi)?
-            } else {
-                conv(c_in, c, 3, 2, 1, vbi)?
-            });
-            blocks.push(
-                (0..cfg.cnn_blocks)
-                    .map(|j| {
-                        conv_scaled(
-                            c,
-                            c,
-                            3,
-                            1,
-                            1,
-                            BLOCK_INIT_SCALE,
-                            vb.pp(format!("blocks.{i}.{j}")),
-                        )
-                    })
-                    .collect::<Result<Vec<_>>>()?,
-            );
-            c_in = c;
-        }
-        let films = if cfg.film {
-            cfg.cnn_channels
-                .iter()
-                .enumerate()
-                .map(|(i, &c)| Film::new(text_dim, c, film_vb.pp(format!("film.{i}"))))
-                .collect::<Result<Vec<_>>>()?
-        } else {
-            Vec::new()
-        };
-        let tokens = cfg.grid_size * cfg.grid_size;
-        let pos_embed = vb.get_with_hints(
-            (tokens, out_dim),
-            "pos_embed",
-            Init::Randn {
-                mean: 0.0,
-                stdev: 0.02,
-            },
-        )?;
-        Ok(Self {
-            convs,
-            blocks,
-            films,
-            pos_embed,
-            norm: LayerNorm::new(out_dim, cfg.layer_norm_eps, vb.pp("norm"))?,
-            grid_size: cfg.grid_size,
-            act: cfg.hidden_act,
-        })
-    }
-
-    /// Number of trainable scalars.
-    pub fn param_count(&self) -> usize {
-        self.convs
-            .iter()
-            .chain(self.blocks.iter().flatten())
-            .map(|c| c.weight().elem_count() + c.bias().map_or(0, Tensor::elem_count))
-            .sum::<usize>()
-            + self.films.iter().map(Film::param_count).sum::<usize>()
-            + self.pos_embed.elem_count()
-            + self.norm.param_count()
-    }
-
-    /// images: (B, 3, H, W), H and W at least 4·2^len(cnn_channels) → tokens (B, grid², D_v),
-    /// row-major over the grid (token `i·grid + j` covers row band i, column band j).
-    pub fn forward(&self, images: &Tensor) -> Result<Tensor> {
-        Ok(self.forward_stages(images, None)?.0)
-    }
-
-    /// [`Self::forward`] with FiLM by `text` (pooled instruction, (B, D_t); needed when the
-    /// encoder has FiLM layers), also returning the stem's stride-4 features (B, C0, S/4, S/4).
-    pub fn forward_stages(
-        &self,
-        images: &Tensor,
-        text: Option<&Tensor>,
-    ) -> Result<(Tensor, Tensor)> {
-        if !self.films.is_empty() && text.is_none() {
-            candle_core::bail!("this image encoder has FiLM layers and needs the pooled text");
-        }
-        let mut x = images.clone();
-        let mut stem = None;
-        for (i, c) in self.convs.iter().enumerate() {
-            x = c.forward(&x)?;
-            if i + 1 < self.convs.len() {
-                x = self.act.apply(&x)?;
-            }
-            for b in &self.blocks[i] {
-                x = (&x + self.act.apply(&b.forward(&x)?)?)?;
-            }
-            if let (Some(f), Some(t)) = (self.films.get(i), text) {
-                x = f.forward(&x, t)?;
-            }
-            if i == 0 {
-                stem = Some(x.clone());
-            }
-        }
-        let stem = stem.unwrap_or_else(|| x.clone());
-        let (b, c, h, w) = x.dims4()?;
-        let g = self.grid_size;
-        if h != g || w != g {
-            let pw = adaptive_pool_matrix(w, g, x.dtype(), x.device())?.t()?; // (W, g)
-            let ph = adaptive_pool_matrix(h, g, x.dtype(), x.device())?.t()?; // (H, g)
-            let x1 = x
-                .reshape((b * c * h, w))?
-                .matmul(&pw)?
-                .reshape((b, c, h, g))?;
-            let x2 = x1
-                .transpose(2, 3)?
-                .contiguous()?
-                .reshape((b * c * g, h))?
-                .matmul(&ph)?
-                .reshape((b, c, g, g))?; // (B, C, w_out, h_out)
-            x = x2.transpose(2, 3)?;
-        }
-        let tokens = x.flatten_from(2)?.transpose(1, 2)?.contiguous()?; // (B, g², C)
-        Ok((
-            self.norm.forward(&tokens.broadcast_add(&self.pos_embed)?)?,
-            stem,
-        ))
     }
 }
 
@@ -604,6 +404,12 @@ impl TinyCofl {
             model: CoflModel::new(cfg, vb)?,
             encoder_config: encoders.clone(),
         })
+    }
+
+    /// Training (`on`) or inference statistics in the image encoder's BatchNorm layers
+    /// ([`TinyCnnEncoder::set_batch_stats`]); a no-op without them.
+    pub fn set_batch_stats(&self, on: bool) {
+        self.image_encoder.set_batch_stats(on);
     }
 
     /// The image encoder.
@@ -828,7 +634,7 @@ impl TinyCofl {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::D;
+    use candle_core::{DType, Device};
 
     /// With a segmenter, the semantic logits (and so the target mask) are the segmenter's: the
     /// pixel path has no semantic head of its own, a semantic loss reaches the segmenter's weights,
@@ -969,19 +775,6 @@ mod tests {
             crate::testing::var_builder(&vm, 14, DType::F32),
         )?;
         assert!(model.dense_goal_logits(&small, &ids, None)?.is_none());
-        Ok(())
-    }
-
-    #[test]
-    fn pool_matrix_rows_sum_to_one() -> Result<()> {
-        for (n_in, n_out) in [(14, 8), (8, 8), (4, 8), (28, 8)] {
-            let m = adaptive_pool_matrix(n_in, n_out, DType::F64, &Device::Cpu)?;
-            let sums = m.sum(D::Minus1)?.to_vec1::<f64>()?;
-            assert!(
-                sums.iter().all(|s| (s - 1.0).abs() < 1e-12),
-                "{n_in}->{n_out}"
-            );
-        }
         Ok(())
     }
 }
